@@ -1,0 +1,1 @@
+"""LiMo (Less Is More) visual navigation for LeRobot."""
