@@ -1,0 +1,295 @@
+"""LimoConfig: the LiMo policy's configuration, registered with LeRobot as ``--policy.type=limo``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from lerobot.configs import NormalizationMode, PreTrainedConfig
+from lerobot.optim import AdamWConfig, LRSchedulerConfig
+
+from lerobot_limo.dataset_schema import (
+    ACTION_KEY,
+    CAMERAS,
+    GOAL_KEY,
+    GOAL_SOURCE_KEY,
+    NUM_WAYPOINTS,
+    SOURCE_NAMES,
+    image_key,
+)
+
+GOAL_SOURCES = tuple(SOURCE_NAMES[k] for k in sorted(SOURCE_NAMES))  # ("teleop", "geometric")
+CAMERA_LAYOUTS = (("front",), ("front", "left", "right"))
+IMAGE_NORMALIZATIONS = ("none", "imagenet")
+
+
+@LRSchedulerConfig.register_subclass("one_cycle")
+@dataclass
+class OneCycleSchedulerConfig(LRSchedulerConfig):
+    """torch's OneCycleLR, stepped once per batch over the whole run (LeRobot passes ``--steps``).
+
+    The peak learning rate is the optimizer's ``lr`` (``--optimizer.lr``), so the two cannot disagree.
+
+    Args:
+        div_factor: The run starts at ``lr / div_factor``.
+        final_div_factor: The run ends at ``lr / (div_factor * final_div_factor)``.
+        pct_start: Fraction of the steps spent rising to the peak.
+        anneal_strategy: "cos" or "linear".
+        cycle_momentum: Also cycle Adam's beta1 inversely to the learning rate (torch's default, which the
+            LiMo reference used).
+        base_momentum / max_momentum: beta1 range when cycle_momentum is on.
+    """
+
+    num_warmup_steps: int | None = None  # unused: the warm-up is pct_start of the run
+    div_factor: float = 100.0
+    final_div_factor: float = 1e4
+    pct_start: float = 0.3
+    anneal_strategy: str = "cos"
+    cycle_momentum: bool = True
+    base_momentum: float = 0.85
+    max_momentum: float = 0.95
+
+    def build(self, optimizer: torch.optim.Optimizer, num_training_steps: int):
+        if num_training_steps < 2:
+            raise ValueError(f"one_cycle needs at least 2 training steps, got --steps={num_training_steps}")
+        return torch.optim.lr_scheduler.OneCycleLR(
+            optimizer,
+            max_lr=[group["lr"] for group in optimizer.param_groups],
+            total_steps=num_training_steps,
+            pct_start=self.pct_start,
+            anneal_strategy=self.anneal_strategy,
+            cycle_momentum=self.cycle_momentum,
+            base_momentum=self.base_momentum,
+            max_momentum=self.max_momentum,
+            div_factor=self.div_factor,
+            final_div_factor=self.final_div_factor,
+        )
+
+
+@PreTrainedConfig.register_subclass("limo")
+@dataclass
+class LimoConfig(PreTrainedConfig):
+    """Configuration of LiMo ("Less Is More"), a goal-conditioned local path planner from one RGB image.
+
+    Given the front camera image (optionally also left and right) and a set of goals [x, y, yaw] in the
+    robot frame at the image time, LiMo predicts for every goal a path of ``num_waypoints`` waypoints
+    [x, y, yaw] (metres, radians, robot frame, 0.1 s apart). Defaults reproduce the paper: a frozen DINOv2
+    ViT-S/14 whose LayerNorms stay trainable, row+column position embeddings on the 22 x 34 patch grid,
+    goal-conditioned time queries and a 4-layer transformer decoder (31.57 M parameters, 9.53 M trainable).
+
+    Inputs and outputs (LiMo dataset schema, see lerobot_limo.dataset_schema):
+        - ``observation.images.<camera>`` for each camera in ``cameras``: RGB, float in [0, 1] (uint8 is
+          accepted and divided by 255), any size: the preprocessor resizes to ``image_size``.
+        - ``observation.goal``: (G, 3) goal slots, or a single (3,) goal at inference.
+        - ``observation.goal_source``: (G,) 0 teleop, 1 geometric, -1 empty; training only.
+        - ``action``: (G, 50, 3) target paths, raw units (no normalisation: the reference trains on metres
+          and radians directly, and the predicted path is used as is).
+
+    Normalisation: every feature type maps to IDENTITY. Images are normalised by LiMo's own preprocessor
+    step according to ``image_normalization``, so lerobot-train's ``--dataset.use_imagenet_stats`` (which
+    only swaps the stats used by MEAN_STD image normalisation) has no effect on LiMo. Goals, goal sources
+    and paths stay in raw units (an empty slot's source -1 must survive preprocessing).
+
+    Args:
+        cameras: Cameras fed to the encoder: ("front",) or ("front", "left", "right"). With three cameras a
+            learned view embedding is added to each view's tokens (the paper's side-camera variant).
+        image_size: (height, width) the images are resized to before the backbone. Both must be multiples
+            of ``backbone_patch_size``; the default 308 x 476 gives a 22 x 34 patch grid.
+        image_normalization: "none" feeds RGB in [0, 1] as the reference implementation and its released
+            weights do; "imagenet" applies ImageNet mean/std, the statistics DINOv2 was pretrained with.
+        num_waypoints: Waypoints per path (50 = 5 s at 0.1 s); must match the dataset's action shape.
+        train_goal_sources: Goal-slot sources that contribute to the training loss: ("teleop",) trains on
+            D_TEL, ("teleop", "geometric") on D_AUG, ("geometric",) on D_GEO only.
+        pretrained_backbone: Hugging Face hub id or local directory of the DINOv2 weights (transformers
+            format), loaded when the policy is built from scratch. Empty string: same architecture with
+            random weights, nothing downloaded (tests, demos, or when weights come from a LiMo checkpoint).
+        freeze_backbone: Freeze the DINOv2 weights (paper: yes).
+        train_backbone_layer_norms: Keep every backbone LayerNorm trainable while frozen (paper: yes).
+        backbone_hidden_size / backbone_num_layers / backbone_num_heads / backbone_mlp_ratio /
+        backbone_patch_size / backbone_image_size: DINOv2 architecture (defaults ViT-S/14 pretrained at
+            518 px, i.e. a 37 x 37 position-embedding grid). They must match ``pretrained_backbone`` when
+            one is given; set them small for tests. ``backbone_hidden_size`` is also the decoder width.
+        n_decoder_layers: Transformer decoder layers (post-norm, ReLU, like torch's TransformerDecoderLayer).
+        n_heads: Attention heads in the decoder.
+        dim_feedforward: Decoder feed-forward width.
+        dropout: Decoder dropout (attention weights, feed-forward and residual branches).
+        optimizer_lr: Peak learning rate of the one-cycle schedule (AdamW).
+        optimizer_betas / optimizer_eps / optimizer_weight_decay: AdamW settings (torch defaults, as the
+            reference).
+        optimizer_grad_clip_norm: Gradient clipping norm; 0 disables clipping (the reference does not clip).
+        scheduler_div_factor: One-cycle start factor: the run starts at ``optimizer_lr / div_factor``.
+        scheduler_final_div_factor: The run ends at ``optimizer_lr / (div_factor * final_div_factor)``.
+        scheduler_pct_start: Fraction of the run spent warming up.
+    """
+
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.IDENTITY,
+            "ACTION": NormalizationMode.IDENTITY,
+        }
+    )
+
+    # Inputs.
+    cameras: tuple[str, ...] = ("front",)
+    image_size: tuple[int, int] = (308, 476)
+    image_normalization: str = "none"
+    num_waypoints: int = NUM_WAYPOINTS
+    train_goal_sources: tuple[str, ...] = ("teleop", "geometric")
+
+    # Backbone (DINOv2 through transformers).
+    pretrained_backbone: str = "facebook/dinov2-small"
+    freeze_backbone: bool = True
+    train_backbone_layer_norms: bool = True
+    backbone_hidden_size: int = 384
+    backbone_num_layers: int = 12
+    backbone_num_heads: int = 6
+    backbone_mlp_ratio: int = 4
+    backbone_patch_size: int = 14
+    backbone_image_size: int = 518
+
+    # Waypoint decoder.
+    n_decoder_layers: int = 4
+    n_heads: int = 6
+    dim_feedforward: int = 1536
+    dropout: float = 0.1
+
+    # Training preset (paper: AdamW, OneCycleLR max_lr 1e-4, div_factor 100, stepped per batch).
+    optimizer_lr: float = 1e-4
+    optimizer_betas: tuple[float, float] = (0.9, 0.999)
+    optimizer_eps: float = 1e-8
+    optimizer_weight_decay: float = 1e-2
+    optimizer_grad_clip_norm: float = 0.0
+    scheduler_div_factor: float = 100.0
+    scheduler_final_div_factor: float = 1e4
+    scheduler_pct_start: float = 0.3
+
+    def __post_init__(self):
+        super().__post_init__()
+        self.cameras = tuple(self.cameras)
+        self.image_size = tuple(self.image_size)
+        self.train_goal_sources = tuple(self.train_goal_sources)
+        if self.cameras not in CAMERA_LAYOUTS:
+            raise ValueError(
+                f"cameras={self.cameras!r} is not supported; expected one of {CAMERA_LAYOUTS} "
+                f"(cameras known to the dataset schema: {CAMERAS})"
+            )
+        if len(self.image_size) != 2 or any(s <= 0 or s % self.backbone_patch_size for s in self.image_size):
+            raise ValueError(
+                f"image_size={self.image_size!r} must be (height, width), both positive multiples of "
+                f"backbone_patch_size={self.backbone_patch_size} (the paper uses (308, 476))"
+            )
+        if self.image_normalization not in IMAGE_NORMALIZATIONS:
+            raise ValueError(
+                f"image_normalization={self.image_normalization!r}; expected one of {IMAGE_NORMALIZATIONS}"
+            )
+        if not self.train_goal_sources or any(s not in GOAL_SOURCES for s in self.train_goal_sources):
+            raise ValueError(
+                f"train_goal_sources={self.train_goal_sources!r}; expected a non-empty subset of {GOAL_SOURCES} "
+                "(('teleop',) trains on D_TEL, ('teleop', 'geometric') on D_AUG)"
+            )
+        if self.num_waypoints < 1:
+            raise ValueError(f"num_waypoints must be >= 1, got {self.num_waypoints}")
+        if self.backbone_hidden_size % self.backbone_num_heads:
+            raise ValueError(
+                f"backbone_hidden_size={self.backbone_hidden_size} is not divisible by "
+                f"backbone_num_heads={self.backbone_num_heads}"
+            )
+        if self.backbone_hidden_size % self.n_heads:
+            raise ValueError(
+                f"the decoder width (backbone_hidden_size={self.backbone_hidden_size}) is not divisible by "
+                f"n_heads={self.n_heads}"
+            )
+        if self.backbone_image_size % self.backbone_patch_size:
+            raise ValueError(
+                f"backbone_image_size={self.backbone_image_size} must be a multiple of "
+                f"backbone_patch_size={self.backbone_patch_size}"
+            )
+        for name in ("backbone_num_layers", "backbone_mlp_ratio", "n_decoder_layers", "dim_feedforward"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+        for feature_type, mode in self.normalization_mapping.items():
+            if NormalizationMode(mode) is not NormalizationMode.IDENTITY:
+                raise ValueError(
+                    f"normalization_mapping[{feature_type!r}]={mode}: LiMo keeps goals, goal sources and paths "
+                    "in raw units and normalises images itself; use --policy.image_normalization instead"
+                )
+
+    # Geometry derived from the config.
+    @property
+    def patch_grid(self) -> tuple[int, int]:
+        return (
+            self.image_size[0] // self.backbone_patch_size,
+            self.image_size[1] // self.backbone_patch_size,
+        )
+
+    @property
+    def image_keys(self) -> tuple[str, ...]:
+        return tuple(image_key(cam) for cam in self.cameras)
+
+    @property
+    def train_source_ids(self) -> tuple[int, ...]:
+        ids = {name: idx for idx, name in SOURCE_NAMES.items()}
+        return tuple(ids[s] for s in self.train_goal_sources)
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            betas=self.optimizer_betas,
+            eps=self.optimizer_eps,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> OneCycleSchedulerConfig:
+        return OneCycleSchedulerConfig(
+            div_factor=self.scheduler_div_factor,
+            final_div_factor=self.scheduler_final_div_factor,
+            pct_start=self.scheduler_pct_start,
+        )
+
+    def validate_features(self) -> None:
+        """Check the dataset/env features against what LiMo needs; raises ValueError naming the feature."""
+        inputs = self.input_features or {}
+        for key in self.image_keys:
+            if key not in inputs:
+                raise ValueError(
+                    f"LiMo with cameras={self.cameras} needs the input feature {key!r}; got {sorted(inputs)}"
+                )
+            if inputs[key].shape[0] != 3:
+                raise ValueError(f"{key} must be an RGB image (3, H, W), got shape {inputs[key].shape}")
+        if GOAL_KEY not in inputs:
+            raise ValueError(f"LiMo needs the input feature {GOAL_KEY!r} (G, 3); got {sorted(inputs)}")
+        goal_shape = tuple(inputs[GOAL_KEY].shape)
+        if goal_shape[-1] != 3 or len(goal_shape) not in (1, 2):
+            raise ValueError(f"{GOAL_KEY} must have shape (G, 3) or (3,), got {goal_shape}")
+        if self.output_features and ACTION_KEY in self.output_features:
+            action_shape = tuple(self.output_features[ACTION_KEY].shape)
+            expected_tail = (self.num_waypoints, 3)
+            if action_shape[-2:] != expected_tail:
+                raise ValueError(
+                    f"{ACTION_KEY} must have shape (G, {self.num_waypoints}, 3) (num_waypoints="
+                    f"{self.num_waypoints}), got {action_shape}"
+                )
+            if len(goal_shape) == 2 and len(action_shape) == 3 and action_shape[0] != goal_shape[0]:
+                raise ValueError(
+                    f"{ACTION_KEY} has {action_shape[0]} goal slots but {GOAL_KEY} has {goal_shape[0]}"
+                )
+            if len(goal_shape) == 2 and GOAL_SOURCE_KEY not in inputs:
+                raise ValueError(
+                    f"training on goal slots needs {GOAL_SOURCE_KEY!r} (G,); got {sorted(inputs)}"
+                )
+
+    @property
+    def observation_delta_indices(self) -> None:
+        return None  # one frame carries its whole path: no temporal stacking
+
+    @property
+    def action_delta_indices(self) -> None:
+        return None
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None

@@ -1,0 +1,189 @@
+"""LiMo policy: LimoPolicy (the LeRobot interface) and LimoNet (the network of the paper).
+
+A frame's images are encoded once; every goal slot of the frame is decoded against the same image tokens,
+whose cross-attention keys and values are also projected once per frame (see nn/decoder.py). Paths are
+(G, num_waypoints, 3) [x, y, yaw] in the robot frame at the image time, metres and radians, raw units.
+"""
+
+from __future__ import annotations
+
+import torch
+from lerobot.policies.pretrained import PreTrainedPolicy
+from torch import Tensor, nn
+
+from lerobot_limo.configuration_limo import LimoConfig
+from lerobot_limo.dataset_schema import ACTION_KEY, GOAL_KEY, GOAL_SOURCE_KEY, SOURCE_NAMES
+from lerobot_limo.nn.backbone import Dinov2PatchEncoder
+from lerobot_limo.nn.decoder import WaypointDecoder
+
+
+class LimoNet(nn.Module):
+    """Images (B, V, 3, H, W) + goals (B, G, 3) -> paths (B, G, T, 3).
+
+    Encoder: DINOv2 patch tokens + learned row and column embeddings (+ a view embedding with several
+    cameras), all views concatenated as the decoder memory. Queries: a learned embedding per waypoint
+    index plus the projected goal. Decoder: post-norm transformer layers; head: one shared Linear(D, 3).
+    """
+
+    def __init__(self, config: LimoConfig):
+        super().__init__()
+        dim = config.backbone_hidden_size
+        grid_h, grid_w = config.patch_grid
+        self.backbone = Dinov2PatchEncoder(config)
+        self._freeze_backbone(config)
+        self.row_embed = nn.Embedding(grid_h, dim)
+        self.col_embed = nn.Embedding(grid_w, dim)
+        self.view_embed = nn.Embedding(len(config.cameras), dim) if len(config.cameras) > 1 else None
+        self.goal_proj = nn.Linear(3, dim)
+        self.time_embed = nn.Embedding(config.num_waypoints, dim)
+        self.decoder = WaypointDecoder(
+            config.n_decoder_layers, dim, config.n_heads, config.dim_feedforward, config.dropout
+        )
+        self.out_proj = nn.Linear(dim, 3)
+
+    def _freeze_backbone(self, config: LimoConfig) -> None:
+        if not config.freeze_backbone:
+            return
+        self.backbone.requires_grad_(False)
+        if config.train_backbone_layer_norms:
+            for module in self.backbone.modules():
+                if isinstance(module, nn.LayerNorm):
+                    module.requires_grad_(True)
+
+    def encode(self, images: Tensor) -> Tensor:
+        """Images (B, V, 3, H, W) -> decoder memory (B, V * N, D), N = patch tokens per view."""
+        batch, views = images.shape[:2]
+        tokens = self.backbone(images.flatten(0, 1))  # all views through the shared encoder at once
+        position = (self.row_embed.weight[:, None, :] + self.col_embed.weight[None, :, :]).flatten(0, 1)
+        if position.shape[0] != tokens.shape[1]:
+            raise ValueError(
+                f"the backbone gave {tokens.shape[1]} patch tokens but the position embeddings cover "
+                f"{self.row_embed.num_embeddings} x {self.col_embed.num_embeddings}: image size mismatch"
+            )
+        tokens = (tokens + position).unflatten(0, (batch, views))
+        if self.view_embed is not None:
+            tokens = tokens + self.view_embed.weight[:views, None, :]
+        return tokens.flatten(1, 2)
+
+    def decode(self, memory: Tensor, goals: Tensor) -> Tensor:
+        """Memory (B, N, D) of each frame + its goals (B, G, 3) -> paths (B, G, T, 3)."""
+        queries = self.time_embed.weight[None, None] + self.goal_proj(goals)[:, :, None]
+        features = self.decoder(queries, self.decoder.project_memory(memory))
+        return self.out_proj(features)
+
+    def forward(self, images: Tensor, goals: Tensor) -> Tensor:
+        return self.decode(self.encode(images), goals)
+
+
+class LimoPolicy(PreTrainedPolicy):
+    """LiMo as a LeRobot policy: ``forward`` trains on goal slots, ``select_action`` plans paths."""
+
+    config_class = LimoConfig
+    name = "limo"
+
+    def __init__(self, config: LimoConfig, dataset_stats=None, dataset_meta=None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        self.config = config
+        self.model = LimoNet(config)
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path, *, config: LimoConfig | None = None, **kwargs):
+        """Load a LiMo checkpoint (hub repo id or local pretrained_model folder).
+
+        The checkpoint holds the backbone weights, so the DINOv2 weights named in ``pretrained_backbone``
+        are not downloaded again, and loading is strict: a key missing from or unknown to the checkpoint
+        is an error rather than a silently random layer.
+        """
+        hub_kwargs = {
+            k: kwargs[k]
+            for k in ("force_download", "proxies", "token", "cache_dir", "local_files_only", "revision")
+            if k in kwargs
+        }
+        if config is None:
+            config = LimoConfig.from_pretrained(pretrained_name_or_path, **hub_kwargs)
+        kwargs.setdefault("strict", True)
+        backbone_source = config.pretrained_backbone
+        config.pretrained_backbone = ""  # same architecture, weights come from the checkpoint
+        try:
+            return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+        finally:
+            config.pretrained_backbone = backbone_source
+
+    def get_optim_params(self) -> list[nn.Parameter]:
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def reset(self) -> None:
+        """Nothing to reset: LiMo replans from the current observation at every call."""
+
+    def _stack_images(self, batch: dict[str, Tensor]) -> Tensor:
+        views = []
+        for key in self.config.image_keys:
+            if key not in batch:
+                raise KeyError(f"LiMo needs {key!r} in the batch (cameras={self.config.cameras})")
+            image = batch[key]
+            if image.dim() != 4 or tuple(image.shape[1:]) != (3, *self.config.image_size):
+                raise ValueError(
+                    f"{key} has shape {tuple(image.shape)}, expected (B, 3, {self.config.image_size[0]}, "
+                    f"{self.config.image_size[1]}): run the LiMo preprocessor (make_pre_post_processors)"
+                )
+            views.append(image)
+        return torch.stack(views, dim=1)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """Paths for the goals in the batch: goal (B, 3) -> (B, T, 3); goal set (B, G, 3) -> (B, G, T, 3)."""
+        self.eval()
+        goals = batch[GOAL_KEY]
+        if goals.dim() not in (2, 3) or goals.shape[-1] != 3:
+            raise ValueError(f"{GOAL_KEY} must be (B, 3) or (B, G, 3), got {tuple(goals.shape)}")
+        single_goal = goals.dim() == 2
+        paths = self.model(self._stack_images(batch), goals[:, None] if single_goal else goals)
+        return paths[:, 0] if single_goal else paths
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """The path(s) to follow now. A local planner replans every call: no action queue."""
+        return self.predict_action_chunk(batch)
+
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        """L2 loss over the goal slots whose source is in ``train_goal_sources``; empty slots never count.
+
+        Returns the loss (scalar, or per frame (B,) with reduction="none") and logged floats: the loss of
+        each selected source present in the batch, the mean final-waypoint xy error in metres and the mean
+        number of supervised slots per frame.
+        """
+        goals, sources, targets = batch[GOAL_KEY], batch[GOAL_SOURCE_KEY], batch[ACTION_KEY]
+        if goals.dim() == 2:  # one goal per frame
+            goals, sources, targets = goals[:, None], sources.reshape(-1, 1), targets[:, None]
+        selected = torch.isin(sources, torch.tensor(self.config.train_source_ids, device=sources.device))
+
+        # Decode only as many slots per frame as the fullest frame supervises: selected slots first.
+        num_kept = max(int(selected.sum(dim=1).max()), 1)
+        order = torch.argsort((~selected).to(torch.int8), dim=1, stable=True)[:, :num_kept]
+        goals = goals.gather(1, order[..., None].expand(-1, -1, 3))
+        targets = targets.gather(1, order[..., None, None].expand(-1, -1, *targets.shape[2:]))
+        sources, selected = sources.gather(1, order), selected.gather(1, order)
+        # Unsupervised slots may hold anything (even NaN); keep them out of the graph entirely.
+        targets = torch.where(selected[..., None, None], targets, 0.0)
+
+        paths = self.model(self._stack_images(batch), goals)
+        slot_loss = torch.where(selected, (paths - targets).square().mean(dim=(-1, -2)), 0.0)
+        slot_count = selected.sum(dim=1)
+        if reduction == "none":
+            loss = slot_loss.sum(dim=1) / slot_count.clamp(min=1)
+        elif reduction == "mean":
+            loss = slot_loss.sum() / slot_count.sum().clamp(min=1)
+        else:
+            raise ValueError(f"reduction must be 'mean' or 'none', got {reduction!r}")
+
+        logs: dict[str, float] = {"supervised_slots_per_frame": slot_count.float().mean().item()}
+        with torch.no_grad():
+            for source_id in self.config.train_source_ids:
+                in_source = selected & (sources == source_id)
+                if in_source.any():
+                    logs[f"loss_{SOURCE_NAMES[source_id]}"] = slot_loss[in_source].mean().item()
+            if selected.any():
+                final_error = (paths[..., -1, :2] - targets[..., -1, :2]).norm(dim=-1)
+                logs["final_waypoint_error_m"] = final_error[selected].mean().item()
+        return loss, logs

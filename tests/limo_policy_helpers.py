@@ -1,0 +1,59 @@
+"""Shared helpers for the LiMo policy tests: tiny configs and batches that build in milliseconds."""
+
+from __future__ import annotations
+
+import torch
+from lerobot.configs import FeatureType, PolicyFeature
+
+from lerobot_limo.configuration_limo import LimoConfig
+
+TINY_BACKBONE = {
+    "pretrained_backbone": "",
+    "backbone_hidden_size": 32,
+    "backbone_num_layers": 2,
+    "backbone_num_heads": 2,
+    "backbone_mlp_ratio": 2,
+    "backbone_patch_size": 14,
+    "backbone_image_size": 28,
+}
+TINY_DECODER = {"n_decoder_layers": 2, "n_heads": 2, "dim_feedforward": 64}
+TINY_IMAGE_SIZE = (28, 42)
+
+
+def features(num_slots: int, image_size=TINY_IMAGE_SIZE, cameras=("front",)):
+    inputs = {
+        f"observation.images.{cam}": PolicyFeature(FeatureType.VISUAL, (3, *image_size)) for cam in cameras
+    }
+    inputs["observation.goal"] = PolicyFeature(FeatureType.STATE, (num_slots, 3))
+    inputs["observation.goal_source"] = PolicyFeature(FeatureType.STATE, (num_slots,))
+    outputs = {"action": PolicyFeature(FeatureType.ACTION, (num_slots, 50, 3))}
+    return inputs, outputs
+
+
+def tiny_config(num_slots: int = 4, cameras=("front",), **overrides) -> LimoConfig:
+    inputs, outputs = features(num_slots, cameras=cameras)
+    kwargs = {
+        **TINY_BACKBONE,
+        **TINY_DECODER,
+        "image_size": TINY_IMAGE_SIZE,
+        "cameras": cameras,
+        "device": "cpu",
+        "input_features": inputs,
+        "output_features": outputs,
+        **overrides,
+    }
+    return LimoConfig(**kwargs)
+
+
+def random_batch(
+    config: LimoConfig, batch_size: int, num_slots: int, seed: int = 0
+) -> dict[str, torch.Tensor]:
+    gen = torch.Generator().manual_seed(seed)
+    h, w = config.image_size
+    batch = {key: torch.rand(batch_size, 3, h, w, generator=gen) for key in config.image_keys}
+    batch["observation.goal"] = torch.randn(batch_size, num_slots, 3, generator=gen) * 3
+    sources = torch.randint(0, 2, (batch_size, num_slots), generator=gen)
+    sources[:, 0] = 0
+    batch["observation.goal_source"] = sources
+    batch["action"] = torch.randn(batch_size, num_slots, 50, 3, generator=gen)
+    return batch
