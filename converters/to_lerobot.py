@@ -1,0 +1,704 @@
+"""Missions -> a LiMo LeRobotDataset (v3, schema of :mod:`lerobot_limo.dataset_schema`), written atomically.
+
+Per kept key-camera frame the writer stores the image(s) resized to ``image_hw`` (video), the base pose at
+the image time (``observation.state``, interpolated), the teleop sample in goal slot 0, optional geometric
+goals in slots 1..K (filled by a ``label_frame`` hook, batched over frames), and the robot-centric elevation
+map (nearest map within the tolerance, else all NaN).
+
+Streaming and memory: records are read once, in time order, with bounded buffers; JPEGs are decoded at
+reduced size in a thread pool while the next ones are read; video is encoded by LeRobot's streaming
+encoder. The only per-mission growth is LeRobot's episode buffer, capped by ``max_episode_frames`` (a
+longer segment continues in a new episode of the same mission).
+
+Safety: everything is written to ``.<name>.partial`` beside the target and renamed onto the target only
+after ``finalize()``; an exception or Ctrl-C removes the partial folder, so the target never holds a
+half-written dataset. An existing target is refused unless ``overwrite=True``.
+
+Extra metadata: ``meta/limo.json`` (schema version, goal slots, per-episode mission, split, segment and time
+range, per-mission source, topics and counts) and ``meta/limo_frames.parquet`` (per frame: episode, frame
+index, source time and source image index, teleop validity).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import time
+from collections import Counter, deque
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from converters.mission import (
+    AssemblyConfig,
+    DropCounter,
+    Frame,
+    Mission,
+    MissionError,
+    assemble_frames,
+    decode_image,
+    image_size,
+    reduction_factor,
+)
+from converters.teleop import TeleopConfig, teleop_samples
+from lerobot_limo import dataset_schema as schema
+from lerobot_limo.gridmap import robot_centric_crop
+
+logger = logging.getLogger(__name__)
+
+LIMO_META_FILE = "meta/limo.json"
+LIMO_FRAMES_FILE = "meta/limo_frames.parquet"
+
+#: ``label_frame(elevation (B, 200, 200) float32 NaN = unknown, rng) -> (goals (B, K, 3), paths (B, K, 50, 3))``
+#: in the robot frame. A goal row containing NaN marks a slot the labeller could not fill (left empty).
+LabelFrameFn = Callable[[np.ndarray, np.random.Generator], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass
+class WriterConfig:
+    """Where and how a LiMo dataset is written.
+
+    Args:
+        repo_id: dataset id (``user/name``), recorded in the metadata and used by --push_to_hub.
+        root: target folder; must not exist unless ``overwrite``.
+        image_hw: stored image size (H, W); the policy's input is 308 x 476.
+        cameras: cameras to store; "front" is the key camera that defines frames.
+        with_elevation: store ``observation.elevation`` (limo-label and limo-eval need it).
+        geometric_goals_per_frame: K geometric goal slots after the teleop slot (G = 1 + K).
+        fps: nominal frame rate of the dataset (GrandTour cameras: 10 Hz).
+        overwrite: replace an existing dataset at ``root``.
+        teleop: teleop sampling (SPEC section 3).
+        assembly: image / map pairing tolerances and the reorder window.
+        max_pose_gap_s: a frame whose pose would be interpolated across a larger odometry gap is dropped.
+        max_frame_gap_s: a larger gap between kept frames starts a new episode (contiguous segments).
+        min_episode_frames: shorter segments are dropped (LeRobot's stats break on one-frame episodes).
+        max_episode_frames: longer segments are split; bounds the memory of LeRobot's episode buffer.
+        batch_size: frames per labelling / processing batch.
+        decode_workers: threads decoding JPEGs (cv2 releases the GIL).
+        vcodec: video codec for LeRobot's encoder ("libsvtav1", "h264", ...).
+        seed: seed of the geometric labeller's generator.
+        show_progress: tqdm progress bars.
+    """
+
+    repo_id: str
+    root: Path
+    image_hw: tuple[int, int] = schema.DEFAULT_IMAGE_HW
+    cameras: tuple[str, ...] = ("front",)
+    with_elevation: bool = True
+    geometric_goals_per_frame: int = 0
+    fps: int = 10
+    overwrite: bool = False
+    teleop: TeleopConfig = field(default_factory=TeleopConfig)
+    assembly: AssemblyConfig = field(default_factory=AssemblyConfig)
+    max_pose_gap_s: float = 0.5
+    max_frame_gap_s: float = 0.5
+    min_episode_frames: int = 2
+    max_episode_frames: int = 3000
+    batch_size: int = 16
+    decode_workers: int = 2
+    vcodec: str = "libsvtav1"
+    seed: int = 0
+    show_progress: bool = True
+
+    def __post_init__(self):
+        self.root = Path(self.root)
+        self.image_hw = tuple(int(v) for v in self.image_hw)
+        self.cameras = tuple(self.cameras)
+        if self.assembly.key_camera not in self.cameras:
+            raise ValueError(
+                f"cameras {self.cameras} must include the key camera {self.assembly.key_camera!r}"
+            )
+        for cam in self.cameras:
+            schema.image_key(cam)  # validates the name
+        if min(self.image_hw) < 8:
+            raise ValueError(f"image_hw must be at least 8 x 8 pixels, got {self.image_hw}")
+        if self.geometric_goals_per_frame < 0:
+            raise ValueError(f"geometric_goals_per_frame must be >= 0, got {self.geometric_goals_per_frame}")
+        if self.min_episode_frames < 2:
+            raise ValueError(
+                f"min_episode_frames must be >= 2 (one-frame episodes break LeRobot's stats), got {self.min_episode_frames}"
+            )
+        if self.max_episode_frames < self.min_episode_frames:
+            raise ValueError(
+                f"max_episode_frames ({self.max_episode_frames}) < min_episode_frames ({self.min_episode_frames})"
+            )
+
+    @property
+    def num_goal_slots(self) -> int:
+        return 1 + self.geometric_goals_per_frame
+
+
+@dataclass
+class MissionReport:
+    """What happened to one mission: frames read, kept, and drops / notes by reason."""
+
+    mission: str
+    split: str
+    frames_read: int = 0
+    frames_kept: int = 0
+    episodes: int = 0
+    dropped: Counter = field(default_factory=Counter)
+    notes: Counter = field(default_factory=Counter)
+    error: str | None = None
+
+    def to_dict(self) -> dict:
+        return {
+            "mission": self.mission,
+            "split": self.split,
+            "frames_read": self.frames_read,
+            "frames_kept": self.frames_kept,
+            "episodes": self.episodes,
+            "dropped": dict(self.dropped),
+            "notes": dict(self.notes),
+            "error": self.error,
+        }
+
+
+def format_summary(reports: list[MissionReport]) -> str:
+    """A human-readable table of frames read / kept / dropped (with reasons) per mission."""
+    lines = []
+    total_read = total_kept = 0
+    for r in reports:
+        total_read += r.frames_read
+        total_kept += r.frames_kept
+        status = f"ERROR: {r.error}" if r.error else f"{r.episodes} episode(s)"
+        lines.append(f"{r.mission} [{r.split}]: read {r.frames_read}, kept {r.frames_kept}, {status}")
+        for reason, n in sorted(r.dropped.items(), key=lambda kv: -kv[1]):
+            lines.append(f"    dropped {n:6d}: {reason}")
+        for reason, n in sorted(r.notes.items(), key=lambda kv: -kv[1]):
+            lines.append(f"    note    {n:6d}: {reason}")
+    lines.append(f"total: read {total_read} frames, kept {total_kept}, dropped {total_read - total_kept}")
+    return "\n".join(lines)
+
+
+@dataclass
+class _Processed:
+    """A frame ready to be added: everything but the LeRobot bookkeeping."""
+
+    stamp: float
+    index: int
+    images: dict[str, np.ndarray]
+    state: np.ndarray
+    elevation: np.ndarray | None
+    goals: np.ndarray
+    sources: np.ndarray
+    paths: np.ndarray
+    teleop_valid: bool
+
+
+class LimoDatasetWriter:
+    """Writes missions into one LiMo LeRobotDataset.
+
+    Usage::
+
+        with LimoDatasetWriter(WriterConfig(repo_id="me/limo_gt", root=Path("out")), label_frame=None) as w:
+            w.add_mission(mission, split="train")
+        # leaving the block finalizes and moves the dataset onto the target; an exception discards it.
+
+    ``label_frame`` (see :data:`LabelFrameFn`) fills geometric slots 1..K from each frame's elevation map;
+    it is called once per batch of up to ``batch_size`` frames. With K > 0 and no hook the slots stay empty.
+    """
+
+    def __init__(self, config: WriterConfig, label_frame: LabelFrameFn | None = None):
+        self.config = config
+        self.label_frame = label_frame
+        self.reports: list[MissionReport] = []
+        self.timings: Counter = Counter()
+        self._episodes: list[dict] = []
+        self._frame_rows: dict[str, list] = {
+            k: []
+            for k in ("episode_index", "frame_index", "source_time_s", "source_image_index", "teleop_valid")
+        }
+        self._missions: dict[str, dict] = {}
+        self._rng = np.random.default_rng(config.seed)
+        self._dataset = None
+        self._finalized = False
+        target = config.root
+        if target.exists() and not config.overwrite:
+            raise FileExistsError(
+                f"{target} already exists; pass overwrite=True (CLI: --overwrite=true) to replace it, or pick another --root"
+            )
+        self.partial_root = target.parent / f".{target.name}.partial"
+        if self.partial_root.exists():
+            logger.warning("removing %s left by an interrupted conversion", self.partial_root)
+            shutil.rmtree(self.partial_root)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        self._segment_size = 0
+        self._segment_last_stamp = -np.inf
+        self._segment_rows: list[tuple[float, int, bool]] = []
+        self._segment_index = 0
+        self._current: tuple[str, str] | None = None
+
+    # ---- context manager
+
+    def __enter__(self) -> LimoDatasetWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.finalize()
+        else:
+            self.abort()
+
+    # ---- dataset creation
+
+    def _ensure_dataset(self):
+        if self._dataset is not None:
+            return self._dataset
+        from lerobot.configs.video import RGBEncoderConfig
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        cfg = self.config
+        features = schema.limo_features(cfg.num_goal_slots, cfg.image_hw, cfg.cameras, cfg.with_elevation)
+        self._dataset = LeRobotDataset.create(
+            repo_id=cfg.repo_id,
+            fps=cfg.fps,
+            features=features,
+            root=self.partial_root,
+            robot_type="anymal_d",
+            use_videos=True,
+            streaming_encoding=True,
+            rgb_encoder=RGBEncoderConfig(vcodec=cfg.vcodec),
+        )
+        return self._dataset
+
+    # ---- missions
+
+    def add_mission(self, mission: Mission, split: str = "train") -> MissionReport:
+        """Convert one mission into one or more episodes (contiguous segments). Returns its report."""
+        if self._finalized:
+            raise RuntimeError("the writer is finalized; create a new one")
+        cfg = self.config
+        report = MissionReport(mission=mission.name, split=split)
+        self.reports.append(report)
+        if mission.name in self._missions:
+            raise ValueError(f"mission {mission.name} was already added to this dataset")
+        missing = [c for c in cfg.cameras if c not in mission.cameras]
+        if missing:
+            raise MissionError(
+                f"mission {mission.name} has no {missing} camera(s); it provides {mission.cameras}"
+            )
+        need_map = cfg.with_elevation or self.label_frame is not None
+        read_maps = need_map and mission.has_elevation()
+        if need_map and not read_maps:
+            report.notes["mission has no elevation maps: maps stored as unknown (NaN)"] = 1
+        track = mission.pose_track()
+        map_track = mission.map_pose_track() if read_maps else None
+        self._current = (mission.name, split)
+        self._segment_index = 0
+        drops = DropCounter()
+        progress = tqdm(desc=f"{mission.name}", unit="frame", disable=not cfg.show_progress, leave=False)
+
+        def on_read():
+            report.frames_read += 1
+            progress.update(1)
+
+        frames = assemble_frames(
+            mission.records(cfg.cameras, read_maps), cfg.cameras, read_maps, cfg.assembly, drops, on_read
+        )
+        try:
+            with ThreadPoolExecutor(max_workers=max(1, cfg.decode_workers)) as pool:
+                batch: list[tuple[Frame, dict[str, np.ndarray]]] = []
+                for frame, images in self._decoded(frames, pool, mission, drops):
+                    batch.append((frame, images))
+                    if len(batch) >= cfg.batch_size:
+                        self._write_batch(batch, mission, track, map_track, report, drops)
+                        batch = []
+                if batch:
+                    self._write_batch(batch, mission, track, map_track, report, drops)
+            self._close_segment(report, drops)
+        except BaseException:
+            progress.close()
+            mission.close()
+            raise
+        progress.close()
+        mission.close()
+        report.dropped.update(drops)
+        if report.frames_read == 0:
+            report.error = "no key-camera images in the mission"
+        self._missions[mission.name] = {
+            "split": split,
+            "source": mission.source,
+            **mission.description(),
+            "camera_info": {
+                c: (ci.to_dict() if (ci := mission.camera_info(c)) else None) for c in cfg.cameras
+            },
+            "pose_frame": track.frame_id,
+            "pose_source": track.source,
+            "counts": report.to_dict(),
+        }
+        return report
+
+    def _decoded(
+        self, frames: Iterator[Frame], pool: ThreadPoolExecutor, mission: Mission, drops: DropCounter
+    ):
+        """Decode images ahead of use in the pool; yields ``(frame, {camera: rgb})`` in order."""
+        cfg = self.config
+        reductions: dict[str, int] = {}
+        queue: deque[tuple[Frame, dict[str, Future]]] = deque()
+        lookahead = max(4, 2 * cfg.decode_workers * len(cfg.cameras))
+
+        def reduction_for(cam: str, payload) -> int:
+            if cam not in reductions:
+                info = mission.camera_info(cam)
+                hw = (info.height, info.width) if info is not None and info.width > 0 else None
+                if hw is None:
+                    try:
+                        hw = image_size(payload)
+                    except ValueError:
+                        return 1
+                reductions[cam] = reduction_factor(hw, cfg.image_hw)
+            return reductions[cam]
+
+        def pop():
+            frame, futures = queue.popleft()
+            t = time.perf_counter()
+            try:
+                images = {c: f.result() for c, f in futures.items()}
+            except ValueError:
+                drops.drop("undecodable image")
+                return None
+            finally:
+                self.timings["wait_decode_s"] += time.perf_counter() - t
+            return frame, images
+
+        for frame in frames:
+            futures = {
+                cam: pool.submit(decode_image, payload, cfg.image_hw, reduction_for(cam, payload))
+                for cam, payload in frame.images.items()
+            }
+            queue.append((frame, futures))
+            if len(queue) > lookahead and (item := pop()) is not None:
+                yield item
+        while queue:
+            if (item := pop()) is not None:
+                yield item
+
+    def _write_batch(
+        self, batch, mission: Mission, track, map_track, report: MissionReport, drops: DropCounter
+    ):
+        cfg = self.config
+        t_start = time.perf_counter()
+        stamps = np.array([f.stamp for f, _ in batch])
+        ids = np.array([f.index for f, _ in batch])
+        states, ok = track.at(stamps, max_gap_s=cfg.max_pose_gap_s)
+        if not ok.all():
+            drops.drop("no pose at the image time (outside the odometry or across a gap)", int((~ok).sum()))
+            keep = np.flatnonzero(ok)
+            batch = [batch[k] for k in keep]
+            stamps, ids, states = stamps[keep], ids[keep], states[keep]
+        if not batch:
+            return
+        teleop = teleop_samples(track, stamps, ids, mission.name, cfg.teleop, cfg.max_pose_gap_s)
+        for reason in teleop.reasons:
+            if reason is not None:
+                report.notes[f"teleop slot empty: {reason}"] += 1
+
+        elevation = None
+        if cfg.with_elevation or self.label_frame is not None:
+            elevation = self._elevation_batch(batch, stamps, map_track, report)
+        n, slots = len(batch), cfg.num_goal_slots
+        goals = np.zeros((n, slots, 3), dtype=np.float32)
+        sources = np.full((n, slots), schema.SOURCE_EMPTY, dtype=np.int64)
+        paths = np.zeros((n, slots, schema.NUM_WAYPOINTS, 3), dtype=np.float32)
+        goals[:, schema.TELEOP_SLOT] = teleop.goals
+        paths[:, schema.TELEOP_SLOT] = teleop.paths
+        sources[teleop.valid, schema.TELEOP_SLOT] = schema.SOURCE_TELEOP
+        if cfg.geometric_goals_per_frame > 0 and self.label_frame is not None:
+            self._label(elevation, goals, sources, paths, report)
+        self.timings["labels_and_maps_s"] += time.perf_counter() - t_start
+
+        t_add = time.perf_counter()
+        for k, (_frame, images) in enumerate(batch):
+            item = _Processed(
+                stamp=float(stamps[k]),
+                index=int(ids[k]),
+                images=images,
+                state=states[k].astype(np.float32),
+                elevation=elevation[k] if (elevation is not None and cfg.with_elevation) else None,
+                goals=goals[k],
+                sources=sources[k],
+                paths=paths[k],
+                teleop_valid=bool(teleop.valid[k]),
+            )
+            self._add(item, report, drops)
+        self.timings["add_frame_s"] += time.perf_counter() - t_add
+
+    def _elevation_batch(self, batch, stamps, map_track, report) -> np.ndarray:
+        n = len(batch)
+        out = np.full((n, *schema.ELEVATION_SHAPE), np.nan, dtype=np.float32)
+        map_poses, map_ok = (None, np.zeros(n, bool))
+        if map_track is not None:
+            map_poses, map_ok = map_track.at(stamps, max_gap_s=self.config.max_pose_gap_s)
+        for k, (frame, _) in enumerate(batch):
+            if frame.elevation is None:
+                report.notes["elevation unknown: no map within the tolerance"] += 1
+                continue
+            emap = frame.elevation.get()
+            if emap.robot_centric:
+                out[k] = emap.grid.data
+                continue
+            if (
+                map_track is not None
+                and emap.frame_id
+                and map_track.frame_id
+                and emap.frame_id != map_track.frame_id
+            ):
+                raise MissionError(
+                    f"elevation map frame {emap.frame_id!r} differs from the frame of the map pose source "
+                    f"{map_track.source!r} ({map_track.frame_id!r}); set elevation.pose to a source in {emap.frame_id!r}"
+                )
+            if not map_ok[k]:
+                report.notes["elevation unknown: no map-frame pose at the image time"] += 1
+                continue
+            out[k] = robot_centric_crop(emap.grid, map_poses[k])
+        return out
+
+    def _label(self, elevation, goals, sources, paths, report) -> None:
+        k_geo = self.config.geometric_goals_per_frame
+        t = time.perf_counter()
+        geo_goals, geo_paths = self.label_frame(elevation, self._rng)
+        self.timings["label_frame_s"] += time.perf_counter() - t
+        geo_goals, geo_paths = np.asarray(geo_goals, np.float32), np.asarray(geo_paths, np.float32)
+        n = len(elevation)
+        if geo_goals.shape != (n, k_geo, 3) or geo_paths.shape != (n, k_geo, schema.NUM_WAYPOINTS, 3):
+            raise ValueError(
+                f"label_frame returned goals {geo_goals.shape} and paths {geo_paths.shape}; expected "
+                f"({n}, {k_geo}, 3) and ({n}, {k_geo}, {schema.NUM_WAYPOINTS}, 3)"
+            )
+        filled = np.isfinite(geo_goals).all(-1) & np.isfinite(geo_paths).all((-1, -2))
+        report.notes["geometric slots left empty by the labeller"] += int((~filled).sum())
+        goals[:, 1:] = np.where(filled[..., None], geo_goals, 0.0)
+        paths[:, 1:] = np.where(filled[..., None, None], geo_paths, 0.0)
+        sources[:, 1:] = np.where(filled, schema.SOURCE_GEOMETRIC, schema.SOURCE_EMPTY)
+
+    # ---- episodes
+
+    def _add(self, item: _Processed, report: MissionReport, drops: DropCounter) -> None:
+        cfg = self.config
+        if self._segment_size and (
+            item.stamp - self._segment_last_stamp > cfg.max_frame_gap_s
+            or self._segment_size >= cfg.max_episode_frames
+        ):
+            if item.stamp - self._segment_last_stamp > cfg.max_frame_gap_s:
+                report.notes["new episode after a time gap"] += 1
+            self._close_segment(report, drops)
+        ds = self._ensure_dataset()
+        frame = {
+            schema.STATE_KEY: item.state,
+            schema.GOAL_KEY: item.goals,
+            schema.GOAL_SOURCE_KEY: item.sources,
+            schema.ACTION_KEY: item.paths,
+            "task": schema.DEFAULT_TASK,
+        }
+        for cam, rgb in item.images.items():
+            frame[schema.image_key(cam)] = rgb
+        if cfg.with_elevation:
+            frame[schema.ELEVATION_KEY] = item.elevation
+        ds.add_frame(frame)
+        self._segment_rows.append((item.stamp, item.index, item.teleop_valid))
+        self._segment_size += 1
+        self._segment_last_stamp = item.stamp
+
+    def _close_segment(self, report: MissionReport, drops: DropCounter) -> None:
+        if not self._segment_size:
+            return
+        ds = self._dataset
+        size = self._segment_size
+        rows = self._segment_rows
+        self._segment_size, self._segment_rows, self._segment_last_stamp = 0, [], -np.inf
+        if size < self.config.min_episode_frames:
+            ds.clear_episode_buffer()
+            drops.drop(
+                f"segment shorter than {self.config.min_episode_frames} frames (LeRobot stats need 2+)", size
+            )
+            return
+        t = time.perf_counter()
+        episode_index = ds.meta.total_episodes
+        ds.save_episode()
+        self.timings["save_episode_s"] += time.perf_counter() - t
+        mission, split = self._current
+        self._episodes.append(
+            {
+                "episode_index": episode_index,
+                "mission": mission,
+                "split": split,
+                "segment": self._segment_index,
+                "start_time_s": rows[0][0],
+                "end_time_s": rows[-1][0],
+                "num_frames": size,
+            }
+        )
+        self._segment_index += 1
+        for frame_index, (stamp, index, valid) in enumerate(rows):
+            self._frame_rows["episode_index"].append(episode_index)
+            self._frame_rows["frame_index"].append(frame_index)
+            self._frame_rows["source_time_s"].append(stamp)
+            self._frame_rows["source_image_index"].append(index)
+            self._frame_rows["teleop_valid"].append(valid)
+        report.frames_kept += size
+        report.episodes += 1
+
+    # ---- finish
+
+    def limo_metadata(self) -> dict:
+        cfg = self.config
+        splits: dict[str, list[str]] = {}
+        for name, m in self._missions.items():
+            splits.setdefault(m["split"], []).append(name)
+        return {
+            "schema_version": schema.SCHEMA_VERSION,
+            "repo_id": cfg.repo_id,
+            "num_goal_slots": cfg.num_goal_slots,
+            "geometric_goals_per_frame": cfg.geometric_goals_per_frame,
+            "geometric_labelled": self.label_frame is not None and cfg.geometric_goals_per_frame > 0,
+            "cameras": list(cfg.cameras),
+            "image_hw": list(cfg.image_hw),
+            "with_elevation": cfg.with_elevation,
+            "fps": cfg.fps,
+            "teleop": asdict(cfg.teleop),
+            "assembly": asdict(cfg.assembly),
+            "frames": {
+                "state": "base pose [x, y, yaw] in the mission's odometry frame (m, rad)",
+                "goal": "robot frame at the image time: x forward, y left, yaw counter-clockwise (m, rad)",
+                "action": "50 waypoints [x, y, yaw], 0.1 s apart (time-warped when the goal is nearer than 5 s)",
+                "elevation": "robot-centric yaw-aligned 200 x 200 x 0.04 m, [x_idx, y_idx], cell (0,0) at (-4, -4) m, NaN unknown",
+            },
+            "splits": splits,
+            "episodes": self._episodes,
+            "missions": self._missions,
+        }
+
+    def finalize(self) -> Path:
+        """Finish the dataset and move it onto the target. Raises if no frame was kept (nothing written)."""
+        if self._finalized:
+            return self.config.root
+        self._finalized = True
+        if self._dataset is None or not self._episodes:
+            self._discard()
+            raise MissionError(
+                "no frames kept in any mission; nothing written.\n" + format_summary(self.reports)
+            )
+        try:
+            self._dataset.finalize()
+            meta = self.limo_metadata()
+            (self.partial_root / LIMO_META_FILE).write_text(json.dumps(meta, indent=2, default=_json_default))
+            self._write_frames_table()
+        except BaseException:
+            self._discard()
+            raise
+        target = self.config.root
+        if target.exists():  # overwrite was asked for (checked at construction)
+            old = target.parent / f".{target.name}.old"
+            if old.exists():
+                shutil.rmtree(old)
+            os.replace(target, old)
+            os.replace(self.partial_root, target)
+            shutil.rmtree(old)
+        else:
+            os.replace(self.partial_root, target)
+        return target
+
+    def _write_frames_table(self) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        table = pa.table(
+            {
+                "episode_index": pa.array(self._frame_rows["episode_index"], pa.int64()),
+                "frame_index": pa.array(self._frame_rows["frame_index"], pa.int64()),
+                "source_time_s": pa.array(self._frame_rows["source_time_s"], pa.float64()),
+                "source_image_index": pa.array(self._frame_rows["source_image_index"], pa.int64()),
+                "teleop_valid": pa.array(self._frame_rows["teleop_valid"], pa.bool_()),
+            }
+        )
+        pq.write_table(table, self.partial_root / LIMO_FRAMES_FILE)
+
+    def abort(self) -> None:
+        """Discard everything written so far (the target is untouched)."""
+        self._finalized = True
+        self._discard()
+
+    def _discard(self) -> None:
+        if self._dataset is not None:
+            try:
+                if self._dataset.writer is not None and self._dataset.writer.episode_buffer is not None:
+                    self._dataset.clear_episode_buffer()
+                self._dataset.finalize()
+            except Exception:  # best effort: the folder is removed below anyway
+                logger.debug("finalize during abort failed", exc_info=True)
+        if self.partial_root.exists():
+            shutil.rmtree(self.partial_root, ignore_errors=True)
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def load_limo_metadata(root: str | Path) -> dict:
+    """``meta/limo.json`` of a converted dataset."""
+    path = Path(root) / LIMO_META_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: {root} is not a LiMo dataset written by limo-convert")
+    return json.loads(path.read_text())
+
+
+def dataset_card_text(meta: dict) -> str:
+    """Markdown for the hub dataset card: schema, frames, units, missions and splits."""
+    slots = meta["num_goal_slots"]
+    h, w = meta["image_hw"]
+    split_lines = "\n".join(
+        f"- **{s}**: {len(ms)} mission(s): {', '.join(sorted(ms))}" for s, ms in meta["splits"].items()
+    )
+    cams = ", ".join(f"`observation.images.{c}`" for c in meta["cameras"])
+    n_frames = sum(e["num_frames"] for e in meta["episodes"])
+    return f"""A [LiMo](https://arxiv.org/abs/2601.17815) goal-conditioned navigation dataset (LiMo schema version \
+{meta["schema_version"]}), converted with `limo-convert` from lerobot-limo.
+
+{len(meta["episodes"])} episodes, {n_frames} frames at {meta["fps"]} Hz. One frame is one camera frame carrying \
+{slots} goal slot(s): slot 0 the teleoperation sample (the recorded future), slots 1..{slots - 1} geometric \
+(planner) goals.
+
+| feature | dtype, shape | meaning |
+|---|---|---|
+| {cams} | video ({h}, {w}, 3) | RGB camera images |
+| `observation.state` | float32 (3,) | {meta["frames"]["state"]} |
+| `observation.goal` | float32 ({slots}, 3) | goals [x, y, yaw], {meta["frames"]["goal"]} |
+| `observation.goal_source` | int64 ({slots},) | 0 teleop, 1 geometric, -1 empty slot |
+| `action` | float32 ({slots}, 50, 3) | path per goal: {meta["frames"]["action"]}, robot frame |
+{"| `observation.elevation` | float32 (200, 200) | " + meta["frames"]["elevation"] + " |" if meta["with_elevation"] else ""}
+
+Units: metres, radians, seconds. Teleop sampling: variant `{meta["teleop"]["variant"]}`.
+`meta/limo.json` records the mission, split and time range of every episode and the source topics;
+`meta/limo_frames.parquet` the source time of every frame.
+
+Splits:
+{split_lines}
+"""
+
+
+def push_limo_dataset(root: str | Path, repo_id: str | None = None, private: bool | None = None) -> None:
+    """Upload a converted dataset with a dataset card documenting schema, frames and units."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    meta = load_limo_metadata(root)
+    dataset = LeRobotDataset(repo_id or meta["repo_id"], root=root)
+    dataset.push_to_hub(
+        tags=["LiMo", "navigation", "GrandTour", "lerobot-limo"],
+        private=private,
+        dataset_description=dataset_card_text(meta),
+        paper="https://arxiv.org/abs/2601.17815",
+        url="https://github.com/leggedrobotics/less-is-more",
+    )
