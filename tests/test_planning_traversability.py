@@ -1,0 +1,200 @@
+"""Traversability (CNN and geometric), risk -> cost mapping, obstacle grid and footprint costs."""
+
+import math
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from lerobot_limo.planning import (
+    CnnTraversability,
+    GeometricTraversability,
+    PlannerConfig,
+    cost_map_from_risk,
+    footprint_cost_exact,
+    footprint_cost_lookup,
+    footprint_cost_maps,
+    footprint_offsets,
+    load_cnn_weights,
+    obstacle_grid,
+    prepare_maps,
+    risk_to_cost,
+)
+
+SHARED_WEIGHTS = Path(__file__).resolve().parents[2] / "shared" / "data" / "traversability_cnn_weights.npz"
+
+
+def _random_weights(seed=0):
+    rng = np.random.default_rng(seed)
+    return {
+        "conv1_weight": rng.normal(0, 0.2, (4, 1, 3, 3)).astype(np.float32),
+        "conv2_weight": rng.normal(0, 0.2, (4, 1, 3, 3)).astype(np.float32),
+        "conv3_weight": rng.normal(0, 0.2, (4, 1, 3, 3)).astype(np.float32),
+        "conv_final_weight": np.abs(rng.normal(1, 0.5, (1, 12, 1, 1))).astype(np.float32),
+    }
+
+
+def _loop_reference_cnn(z: np.ndarray, w: dict) -> np.ndarray:
+    """Plain-loop elevation_mapping_cupy filter: centred 3x3 taps at dilation d, zero outside the map."""
+    h, wd = z.shape
+    out = np.zeros((h, wd))
+    branches = [(w["conv1_weight"], 1), (w["conv2_weight"], 2), (w["conv3_weight"], 3)]
+    for i in range(h):
+        for j in range(wd):
+            feats = []
+            for kernel, d in branches:
+                for o in range(4):
+                    acc = 0.0
+                    for a in range(3):
+                        for b in range(3):
+                            ii, jj = i + (a - 1) * d, j + (b - 1) * d
+                            v = z[ii, jj] if 0 <= ii < h and 0 <= jj < wd else 0.0
+                            acc += kernel[o, 0, a, b] * v
+                    feats.append(abs(acc))
+            out[i, j] = math.exp(-sum(w["conv_final_weight"][0, c, 0, 0] * f for c, f in enumerate(feats)))
+    return out
+
+
+def test_cnn_matches_plain_loop_reference_with_shared_weights():
+    if not SHARED_WEIGHTS.exists():
+        pytest.skip(f"shared weights not present at {SHARED_WEIGHTS}")
+    weights = load_cnn_weights(SHARED_WEIGHTS)
+    rng = np.random.default_rng(1)
+    z = np.cumsum(rng.normal(0, 0.03, (18, 16)), axis=0).astype(np.float32)
+    z[5:7, 9] = np.nan
+    ref = _loop_reference_cnn(z, weights)
+    got = CnnTraversability(weights)(torch.from_numpy(z))[0].numpy()
+    assert got.shape == z.shape
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
+    finite = np.isfinite(ref)
+    assert finite.sum() > 100
+    np.testing.assert_allclose(got[finite], ref[finite], rtol=1e-4, atol=1e-6)
+    # A flat map (away from the zero-padded border) is fully traversable.
+    flat = CnnTraversability(weights)(torch.full((1, 20, 20), 0.7))[0]
+    assert torch.allclose(flat[3:-3, 3:-3], torch.ones(14, 14))
+
+
+def test_weights_dat_pickle_loads_like_npz_and_rejects_code(tmp_path):
+    w = _random_weights()
+    dat = tmp_path / "weights.dat"
+    names = {"conv1_weight": "conv1.weight", "conv2_weight": "conv2.weight"}
+    names |= {"conv3_weight": "conv3.weight", "conv_final_weight": "conv_final.weight"}
+    with open(dat, "wb") as f:
+        pickle.dump({names[k]: v for k, v in w.items()}, f)
+    npz = tmp_path / "w.npz"
+    np.savez(npz, **w)
+    for source in (dat, npz, f"file://{npz}"):
+        loaded = load_cnn_weights(source)
+        for k in w:
+            np.testing.assert_array_equal(loaded[k], w[k])
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("pwned",))
+
+    bad = tmp_path / "evil.dat"
+    bad.write_bytes(pickle.dumps({"conv1.weight": Evil()}))
+    with pytest.raises(ValueError, match="only numpy arrays"):
+        load_cnn_weights(bad)
+    wrong = tmp_path / "wrong.npz"
+    np.savez(wrong, **{**w, "conv3_weight": np.zeros((4, 1, 5, 5), np.float32)})
+    with pytest.raises(ValueError, match="conv3_weight"):
+        load_cnn_weights(wrong)
+    with pytest.raises(FileNotFoundError, match="nowhere.npz"):
+        load_cnn_weights(tmp_path / "nowhere.npz")
+    with pytest.raises(ValueError, match="traversability_weights"):
+        PlannerConfig(traversability_method="cnn")
+
+
+def test_geometric_traversability_flat_slope_step_roughness_and_unknown():
+    cfg = PlannerConfig()
+    geo = GeometricTraversability(cfg)
+    n = 40
+    x = (torch.arange(n) * cfg.map_resolution_m).view(n, 1).expand(n, n)
+    flat = geo(torch.zeros(1, n, n) + 0.4)[0]
+    assert torch.allclose(flat, torch.ones_like(flat))
+    # A tilted plane: the fit recovers its angle exactly, it has no roughness, and the step term sees the
+    # height change across its window.
+    angle = 0.3
+    tilted = geo((x * math.tan(angle)).unsqueeze(0))[0]
+    rise = 2 * cfg.step_window_cells * cfg.map_resolution_m * math.tan(angle)
+    expected = (
+        1 - cfg.slope_weight * angle / cfg.slope_critical_rad - cfg.step_weight * rise / cfg.step_critical_m
+    )
+    assert torch.allclose(tilted[5:-5, 5:-5], torch.full((n - 10, n - 10), expected), atol=1e-4)
+    steep = geo((x * math.tan(cfg.slope_critical_rad + 0.05)).unsqueeze(0))[0]
+    assert (steep[5:-5, 5:-5] == 0).all()
+    # A 0.25 m step (above the 0.2 m critical value) is untraversable near its edge, flat far from it.
+    step = torch.zeros(1, n, n)
+    step[:, 20:, :] = 0.25
+    t = geo(step)[0]
+    assert (t[18:22] == 0).all() and torch.allclose(t[:15], torch.ones(15, n))
+    # Unknown cells make every cell whose window touches them unknown, and nothing else.
+    z = torch.zeros(1, n, n)
+    z[0, 20, 20] = float("nan")
+    t = geo(z)[0]
+    half = max(cfg.slope_window_cells, cfg.step_window_cells, cfg.roughness_window_cells)
+    assert torch.isnan(t[20 - half : 21 + half, 20 - half : 21 + half]).all()
+    assert int(torch.isnan(t).sum()) == (2 * half + 1) ** 2
+
+
+def test_risk_to_cost_thresholds_exact():
+    cfg = PlannerConfig()
+    risk = torch.tensor([0.0, 0.29, 0.3, 0.55, 0.8, 0.85, 0.8999, 0.9, 1.0, float("nan")])
+    cost = risk_to_cost(risk, cfg)
+    expected = torch.tensor([0.0, 0.0, 0.0, 1.0, 2.0, 2.0, 2.0, 1e5, 1e5, float("nan")])
+    assert torch.allclose(cost, expected, equal_nan=True, atol=1e-5)
+
+
+def test_cost_map_border_buffer_and_obstacle_grid():
+    cfg = PlannerConfig(fatal_cells_buffer=1)
+    risk = torch.zeros(1, 20, 20)
+    risk[0, 10, 10] = 0.95
+    risk[0, 4, 4] = float("nan")
+    cost = cost_map_from_risk(risk, cfg)[0]
+    assert torch.isnan(cost[:3]).all() and torch.isnan(cost[-3:]).all()
+    assert torch.isnan(cost[:, :3]).all() and torch.isnan(cost[:, -3:]).all()
+    assert torch.isnan(cost[4, 4]) and int(torch.isnan(cost[3:-3, 3:-3]).sum()) == 1
+    assert (cost[9:12, 9:12] == 1e5).all() and int((cost == 1e5).sum()) == 9  # max-pooled by one cell
+    obstacle = obstacle_grid(cost[None], cfg)[0]  # dilated once more, unknown is free
+    assert obstacle[8:13, 8:13].all() and int(obstacle.sum()) == 25
+    assert int(obstacle_grid(cost[None], cfg, dilation_cells=0).sum()) == 9
+
+
+def test_footprint_points_are_symmetric_and_inside_the_rectangle():
+    cfg = PlannerConfig()
+    fp = footprint_offsets(cfg)
+    assert fp.shape == (27 * 13, 2)
+    assert torch.allclose(fp.mean(0), torch.zeros(2), atol=1e-6)
+    assert fp[:, 0].abs().max() <= 0.55 and fp[:, 1].abs().max() <= 0.26 + 1e-6
+
+
+def test_fast_footprint_maps_equal_exact_at_cell_centres_and_bin_headings():
+    cfg = PlannerConfig(num_headings=16)
+    g = torch.Generator().manual_seed(3)
+    cost = torch.rand(2, 200, 200, generator=g) * 2
+    cost[torch.rand(2, 200, 200, generator=g) < 0.02] = 1e5
+    cost[torch.rand(2, 200, 200, generator=g) < 0.05] = float("nan")
+    fast = footprint_cost_maps(cost, cfg)
+    n_states = 300
+    ij = torch.randint(-20, 220, (2, n_states, 2), generator=g)
+    bins = torch.randint(0, 16, (2, n_states), generator=g)
+    yaw = bins * cfg.heading_bin_width + math.pi * torch.randint(0, 2, (2, n_states), generator=g)
+    xy = (ij.double() + 0.5) * cfg.map_resolution_m - 4.0
+    states = torch.cat([xy.float(), yaw[..., None].float()], dim=-1)
+    map_index = torch.tensor([1, 0])
+    mean_e, unk_e = footprint_cost_exact(cost, map_index, states, cfg)
+    mean_f, unk_f = footprint_cost_lookup(fast, map_index, states, cfg)
+    assert torch.allclose(unk_f, unk_e, atol=1e-6)
+    assert torch.allclose(mean_f, mean_e, rtol=1e-4, atol=1e-3)
+    assert (unk_e > 0).any() and (mean_e > 100).any() and (mean_e == 0).any()  # off-map robots score 0
+
+
+def test_prepare_maps_shapes_and_errors():
+    maps = prepare_maps(torch.zeros(2, 200, 200))
+    assert maps.cost.shape == (2, 200, 200) and maps.obstacle.dtype == torch.bool
+    assert not maps.obstacle.any() and torch.isnan(maps.cost[:, 0]).all()
+    with pytest.raises(ValueError, match="200"):
+        prepare_maps(torch.zeros(2, 100, 100))
