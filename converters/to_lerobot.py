@@ -84,6 +84,9 @@ class WriterConfig:
         vcodec: video codec for LeRobot's encoder ("libsvtav1", "h264", ...).
         seed: seed of the geometric labeller's generator.
         show_progress: tqdm progress bars.
+        skip_failed_missions: on a read error (corrupt bag, missing topic) record it in the mission's report
+            and go on with the next mission; episodes it completed before the error are kept. Default: raise,
+            so nothing is written at the target.
     """
 
     repo_id: str
@@ -105,6 +108,7 @@ class WriterConfig:
     vcodec: str = "libsvtav1"
     seed: int = 0
     show_progress: bool = True
+    skip_failed_missions: bool = False
 
     def __post_init__(self):
         self.root = Path(self.root)
@@ -158,6 +162,45 @@ class MissionReport:
             "notes": dict(self.notes),
             "error": self.error,
         }
+
+
+@dataclass
+class MissionSplit:
+    """Which split each mission belongs to (a split YAML: ``default``, ``<split>: [missions]``, ``exclude``)."""
+
+    default: str = "train"
+    assignments: dict[str, str] = field(default_factory=dict)
+    exclude: set[str] = field(default_factory=set)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> MissionSplit:
+        import yaml
+
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"split file {path} does not exist")
+        raw = yaml.safe_load(path.read_text()) or {}
+        if not isinstance(raw, dict):
+            raise ValueError(f"split file {path}: expected a mapping of split name -> list of missions")
+        default = str(raw.pop("default", "train"))
+        exclude = {str(m) for m in (raw.pop("exclude", None) or [])}
+        assignments: dict[str, str] = {}
+        for split, missions in raw.items():
+            if not isinstance(missions, list):
+                raise ValueError(f"split file {path}: '{split}' must list mission names, got {missions!r}")
+            for m in missions:
+                if str(m) in assignments:
+                    raise ValueError(
+                        f"split file {path}: mission {m} is in both {assignments[str(m)]} and {split}"
+                    )
+                assignments[str(m)] = str(split)
+        return cls(default, assignments, exclude)
+
+    def split_of(self, mission: str) -> str | None:
+        """The mission's split, or None if it is excluded."""
+        if mission in self.exclude:
+            return None
+        return self.assignments.get(mission, self.default)
 
 
 def format_summary(reports: list[MissionReport]) -> str:
@@ -279,19 +322,10 @@ class LimoDatasetWriter:
         self.reports.append(report)
         if mission.name in self._missions:
             raise ValueError(f"mission {mission.name} was already added to this dataset")
-        missing = [c for c in cfg.cameras if c not in mission.cameras]
-        if missing:
-            raise MissionError(
-                f"mission {mission.name} has no {missing} camera(s); it provides {mission.cameras}"
-            )
         need_map = cfg.with_elevation or self.label_frame is not None
         read_maps = need_map and mission.has_elevation()
         if need_map and not read_maps:
             report.notes["mission has no elevation maps: maps stored as unknown (NaN)"] = 1
-        track = mission.pose_track()
-        map_track = mission.map_pose_track() if read_maps else None
-        self._current = (mission.name, split)
-        self._segment_index = 0
         drops = DropCounter()
         progress = tqdm(desc=f"{mission.name}", unit="frame", disable=not cfg.show_progress, leave=False)
 
@@ -299,10 +333,20 @@ class LimoDatasetWriter:
             report.frames_read += 1
             progress.update(1)
 
-        frames = assemble_frames(
-            mission.records(cfg.cameras, read_maps), cfg.cameras, read_maps, cfg.assembly, drops, on_read
-        )
+        track = None
         try:
+            missing = [c for c in cfg.cameras if c not in mission.cameras]
+            if missing:
+                raise MissionError(
+                    f"mission {mission.name} has no {missing} camera(s); it provides {mission.cameras}"
+                )
+            track = mission.pose_track()
+            map_track = mission.map_pose_track() if read_maps else None
+            self._current = (mission.name, split)
+            self._segment_index = 0
+            frames = assemble_frames(
+                mission.records(cfg.cameras, read_maps), cfg.cameras, read_maps, cfg.assembly, drops, on_read
+            )
             with ThreadPoolExecutor(max_workers=max(1, cfg.decode_workers)) as pool:
                 batch: list[tuple[Frame, dict[str, np.ndarray]]] = []
                 for frame, images in self._decoded(frames, pool, mission, drops):
@@ -313,14 +357,17 @@ class LimoDatasetWriter:
                 if batch:
                     self._write_batch(batch, mission, track, map_track, report, drops)
             self._close_segment(report, drops)
-        except BaseException:
+        except MissionError as err:
+            if not cfg.skip_failed_missions:
+                raise
+            logger.error("skipping the rest of mission %s: %s", mission.name, err)
+            report.error = str(err)
+            self._drop_open_segment(report, drops, "mission failed before the end of this segment")
+        finally:
             progress.close()
             mission.close()
-            raise
-        progress.close()
-        mission.close()
         report.dropped.update(drops)
-        if report.frames_read == 0:
+        if report.frames_read == 0 and report.error is None:
             report.error = "no key-camera images in the mission"
         self._missions[mission.name] = {
             "split": split,
@@ -329,8 +376,8 @@ class LimoDatasetWriter:
             "camera_info": {
                 c: (ci.to_dict() if (ci := mission.camera_info(c)) else None) for c in cfg.cameras
             },
-            "pose_frame": track.frame_id,
-            "pose_source": track.source,
+            "pose_frame": track.frame_id if track is not None else None,
+            "pose_source": track.source if track is not None else None,
             "counts": report.to_dict(),
         }
         return report
@@ -505,6 +552,12 @@ class LimoDatasetWriter:
         self._segment_rows.append((item.stamp, item.index, item.teleop_valid))
         self._segment_size += 1
         self._segment_last_stamp = item.stamp
+
+    def _drop_open_segment(self, report: MissionReport, drops: DropCounter, reason: str) -> None:
+        if self._segment_size and self._dataset is not None:
+            self._dataset.clear_episode_buffer()
+            drops.drop(reason, self._segment_size)
+        self._segment_size, self._segment_rows, self._segment_last_stamp = 0, [], -np.inf
 
     def _close_segment(self, report: MissionReport, drops: DropCounter) -> None:
         if not self._segment_size:

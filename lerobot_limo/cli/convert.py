@@ -1,0 +1,280 @@
+"""``limo-convert``: GrandTour missions or your own ROS1/ROS2 bags -> a LiMo LeRobotDataset.
+
+Examples::
+
+    # one GrandTour mission folder (<mission>_<name>.bag files), or a folder of such folders
+    limo-convert --source.type=grandtour_bags --source.path=/data/grandtour --repo_id=me/limo_grandtour \\
+        --split_file=configs/grandtour_split.yaml
+
+    # the Hugging Face zarr release (tars extracted or not)
+    limo-convert --source.type=grandtour_zarr --source.path=/data/grandtour_zarr/2024-11-02-17-18-32 \\
+        --repo_id=me/limo_gt
+
+    # any ROS1 bag / rosbag2 folder, mapped with a topic YAML
+    limo-convert --source.type=bags --source.path=my_run.bag --source.topics=my_topics.yaml --repo_id=me/my_run
+
+The dataset is written to ``--root`` (default ``$HF_LEROBOT_HOME/<repo_id>``) through a temporary folder
+beside it and moved into place only when complete; ``--overwrite=true`` replaces an existing one.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import draccus
+
+from converters.mission import AssemblyConfig, Mission, MissionError
+from converters.teleop import TeleopConfig
+from converters.to_lerobot import (
+    LabelFrameFn,
+    LimoDatasetWriter,
+    MissionReport,
+    MissionSplit,
+    WriterConfig,
+    format_summary,
+    push_limo_dataset,
+)
+from lerobot_limo.dataset_schema import DEFAULT_IMAGE_HW
+
+logger = logging.getLogger("limo-convert")
+
+#: Module and factory the geometric labeller provides: ``make_label_frame(goals_per_frame, seed) -> LabelFrameFn``.
+LABELLER_MODULE = "lerobot_limo.planning.labeller"
+LABELLER_FACTORY = "make_label_frame"
+
+
+@dataclass
+class SourceConfig(draccus.ChoiceRegistry):
+    """Where the missions are. ``path``: one mission or a folder of missions."""
+
+    path: Path | None = None
+
+    def missions(self) -> list[Mission]:
+        raise NotImplementedError
+
+
+@SourceConfig.register_subclass("grandtour_bags")
+@dataclass
+class GrandTourBagsSource(SourceConfig):
+    """GrandTour ROS1 bags: mission folders of ``<mission>_<name>.bag`` files.
+
+    Args:
+        pose_source: "dlio" (DLIO LiDAR odometry, base pose via /tf_static or the yaw correction) or
+            "state_estimator" (ANYmal state estimator, odom frame).
+        elevation_layer: GridMap layer holding heights ("elevation", "elevation_inpainted", ...).
+    """
+
+    pose_source: str = "dlio"
+    elevation_layer: str = "elevation"
+
+    def missions(self) -> list[Mission]:
+        from converters.grandtour_bags import GrandTourBagMission, find_grandtour_missions
+
+        return [
+            GrandTourBagMission(p, self.pose_source, self.elevation_layer)
+            for p in find_grandtour_missions(self.path)
+        ]
+
+
+@SourceConfig.register_subclass("grandtour_zarr")
+@dataclass
+class GrandTourZarrSource(SourceConfig):
+    """The GrandTour Hugging Face zarr layout: ``<mission>/{data,images,metadata}`` (tars extracted or not).
+
+    Args:
+        pose_topic: odometry group under data/ ("dlio_map_odometry" or a state-estimator group).
+        elevation_topic: group under data/ with robot-centric maps (``<group>/elevation``), one per front
+            image; missing groups give unknown maps.
+    """
+
+    pose_topic: str = "dlio_map_odometry"
+    elevation_topic: str = "elevation_map"
+
+    def missions(self) -> list[Mission]:
+        from converters.grandtour_zarr import GrandTourZarrMission, find_zarr_missions
+
+        return [
+            GrandTourZarrMission(p, self.pose_topic, self.elevation_topic)
+            for p in find_zarr_missions(self.path)
+        ]
+
+
+@SourceConfig.register_subclass("bags")
+@dataclass
+class BagsSource(SourceConfig):
+    """Generic ROS1 bags or rosbag2 folders (sqlite3 / mcap). ``topics``: the topic-mapping YAML."""
+
+    topics: Path | None = None
+
+    def missions(self) -> list[Mission]:
+        from converters.generic_bags import BagMission, TopicConfig, find_bag_missions
+
+        if self.topics is None:
+            raise ValueError(
+                "--source.type=bags needs --source.topics=<topic mapping YAML> (see configs/grandtour_topics.yaml)"
+            )
+        topics = TopicConfig.from_yaml(self.topics)
+        return [BagMission(paths, topics) for paths in find_bag_missions(self.path)]
+
+
+@dataclass
+class GeometricConfig:
+    """Geometric (MPPI) goal slots. ``goals_per_frame``: K slots after the teleop slot (paper: 10; 0 = none)."""
+
+    goals_per_frame: int = 0
+    seed: int = 0
+
+
+@dataclass
+class ConvertConfig:
+    """``limo-convert`` options.
+
+    Args:
+        source: reader and path (``--source.type``, ``--source.path``, reader options).
+        repo_id: dataset id, ``user/name``.
+        root: output folder; default ``$HF_LEROBOT_HOME/<repo_id>``.
+        push_to_hub: upload when done (with a dataset card describing schema, frames and units).
+        private: create the hub repository private.
+        overwrite: replace an existing dataset at ``root``.
+        image_height / image_width: stored image size (the LiMo model uses 308 x 476).
+        cameras: cameras to store; front is required, left/right add the side views.
+        with_elevation: store the robot-centric elevation maps (needed by limo-label and limo-eval).
+        fps: dataset frame rate (GrandTour cameras: 10 Hz).
+        elevation_tolerance_s: the nearest map within this time of an image is used, else the map is unknown.
+        split_file: YAML of mission splits (configs/grandtour_split.yaml); missions not listed get its default.
+        split: one split for every mission (overrides split_file).
+        missions: convert only these mission names.
+        skip_failed_missions: record a failing mission's error and go on (default: stop, write nothing).
+        teleop: teleop sampling (``--teleop.variant=paper|released``).
+        geometric: geometric goal slots (``--geometric.goals_per_frame``), filled by the MPPI labeller.
+        max_episode_frames: longer contiguous segments are split into several episodes (bounds memory).
+        decode_workers: JPEG decoding threads.
+        vcodec: video codec.
+        progress: show progress bars.
+    """
+
+    source: SourceConfig = field(default_factory=GrandTourBagsSource)
+    repo_id: str = "local/limo_dataset"
+    root: Path | None = None
+    push_to_hub: bool = False
+    private: bool = False
+    overwrite: bool = False
+    image_height: int = DEFAULT_IMAGE_HW[0]
+    image_width: int = DEFAULT_IMAGE_HW[1]
+    cameras: list[str] = field(default_factory=lambda: ["front"])
+    with_elevation: bool = True
+    fps: int = 10
+    elevation_tolerance_s: float = 0.25
+    split_file: Path | None = None
+    split: str | None = None
+    missions: list[str] | None = None
+    skip_failed_missions: bool = False
+    teleop: TeleopConfig = field(default_factory=TeleopConfig)
+    geometric: GeometricConfig = field(default_factory=GeometricConfig)
+    max_episode_frames: int = 3000
+    decode_workers: int = 2
+    vcodec: str = "libsvtav1"
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.source.path is None:
+            raise ValueError("--source.path is required (a mission, or a folder of missions)")
+        if self.geometric.goals_per_frame < 0:
+            raise ValueError(
+                f"--geometric.goals_per_frame must be >= 0, got {self.geometric.goals_per_frame}"
+            )
+
+    def output_root(self) -> Path:
+        if self.root is not None:
+            return Path(self.root)
+        from lerobot.utils.constants import HF_LEROBOT_HOME
+
+        return Path(HF_LEROBOT_HOME) / self.repo_id
+
+
+def load_labeller(config: GeometricConfig) -> LabelFrameFn | None:
+    """The geometric labeller's ``label_frame`` hook, or None when no geometric slots are requested."""
+    if config.goals_per_frame == 0:
+        return None
+    try:
+        module = importlib.import_module(LABELLER_MODULE)
+        factory = getattr(module, LABELLER_FACTORY)
+    except (ImportError, AttributeError) as err:
+        raise RuntimeError(
+            f"--geometric.goals_per_frame={config.goals_per_frame} needs the geometric labeller "
+            f"({LABELLER_MODULE}.{LABELLER_FACTORY}), which is not available: {err}. Convert with "
+            "--geometric.goals_per_frame=0 and add geometric goals later with limo-label."
+        ) from None
+    return factory(config.goals_per_frame, config.seed)
+
+
+def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tuple[Path, list[MissionReport]]:
+    """Run a conversion; returns the dataset folder and the per-mission reports."""
+    if label_frame is None:
+        label_frame = load_labeller(cfg.geometric)
+    splits = MissionSplit.from_yaml(cfg.split_file) if cfg.split_file else MissionSplit()
+    if cfg.split:
+        splits = MissionSplit(default=cfg.split)
+    missions = cfg.source.missions()
+    if cfg.missions:
+        wanted = set(cfg.missions)
+        unknown = wanted - {m.name for m in missions}
+        if unknown:
+            raise MissionError(
+                f"--missions {sorted(unknown)} not found under {cfg.source.path}; found {[m.name for m in missions]}"
+            )
+        missions = [m for m in missions if m.name in wanted]
+    writer_cfg = WriterConfig(
+        repo_id=cfg.repo_id,
+        root=cfg.output_root(),
+        image_hw=(cfg.image_height, cfg.image_width),
+        cameras=tuple(cfg.cameras),
+        with_elevation=cfg.with_elevation,
+        geometric_goals_per_frame=cfg.geometric.goals_per_frame,
+        fps=cfg.fps,
+        overwrite=cfg.overwrite,
+        teleop=cfg.teleop,
+        assembly=AssemblyConfig(elevation_tolerance_s=cfg.elevation_tolerance_s),
+        max_episode_frames=cfg.max_episode_frames,
+        decode_workers=cfg.decode_workers,
+        vcodec=cfg.vcodec,
+        seed=cfg.geometric.seed,
+        show_progress=cfg.progress,
+        skip_failed_missions=cfg.skip_failed_missions,
+    )
+    from tqdm import tqdm
+
+    with LimoDatasetWriter(writer_cfg, label_frame=label_frame) as writer:
+        for mission in tqdm(
+            missions, desc="missions", unit="mission", disable=not cfg.progress or len(missions) < 2
+        ):
+            split = splits.split_of(mission.name)
+            if split is None:
+                logger.info("mission %s is excluded by %s", mission.name, cfg.split_file)
+                continue
+            writer.add_mission(mission, split)
+    return writer_cfg.root, writer.reports
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    cfg = draccus.parse(ConvertConfig, args=sys.argv[1:] if argv is None else argv)
+    try:
+        root, reports = convert(cfg)
+    except (MissionError, FileExistsError, FileNotFoundError, ValueError, RuntimeError) as err:
+        print(f"limo-convert: error: {err}", file=sys.stderr)
+        return 1
+    print(format_summary(reports))
+    print(f"dataset written to {root}")
+    if cfg.push_to_hub:
+        push_limo_dataset(root, cfg.repo_id, private=cfg.private)
+        print(f"pushed to https://huggingface.co/datasets/{cfg.repo_id}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

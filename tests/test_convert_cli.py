@@ -1,0 +1,117 @@
+"""limo-convert CLI: flags, summary, split file, overwrite refusal, the geometric hook."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+from convert_testing import Recording, write_ros1_mission
+
+from converters.grandtour_bags import GrandTourBagMission
+from converters.to_lerobot import LimoDatasetWriter, MissionSplit, WriterConfig, load_limo_metadata
+from lerobot_limo.cli import convert as cli
+from lerobot_limo.dataset_schema import NUM_WAYPOINTS, SOURCE_EMPTY, SOURCE_GEOMETRIC
+
+REPO_ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+MISSIONS = ("2024-11-02-17-18-32", "2024-11-14-13-45-37")
+
+
+@pytest.fixture(scope="module")
+def missions_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("gt")
+    for name in MISSIONS:
+        write_ros1_mission(root / name, Recording(duration_s=4.0, map_hz=2.0), mission=name)
+    return root
+
+
+def _args(missions_dir, out, *extra):
+    return [
+        "--source.type=grandtour_bags",
+        f"--source.path={missions_dir}",
+        "--repo_id=test/cli",
+        f"--root={out}",
+        "--image_height=32",
+        "--image_width=48",
+        "--progress=false",
+        *extra,
+    ]
+
+
+def test_cli_converts_folder_with_split_and_summary(missions_dir, tmp_path, capsys):
+    out = tmp_path / "ds"
+    split = REPO_ROOT / "configs" / "grandtour_split.yaml"
+    assert cli.main(_args(missions_dir, out, f"--split_file={split}", "--teleop.variant=released")) == 0
+    printed = capsys.readouterr().out
+    assert "read 40, kept 40" in printed and "total: read 80 frames, kept 80" in printed
+    assert "teleop slot empty" in printed  # the reason for each empty slot is listed
+    meta = load_limo_metadata(out)
+    assert meta["splits"] == {"test": [MISSIONS[0]], "val": [MISSIONS[1]]}
+    assert [e["mission"] for e in meta["episodes"]] == list(MISSIONS)
+    assert meta["teleop"]["variant"] == "released"
+    # Existing dataset: refused without --overwrite, replaced with it.
+    assert cli.main(_args(missions_dir, out)) == 1
+    assert "already exists" in capsys.readouterr().err
+    assert (
+        cli.main(_args(missions_dir, out, "--overwrite=true", "--split=train", f"--missions=[{MISSIONS[1]}]"))
+        == 0
+    )
+    meta = load_limo_metadata(out)
+    assert meta["splits"] == {"train": [MISSIONS[1]]}
+
+
+def test_geometric_slots_fail_clearly_without_labeller(missions_dir, tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, cli.LABELLER_MODULE, None)  # import fails as if the module were absent
+    out = tmp_path / "ds"
+    assert cli.main(_args(missions_dir, out, "--geometric.goals_per_frame=3")) == 1
+    err = capsys.readouterr().err
+    assert "--geometric.goals_per_frame=3 needs the geometric labeller" in err and "limo-label" in err
+    assert not out.exists()
+
+
+def test_label_frame_hook_fills_geometric_slots(missions_dir, tmp_path):
+    calls = []
+
+    def label_frame(elevation, rng):
+        b = len(elevation)
+        calls.append(elevation.shape)
+        goals = np.tile(np.array([[2.0, 0.5, 0.1], [np.nan, np.nan, np.nan]], np.float32), (b, 1, 1))
+        paths = np.zeros((b, 2, NUM_WAYPOINTS, 3), np.float32)
+        paths[:, 0, :, 0] = np.linspace(0, 2, NUM_WAYPOINTS)
+        return goals, paths
+
+    cfg = WriterConfig(
+        repo_id="test/geo",
+        root=tmp_path / "ds",
+        image_hw=(32, 48),
+        geometric_goals_per_frame=2,
+        with_elevation=False,
+        show_progress=False,
+        batch_size=8,
+    )
+    with LimoDatasetWriter(cfg, label_frame=label_frame) as writer:
+        writer.add_mission(GrandTourBagMission(missions_dir / MISSIONS[0]))
+    assert calls and all(c[1:] == (200, 200) and c[0] <= 8 for c in calls)
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("test/geo", root=cfg.root)
+    assert "observation.elevation" not in ds.features
+    hf = ds.hf_dataset.with_format("numpy")
+    src = np.asarray(hf["observation.goal_source"])
+    goals = np.asarray(hf["observation.goal"])
+    assert src.shape == (40, 3)
+    assert (src[:, 1] == SOURCE_GEOMETRIC).all() and (src[:, 2] == SOURCE_EMPTY).all()
+    np.testing.assert_allclose(goals[:, 1], [[2.0, 0.5, 0.1]] * 40)
+    assert load_limo_metadata(cfg.root)["geometric_labelled"] is True
+
+
+def test_split_file_parsing(tmp_path):
+    split = MissionSplit.from_yaml(REPO_ROOT / "configs" / "grandtour_split.yaml")
+    assert split.split_of("2024-11-02-17-18-32") == "test"
+    assert split.split_of("2024-11-18-13-48-19") == "val"
+    assert split.split_of("2024-11-10-10-10-10") == "train"
+    assert split.split_of("2024-11-04-16-52-38") is None
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("test: [a]\nval: [a]\n")
+    with pytest.raises(ValueError, match="mission a is in both test and val"):
+        MissionSplit.from_yaml(bad)
