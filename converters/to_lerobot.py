@@ -365,6 +365,7 @@ class LimoDatasetWriter:
             self._drop_open_segment(report, drops, "mission failed before the end of this segment")
         finally:
             progress.close()
+            camera_infos = self._camera_infos(mission)
             mission.close()
         report.dropped.update(drops)
         if report.frames_read == 0 and report.error is None:
@@ -381,6 +382,16 @@ class LimoDatasetWriter:
             "counts": report.to_dict(),
         }
         return report
+
+    def _camera_infos(self, mission: Mission) -> dict:
+        out = {}
+        for cam in self.config.cameras:
+            try:
+                info = mission.camera_info(cam) if cam in mission.cameras else None
+            except MissionError:
+                info = None
+            out[cam] = info.to_dict() if info is not None else None
+        return out
 
     def _decoded(
         self, frames: Iterator[Frame], pool: ThreadPoolExecutor, mission: Mission, drops: DropCounter

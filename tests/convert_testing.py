@@ -60,6 +60,7 @@ class Recording:
     shuffle_odometry: bool = False  # write odometry messages out of order
     image_times: np.ndarray | None = None  # override (relative seconds)
     cameras: tuple[str, ...] = ("front",)
+    with_tf_dynamic: bool = False  # /tf odom -> base at the odometry rate
     extra: dict = field(default_factory=dict)
 
     def times(self, hz: float) -> np.ndarray:
@@ -113,6 +114,21 @@ def _tf_static(ts, t_abs: float, lever_arm: float):
         transform=T["geometry_msgs/msg/Transform"](
             translation=T["geometry_msgs/msg/Vector3"](x=lever_arm, y=0.0, z=0.2),
             rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=float(q[2]), w=float(q[3])),
+        ),
+    )
+    return T["tf2_msgs/msg/TFMessage"](transforms=[tr])
+
+
+def _tf(ts, t_abs: float, parent: str, child: str, pose3: np.ndarray):
+    T = ts.types
+    tr = T["geometry_msgs/msg/TransformStamped"](
+        header=_header(ts, t_abs, parent),
+        child_frame_id=child,
+        transform=T["geometry_msgs/msg/Transform"](
+            translation=T["geometry_msgs/msg/Vector3"](x=float(pose3[0]), y=float(pose3[1]), z=0.0),
+            rotation=T["geometry_msgs/msg/Quaternion"](
+                x=0.0, y=0.0, z=float(np.sin(pose3[2] / 2)), w=float(np.cos(pose3[2] / 2))
+            ),
         ),
     )
     return T["tf2_msgs/msg/TFMessage"](transforms=[tr])
@@ -216,6 +232,16 @@ def _messages(ts, rec: Recording):
                 _odometry(ts, t0 + t, "dlio_map", "hesai_lidar", hesai[i]),
             )
         )
+    if rec.with_tf_dynamic:
+        for i in range(len(odo_t)):
+            out.append(
+                (
+                    "/tf",
+                    "tf2_msgs/msg/TFMessage",
+                    t0 + odo_t[i],
+                    _tf(ts, t0 + odo_t[i], "odom", "base", base[i]),
+                )
+            )
     if rec.with_maps:
         for k, t in enumerate(rec.times(rec.map_hz)):
             out.append(
@@ -293,3 +319,81 @@ def write_ros2_mission(path: Path, rec: Recording, storage: str = "sqlite3") -> 
                 conns[topic] = writer.add_connection(topic, msgtype, typestore=ts)
             writer.write(conns[topic], int(round((t_abs + 0.002) * 1e9)), ts.serialize_cdr(msg, msgtype))
     return path
+
+
+def write_zarr_mission(
+    folder: Path, rec: Recording, tar_data: bool = False, tar_images: bool = False
+) -> Path:
+    """The same recording in the GrandTour zarr layout (robot-centric maps from the ground-truth world)."""
+    import tarfile
+
+    import zarr
+
+    from lerobot_limo.gridmap import robot_centric_cell_centers
+
+    data, images = folder / "data", folder / "images"
+    data.mkdir(parents=True, exist_ok=True)
+    images.mkdir(parents=True, exist_ok=True)
+    (folder / "metadata").mkdir(exist_ok=True)
+    frame_t = rec.frame_times()
+    cam = zarr.open_group(str(data / "hdr_front"), mode="w", zarr_format=2)
+    cam.create_array("timestamp", data=rec.t0 + frame_t)
+    cam.create_array("sequence_id", data=np.arange(len(frame_t)))
+    K = [50.0, 0, rec.image_hw[1] / 2, 0, 50.0, rec.image_hw[0] / 2, 0, 0, 1]
+    cam.attrs.update(
+        {
+            "frame_id": "hdr_front",
+            "topic": "/boxi/hdr/front/image_raw/compressed",
+            "camera_info": {
+                "K": K,
+                "D": [-0.06, 0.003, -0.001, 0.0],
+                "width": rec.image_hw[1],
+                "height": rec.image_hw[0],
+                "distortion_model": "equidistant",
+            },
+        }
+    )
+    (images / "hdr_front").mkdir(exist_ok=True)
+    for k in range(len(frame_t)):
+        (images / "hdr_front" / f"{k:06d}.jpeg").write_bytes(_image(k, rec.image_hw))
+    odo_t = rec.times(rec.odom_hz)
+    base = base_pose_odom(odo_t)
+    base_in_dlio = se2.compose(np.broadcast_to(ODOM_IN_DLIO, base.shape), base)
+    hesai = se2.compose(base_in_dlio, np.broadcast_to(np.array([0.0, 0.0, T_BASE_HESAI_YAW]), base.shape))
+    dlio = zarr.open_group(str(data / "dlio_map_odometry"), mode="w", zarr_format=2)
+    dlio.create_array("timestamp", data=rec.t0 + odo_t)
+    dlio.create_array("pose_pos", data=np.stack([hesai[:, 0], hesai[:, 1], np.zeros(len(odo_t))], -1))
+    dlio.create_array(
+        "pose_orien",
+        data=np.stack(
+            [np.zeros(len(odo_t)), np.zeros(len(odo_t)), np.sin(hesai[:, 2] / 2), np.cos(hesai[:, 2] / 2)], -1
+        ),
+    )
+    dlio.attrs.update({"frame_id": "dlio_map", "topic": "/boxi/dlio/lidar_map_odometry"})
+    if rec.with_maps:
+        centers = robot_centric_cell_centers()
+        poses = base_pose_odom(frame_t)
+        maps = np.empty((len(frame_t), 200, 200), np.float32)
+        for k, pose in enumerate(poses):
+            world = se2.transform_points(pose[None], centers.reshape(1, -1, 2)).reshape(200, 200, 2)
+            maps[k] = height_odom(world)
+        elev = zarr.open_group(str(data / "elevation_map"), mode="w", zarr_format=2)
+        elev.create_array("elevation", data=maps, chunks=(1, 200, 200))
+    if tar_data:
+        for group in [p for p in data.iterdir() if p.is_dir()]:
+            with tarfile.open(data / f"{group.name}.tar", "w") as tar:
+                tar.add(group, arcname=group.name)
+            _rmtree(group)
+    if tar_images:
+        folder_ = images / "hdr_front"
+        with tarfile.open(images / "hdr_front.tar", "w") as tar:
+            for f in sorted(folder_.iterdir()):
+                tar.add(f, arcname=f"hdr_front/{f.name}")
+        _rmtree(folder_)
+    return folder
+
+
+def _rmtree(path: Path) -> None:
+    import shutil
+
+    shutil.rmtree(path)
