@@ -31,6 +31,7 @@ from lerobot_limo.gridmap import GridMap
 
 GRIDMAP_TYPE = "grid_map_msgs/msg/GridMap"
 GRIDMAP_INFO_TYPE = "grid_map_msgs/msg/GridMapInfo"
+TF_MESSAGE_TYPE = "tf2_msgs/msg/TFMessage"
 
 # ROS1 grid_map_msgs (noetic): the header sits inside GridMapInfo.
 _ROS1_GRIDMAP_INFO = """\
@@ -81,8 +82,14 @@ def register_grid_map_msgs(typestore: Typestore, ros_version: int) -> Typestore:
 
 
 def ros1_typestore() -> Typestore:
-    """A fresh ROS1 Noetic typestore with grid_map_msgs registered (for rosbag1 reading and writing)."""
-    return register_grid_map_msgs(get_typestore(Stores.ROS1_NOETIC), ros_version=1)
+    """A fresh ROS1 Noetic typestore with grid_map_msgs and tf2_msgs/TFMessage registered.
+
+    rosbags' Noetic store lacks tf2_msgs, which carries /tf and /tf_static in ROS1 bags.
+    """
+    store = register_grid_map_msgs(get_typestore(Stores.ROS1_NOETIC), ros_version=1)
+    if TF_MESSAGE_TYPE not in store.types:
+        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms\n", TF_MESSAGE_TYPE))
+    return store
 
 
 def ros2_typestore(store: Stores = Stores.ROS2_HUMBLE) -> Typestore:
