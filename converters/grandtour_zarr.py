@@ -63,7 +63,7 @@ class _ImageSource:
     def _open_tar(self) -> None:
         if self._tar is None:
             try:
-                self._tar = tarfile.open(self.tar_path)
+                self._tar = tarfile.open(self.tar_path)  # noqa: SIM115 - held open across reads, closed in close()
                 for member in self._tar.getmembers():
                     stem = Path(member.name).stem
                     if member.isfile() and stem.isdigit():

@@ -374,9 +374,7 @@ class LimoDatasetWriter:
             "split": split,
             "source": mission.source,
             **mission.description(),
-            "camera_info": {
-                c: (ci.to_dict() if (ci := mission.camera_info(c)) else None) for c in cfg.cameras
-            },
+            "camera_info": camera_infos,
             "pose_frame": track.frame_id if track is not None else None,
             "pose_source": track.source if track is not None else None,
             "counts": report.to_dict(),
