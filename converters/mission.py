@@ -237,7 +237,7 @@ def _reorder(records: Iterator[Record], window_s: float, drops: DropCounter) -> 
             drops.drop("message with a non-finite stamp")
             continue
         if rec.stamp < last_out:
-            kind = "image" if isinstance(rec, ImageRecord) else "elevation map"
+            kind = f"{rec.camera} image" if isinstance(rec, ImageRecord) else "elevation map"
             drops.drop(f"{kind} stamped earlier than the reorder window (clock jump back / out of order)")
             continue
         newest = max(newest, rec.stamp)
@@ -322,11 +322,15 @@ def assemble_frames(
             elevation = map_matcher.nearest(head.stamp) if map_matcher is not None else None
             yield Frame(head.stamp, head.index, images, elevation)
 
-    for rec in _reorder(records, config.reorder_window_s, drops):
+    def counted(stream: Iterator[Record]) -> Iterator[Record]:
+        for rec in stream:
+            if on_key_image is not None and isinstance(rec, ImageRecord) and rec.camera == key:
+                on_key_image()
+            yield rec
+
+    for rec in _reorder(counted(records), config.reorder_window_s, drops):
         if isinstance(rec, ImageRecord):
             if rec.camera == key:
-                if on_key_image is not None:
-                    on_key_image()
                 if rec.stamp == last_key_stamp:
                     drops.drop("duplicate image stamp")
                     continue

@@ -61,6 +61,9 @@ class Recording:
     image_times: np.ndarray | None = None  # override (relative seconds)
     cameras: tuple[str, ...] = ("front",)
     with_tf_dynamic: bool = False  # /tf odom -> base at the odometry rate
+    image_stamp_offsets: dict = field(default_factory=dict)  # image k: header stamp shifted (bag time kept)
+    corrupt_images: tuple[int, ...] = ()  # image k carries bytes that are not a JPEG
+    odometry_gap: tuple[float, float] | None = None  # no odometry in [a, b) (relative seconds)
     extra: dict = field(default_factory=dict)
 
     def times(self, hz: float) -> np.ndarray:
@@ -189,10 +192,11 @@ def _messages(ts, rec: Recording):
     for k, t in enumerate(rec.frame_times()):
         for cam in rec.cameras:
             T = ts.types
+            payload = b"not a jpeg" * 5 if k in rec.corrupt_images else _image(k, rec.image_hw)
             msg = T["sensor_msgs/msg/CompressedImage"](
-                header=_header(ts, t0 + t, f"hdr_{cam}"),
+                header=_header(ts, t0 + t + rec.image_stamp_offsets.get(k, 0.0), f"hdr_{cam}"),
                 format="jpeg",
-                data=np.frombuffer(_image(k, rec.image_hw), np.uint8),
+                data=np.frombuffer(payload, np.uint8),
             )
             out.append(
                 (f"/boxi/hdr/{cam}/image_raw/compressed", "sensor_msgs/msg/CompressedImage", t0 + t, msg)
@@ -216,6 +220,8 @@ def _messages(ts, rec: Recording):
         order = np.random.default_rng(0).permutation(len(odo_t))
     for i in order:
         t = odo_t[i]
+        if rec.odometry_gap is not None and rec.odometry_gap[0] <= t < rec.odometry_gap[1]:
+            continue
         out.append(
             (
                 "/anymal/state_estimator/odometry",
