@@ -12,8 +12,9 @@ Layout of one mission folder::
     <mission>/metadata/*.yaml
 
 Data tars are small and are extracted into a temporary folder; image tars are read member by member
-without extracting. DLIO odometry is the LiDAR's pose: the base pose is obtained with the planar
-correction (yaw -pi/2), as the released LiMo code does (the zarr release carries no /tf_static).
+without extracting. DLIO odometry is the LiDAR's pose: the base pose uses the exact base -> LiDAR transform
+when the group's ``transform`` attribute gives it (parent "base", child = its ``child_frame_id``), and
+otherwise the planar correction (yaw -pi/2, lever arm ignored) of the released LiMo code.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from converters.mission import (
     PoseTrack,
     Record,
 )
-from converters.transforms import matrix_from_pose, matrix_from_se2, se2_from_matrix
+from converters.transforms import invert, matrix_from_pose, matrix_from_se2, se2_from_matrix
 from lerobot_limo.dataset_schema import ELEVATION_SHAPE
 from lerobot_limo.gridmap import GridMap
 
@@ -101,8 +102,8 @@ class GrandTourZarrMission(Mission):
         folder: the mission folder (holding data/ and images/).
         pose_topic: odometry group under data/ for the base pose (DLIO by default).
         elevation_topic: group under data/ with robot-centric maps in ``elevation``.
-        base_correction: ``[x, y, yaw]`` of the base in the odometry's child frame; None: DLIO's -pi/2 for
-            groups named dlio*, identity otherwise.
+        base_correction: ``[x, y, yaw]`` of the base in the odometry's child frame; None: from the group's
+            ``transform`` attribute, else DLIO's -pi/2 for LiDAR odometry, identity for base odometry.
     """
 
     source = "grandtour_zarr"
@@ -120,9 +121,8 @@ class GrandTourZarrMission(Mission):
         self.name = self.folder.name
         self.pose_topic = pose_topic
         self.elevation_topic = elevation_topic
-        if base_correction is None:
-            base_correction = DLIO_CORRECTION if pose_topic.startswith("dlio") else (0.0, 0.0, 0.0)
-        self.base_correction = tuple(base_correction)
+        self.base_correction = None if base_correction is None else tuple(base_correction)
+        self.base_transform_used = ""
         self._tmp: tempfile.TemporaryDirectory | None = None
         self._groups: dict = {}
         self._images: dict[str, _ImageSource] = {}
@@ -185,7 +185,7 @@ class GrandTourZarrMission(Mission):
             raise MissionError(
                 f"{where}: timestamp, pose_pos, pose_orien lengths differ ({len(times)}, {len(pos)}, {len(quat)})"
             )
-        mats = matrix_from_pose(pos, quat) @ matrix_from_se2(np.asarray(self.base_correction))
+        mats = matrix_from_pose(pos, quat) @ self._child_to_base(group)
         frame_id = str(
             group.attrs.get("frame_id", "dlio_map" if self.pose_topic.startswith("dlio") else "odom")
         )
@@ -195,6 +195,30 @@ class GrandTourZarrMission(Mission):
         if len(track) < 2:
             raise MissionError(f"{where}: fewer than two usable odometry samples")
         return track
+
+    def _child_to_base(self, group) -> np.ndarray:
+        """``T_child_base``: the group's ``transform`` attribute when it is base -> child, else a correction."""
+        if self.base_correction is not None:
+            self.base_transform_used = f"given correction {list(self.base_correction)}"
+            return matrix_from_se2(np.asarray(self.base_correction))
+        child = str(group.attrs.get("child_frame_id", "")).lstrip("/")
+        attr = group.attrs.get("transform")
+        if isinstance(attr, dict) and attr.get("parent") == "base" and child and attr.get("child") == child:
+            try:
+                T_base_child = matrix_from_pose(
+                    np.asarray(attr["translation"]), np.asarray(attr["rotation_xyzw"])
+                )
+            except (KeyError, ValueError) as err:
+                raise MissionError(
+                    f"data/{self.pose_topic}: unreadable 'transform' attribute {attr!r}: {err}"
+                ) from None
+            self.base_transform_used = f"exact base -> {child} from the group's transform attribute"
+            return invert(T_base_child)
+        if child == "base" or (not child and not self.pose_topic.startswith("dlio")):
+            self.base_transform_used = "identity (the odometry is of the base)"
+            return np.eye(4)
+        self.base_transform_used = f"planar correction {list(DLIO_CORRECTION)} (LiDAR yaw, lever arm ignored)"
+        return matrix_from_se2(np.asarray(DLIO_CORRECTION))
 
     def map_pose_track(self) -> PoseTrack | None:
         return None  # maps are robot-centric already
@@ -276,7 +300,7 @@ class GrandTourZarrMission(Mission):
             "path": str(self.folder),
             "pose_topic": self.pose_topic,
             "elevation_topic": self.elevation_topic,
-            "base_correction": list(self.base_correction),
+            "base_transform": self.base_transform_used,
             "data_topics": self.data_topics(),
         }
 
