@@ -977,32 +977,72 @@ def _ns(t: float) -> int:
 
 
 class _Bag:
-    """A rosbag1 writer that sorts messages by receive time before writing (bag order = time order)."""
+    """A rosbag1 writer whose file order is receive-time order.
 
-    def __init__(self, path: Path, typestore, compress: bool = False):
+    Small bags buffer their messages and sort them on :meth:`write`; ``stream=True`` bags (images, elevation
+    maps: the bulk of the data) are written as messages arrive, which must then be in time order, so memory
+    stays bounded whatever the mission length.
+    """
+
+    def __init__(self, path: Path, typestore, compress: bool = False, stream: bool = False):
         self.path = path
         self.typestore = typestore
         self.compress = compress
+        self.stream = stream
         self.messages: list[tuple[int, int, str, bytes]] = []  # (bag_ns, order, topic, raw)
         self.types: dict[str, tuple[str, int | None]] = {}
+        self._writer: Bag1Writer | None = None
+        self._connections: dict = {}
+        self._last_ns = -1
+
+    def _open(self) -> Bag1Writer:
+        writer = Bag1Writer(self.path)
+        if self.compress:
+            writer.set_compression(Bag1Writer.CompressionFormat.LZ4)
+        writer.open()
+        return writer
+
+    def _connection(self, writer: Bag1Writer, topic: str):
+        if topic not in self._connections:
+            msgtype, latch = self.types[topic]
+            self._connections[topic] = writer.add_connection(
+                topic, msgtype, typestore=self.typestore, latching=latch
+            )
+        return self._connections[topic]
 
     def add(self, topic: str, msgtype: str, msg, bag_ns: int, latching: bool = False):
         self.types.setdefault(topic, (msgtype, 1 if latching else None))
         raw = bytes(self.typestore.serialize_ros1(msg, msgtype))
-        self.messages.append((bag_ns, len(self.messages), topic, raw))
+        if not self.stream:
+            self.messages.append((bag_ns, len(self.messages), topic, raw))
+            return
+        if bag_ns < self._last_ns:
+            raise RuntimeError(f"{self.path.name}: streamed message on {topic} goes back in time")
+        if self._writer is None:
+            self._writer = self._open()
+        self._writer.write(self._connection(self._writer, topic), bag_ns, raw)
+        self._last_ns = bag_ns
 
     def write(self):
-        writer = Bag1Writer(self.path)
-        if self.compress:
-            writer.set_compression(Bag1Writer.CompressionFormat.LZ4)
-        with writer:
-            conns = {
-                topic: writer.add_connection(topic, msgtype, typestore=self.typestore, latching=latch)
-                for topic, (msgtype, latch) in self.types.items()
-            }
+        """Finish the bag (sort and write buffered messages, or close the stream)."""
+        if self.stream:
+            if self._writer is None:
+                self._writer = self._open()
+            self._writer.close()
+            self._writer = None
+            return
+        writer = self._open()
+        try:
             for bag_ns, _, topic, raw in sorted(self.messages):
-                writer.write(conns[topic], bag_ns, raw)
+                writer.write(self._connection(writer, topic), bag_ns, raw)
+        finally:
+            writer.close()
         self.messages.clear()
+
+    def abort(self):
+        if self._writer is not None:
+            self._writer.abort()
+            self._writer = None
 
 
 def _ros_pose(types, T: np.ndarray):
@@ -1161,18 +1201,22 @@ def generate_mission(
 
     store = ros1_typestore()
     types = store.types
+    bags: dict[str, _Bag] = {}
     staging = Path(
         tempfile.mkdtemp(prefix=f".synth-{name}-", dir=output_dir if output_dir.exists() else None)
     )
     try:
         bag_dir = staging / "bags"
         zarr_dir = staging / "zarr"
-        bags: dict[str, _Bag] = {}
         if cfg.write_bags:
             bag_dir.mkdir(parents=True)
-            for b in ("dlio", "anymal_state", "anymal_command", "tf_minimal", "tf_model", *cfg.cameras):
+            for b in ("dlio", "anymal_state", "anymal_command", "tf_minimal", "tf_model"):
                 bags[b] = _Bag(bag_dir / f"{name}_{b}.bag", store)
-            bags["anymal_elevation"] = _Bag(bag_dir / f"{name}_anymal_elevation.bag", store, compress=True)
+            for c in cfg.cameras:
+                bags[c] = _Bag(bag_dir / f"{name}_{c}.bag", store, stream=True)
+            bags["anymal_elevation"] = _Bag(
+                bag_dir / f"{name}_anymal_elevation.bag", store, compress=True, stream=True
+            )
 
         # ---- poses -------------------------------------------------------------------------------------
         pose_dlio, z_dlio = _interp_track(traj, t_dlio)
@@ -1352,8 +1396,8 @@ def generate_mission(
                     )
             if cfg.write_bags:
                 bags[c].write()  # images are the bulk of the data: flush per camera
-        for bag in bags.values():
-            if bag.messages:
+        for b, bag in bags.items():
+            if b not in cameras:
                 bag.write()
 
         # ---- zarr --------------------------------------------------------------------------------------
@@ -1477,6 +1521,8 @@ def generate_mission(
         for key, src in (("gt_npz", gt_dir / f"{name}.npz"), ("gt_json", gt_dir / f"{name}.json")):
             _replace(src, targets[key])
     finally:
+        for bag in bags.values():
+            bag.abort()  # no-op unless an error left a streamed bag open
         shutil.rmtree(staging, ignore_errors=True)
 
     return SyntheticMission(

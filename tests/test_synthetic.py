@@ -401,3 +401,30 @@ def test_generation_is_deterministic_and_refuses_to_overwrite(tmp_path):
         syn.generate_mission(tmp_path / "a", **kwargs)
     other = syn.generate_mission(tmp_path / "c", **{**kwargs, "seed": 6})
     assert other.name != a.name
+
+
+def test_limo_synth_cli_writes_missions_and_reports_bad_flags(tmp_path, capsys):
+    from lerobot_limo.cli.synth import main
+
+    args = [
+        f"--output_dir={tmp_path}",
+        "--missions=2",
+        "--seed=11",
+        "--duration_s=6",
+        "--image_height=64",
+        "--image_width=96",
+        "--elevation_rate_hz=2",
+        "--world_size_m=16",
+        "--zarr_packing=tars",
+    ]
+    assert main(args) == 0
+    missions = sorted(p.name for p in (tmp_path / "bags").iterdir())
+    assert len(missions) == 2
+    for name in missions:
+        assert (tmp_path / "zarr" / name / "data" / "hdr_front.tar").exists()
+        assert not (tmp_path / "zarr" / name / "data" / "hdr_front").exists()
+        assert (tmp_path / "ground_truth" / f"{name}.json").exists()
+    assert main(args) == 1  # exists already: refused, nothing touched
+    assert "already exists" in capsys.readouterr().err
+    assert main([f"--output_dir={tmp_path}", "--cameras=[hdr_top]"]) == 1
+    assert "hdr_top" in capsys.readouterr().err
