@@ -8,6 +8,7 @@ whose cross-attention keys and values are also projected once per frame (see nn/
 from __future__ import annotations
 
 import torch
+from huggingface_hub import ModelCard, ModelCardData
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
@@ -15,6 +16,119 @@ from lerobot_limo.configuration_limo import LimoConfig
 from lerobot_limo.dataset_schema import ACTION_KEY, GOAL_KEY, GOAL_SOURCE_KEY, SOURCE_NAMES
 from lerobot_limo.nn.backbone import Dinov2PatchEncoder
 from lerobot_limo.nn.decoder import WaypointDecoder
+
+MODEL_CARD_TEMPLATE = """---
+{{ card_data }}
+---
+
+# LiMo: goal-conditioned visual local planner
+
+This is a [LiMo](https://arxiv.org/abs/2601.17815) ("Less Is More: Scalable Visual Navigation from Limited
+Data") policy for [LeRobot](https://github.com/huggingface/lerobot), packaged by lerobot-limo (the
+`lerobot_policy_limo` distribution, a LeRobot policy plugin). From one RGB image and a goal pose it
+predicts a {{ num_waypoints }}-waypoint path towards the goal, as a local planner for a legged or wheeled
+robot.
+{% if origin %}
+{{ origin }}
+{% endif %}
+## Inputs and outputs
+
+| key | shape | meaning |
+|---|---|---|
+{% for camera in cameras %}| `observation.images.{{ camera }}` | (3, H, W) | RGB in [0, 1] (uint8 accepted), resized to {{ image_size[0] }} x {{ image_size[1] }} by the preprocessor; normalisation: {{ image_normalization }} |
+{% endfor %}| `observation.goal` | (3,) or (G, 3) | goal(s) [x, y, yaw] in the robot frame at the image time: x forward, y left, yaw counter-clockwise; metres, radians |
+| output path | (50, 3) or (G, 50, 3) per frame | waypoints [x, y, yaw], same frame and units, 0.1 s apart (5 s) |
+
+Paths are in raw units (no action normalisation). A set of goals costs little more than one: the image is
+encoded once and every goal is decoded against the same tokens.
+
+## Model
+
+A frozen DINOv2 encoder ({{ backbone }}; LayerNorms trainable), learned row and column position embeddings{% if cameras|length > 1 %},
+a view embedding per camera{% endif %}, goal-conditioned waypoint queries, a {{ n_decoder_layers }}-layer
+transformer decoder and a shared linear head ({{ total_params }} parameters, {{ trainable_params }} trainable).
+Trained goal sources: {{ train_goal_sources }}.
+{% if training %}
+Training: {{ training.steps }} steps, batch size {{ training.batch_size }}, {{ training.optimizer }}
+(peak lr {{ training.lr }}), one-cycle schedule{% if dataset_repo_id %}, on
+[{{ dataset_repo_id }}](https://huggingface.co/datasets/{{ dataset_repo_id }}){% endif %}.
+{% endif %}
+## How to run
+
+```python
+import torch
+import lerobot_limo  # registers the "limo" policy type
+from lerobot.policies.factory import make_pre_post_processors
+from lerobot_limo.modeling_limo import LimoPolicy
+
+policy = LimoPolicy.from_pretrained("{{ repo_id }}")
+preprocess, postprocess = make_pre_post_processors(policy.config, pretrained_path="{{ repo_id }}")
+observation = {
+{% for camera in cameras %}    "observation.images.{{ camera }}": image_{{ camera }},  # (3, H, W) float in [0, 1] or uint8
+{% endfor %}    "observation.goal": torch.tensor([[3.0, 0.5, 0.0], [2.0, -1.0, -0.5]]),  # (G, 3) or (3,)
+}
+paths = postprocess(policy.select_action(preprocess(observation)))  # (1, G, 50, 3)
+```
+
+Fine-tune it (with lerobot-limo installed, no extra flag needed) with
+`lerobot-train --policy.path={{ repo_id }} --dataset.repo_id=<a LiMo dataset>`.
+
+## Citation
+
+```bibtex
+@article{inglin2026limo,
+  title   = {Less Is More: Scalable Visual Navigation from Limited Data},
+  author  = {Inglin and Frey and Chen and Hutter},
+  journal = {arXiv preprint arXiv:2601.17815},
+  year    = {2026}
+}
+```
+"""
+
+
+def limo_model_card(
+    config: LimoConfig,
+    parameter_counts: tuple[int, int],
+    repo_id: str | None = None,
+    dataset_repo_id: str | None = None,
+    training: dict | None = None,
+    origin: str | None = None,
+    license: str | None = None,
+    tags: list[str] | None = None,
+) -> ModelCard:
+    """The hub model card of a LiMo checkpoint: what it is, inputs/outputs with units, how to run it."""
+    card_data = ModelCardData(
+        license=license or "apache-2.0",
+        library_name="lerobot",
+        pipeline_tag="robotics",
+        tags=sorted(set(tags or []) | {"robotics", "lerobot", "limo", "navigation", "visual-navigation"}),
+        model_name="limo",
+        datasets=dataset_repo_id,
+    )
+    total, trainable = parameter_counts
+    return ModelCard.from_template(
+        card_data,
+        template_str=MODEL_CARD_TEMPLATE,
+        repo_id=repo_id or "<user>/<limo-checkpoint>",
+        dataset_repo_id=dataset_repo_id,
+        training=training,
+        origin=origin,
+        cameras=list(config.cameras),
+        image_size=list(config.image_size),
+        image_normalization="ImageNet mean/std" if config.image_normalization == "imagenet" else "none",
+        num_waypoints=config.num_waypoints,
+        n_decoder_layers=config.n_decoder_layers,
+        backbone=(
+            "ViT-S/14"
+            if (config.backbone_hidden_size, config.backbone_num_layers, config.backbone_patch_size)
+            == (384, 12, 14)
+            else f"{config.backbone_num_layers} blocks of width {config.backbone_hidden_size}, "
+            f"patch {config.backbone_patch_size}"
+        ),
+        train_goal_sources=", ".join(config.train_goal_sources),
+        total_params=f"{total / 1e6:.2f} M",
+        trainable_params=f"{trainable / 1e6:.2f} M",
+    )
 
 
 class LimoNet(nn.Module):
@@ -109,6 +223,33 @@ class LimoPolicy(PreTrainedPolicy):
             return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
         finally:
             config.pretrained_backbone = backbone_source
+
+    def parameter_counts(self) -> tuple[int, int]:
+        params = list(self.parameters())
+        return sum(p.numel() for p in params), sum(p.numel() for p in params if p.requires_grad)
+
+    def generate_model_card(
+        self, dataset_repo_id, model_type, license, tags, cfg=None, dataset_meta=None
+    ) -> ModelCard:
+        """LiMo's own model card (used by lerobot-train's push to the hub)."""
+        training = None
+        if cfg is not None:
+            optimizer = getattr(cfg, "optimizer", None)
+            training = {
+                "steps": cfg.steps,
+                "batch_size": cfg.batch_size,
+                "optimizer": getattr(optimizer, "type", "adamw"),
+                "lr": getattr(optimizer, "lr", self.config.optimizer_lr),
+            }
+        return limo_model_card(
+            self.config,
+            self.parameter_counts(),
+            repo_id=self.config.repo_id,
+            dataset_repo_id=dataset_repo_id,
+            training=training,
+            license=license,
+            tags=tags,
+        )
 
     def get_optim_params(self) -> list[nn.Parameter]:
         return [p for p in self.parameters() if p.requires_grad]
