@@ -7,7 +7,7 @@ of them that are unknown; points off the map do not count (the reference planner
 Two evaluations of the footprint:
 - `footprint_cost_exact` rotates every footprint point of every waypoint and looks its cell up;
 - `footprint_cost_maps` precomputes, per map and per heading bin, the same two averages for a robot
-  standing at each cell centre (one convolution per heading), and `footprint_cost_lookup` reads them
+  standing at each cell centre (one FFT correlation per heading), and `footprint_cost_lookup` reads them
   with one gather per waypoint. At a cell centre and a bin heading both give the same numbers.
 """
 
@@ -120,15 +120,24 @@ def footprint_kernels(config: PlannerConfig, device=None) -> torch.Tensor:
     return kernels.view(config.num_headings, k, k)
 
 
-def _correlate(maps: torch.Tensor, kernels: torch.Tensor) -> torch.Tensor:
+def _correlate(maps: torch.Tensor, kernels: torch.Tensor, group: int = 4) -> torch.Tensor:
     """Cross-correlation of maps ``(N, H, W)`` with kernels ``(Hd, k, k)`` over zero padding, for every
     robot position whose footprint can touch the map: output ``(N, Hd, H + 2R, W + 2R)``, index o = c + R.
 
-    A direct convolution: unlike an FFT it has no global round-off, so a 1e5 obstacle cost cannot leak into
-    far-away free cells, and integer counts stay exact.
+    Computed with FFTs (several times faster than a direct 29 x 29 convolution per heading on a CPU); the
+    callers round integer counts and keep large values (obstacles) in their own channel, so the FFT's
+    global round-off never moves a cost by more than ~1e-5.
     """
+    n, h, w = maps.shape
     r = kernels.shape[-1] // 2
-    return F.conv2d(maps.unsqueeze(1), kernels.unsqueeze(1), padding=2 * r)
+    size = (h + 4 * r, w + 4 * r)
+    fk = torch.fft.rfft2(torch.flip(kernels, dims=(-2, -1)), s=size)
+    out = []
+    for lo in range(0, n, group):  # bounds the (group, Hd, ...) complex intermediate
+        fm = torch.fft.rfft2(F.pad(maps[lo : lo + group], (2 * r, 0, 2 * r, 0)), s=size)
+        full = torch.fft.irfft2(fm[:, None] * fk[None], s=size)
+        out.append(full[..., 2 * r : 4 * r + h, 2 * r : 4 * r + w])
+    return torch.cat(out)
 
 
 @dataclass
@@ -149,12 +158,16 @@ def footprint_cost_maps(cost: torch.Tensor, config: PlannerConfig) -> FootprintC
     kernels = footprint_kernels(config, cost.device)
     r = kernels.shape[-1] // 2
     m = cost.shape[0]
-    unknown = torch.isnan(cost).float()
-    stacked = torch.cat([torch.nan_to_num(cost, nan=0.0), unknown, torch.ones_like(cost[:1])], dim=0)
-    corr = _correlate(stacked, kernels)
-    denom = corr[2 * m :].clamp_min(1.0)  # in-map footprint points (shared by all maps)
-    mean_cost = corr[:m] / denom
-    frac_unknown = corr[m : 2 * m] / denom
+    known = torch.nan_to_num(cost, nan=0.0)
+    fatal = known >= config.fatal_cost
+    bounded = torch.where(fatal, torch.zeros_like(known), known)
+    channels = [fatal.float(), torch.isnan(cost).float(), bounded, torch.ones_like(cost[:1])]
+    corr = _correlate(torch.cat(channels), kernels)
+    n_fatal, n_unknown = corr[:m].round(), corr[m : 2 * m].round()
+    bounded_sum = corr[2 * m : 3 * m].clamp_min(0.0)
+    n_inside = corr[3 * m :].round().clamp_min(1.0)  # in-map footprint points (shared by all maps)
+    mean_cost = (n_fatal * config.fatal_cost + bounded_sum) / n_inside
+    frac_unknown = n_unknown / n_inside
     return FootprintCostMaps(values=torch.stack([mean_cost, frac_unknown], dim=-1).contiguous(), pad=r)
 
 
