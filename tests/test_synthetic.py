@@ -380,27 +380,35 @@ def _digest(folder: Path) -> str:
     return h.hexdigest()
 
 
-def test_generation_is_deterministic_and_refuses_to_overwrite(tmp_path):
-    kwargs = dict(
-        seed=5,
-        duration_s=6.0,
-        image_hw=(64, 96),
-        elevation_rate_hz=2.0,
-        world_size_m=16.0,
-        show_progress=False,
-    )
-    a = syn.generate_mission(tmp_path / "a", **kwargs)
-    b = syn.generate_mission(tmp_path / "b", **kwargs)
+TINY = dict(
+    seed=5,
+    duration_s=6.0,
+    image_hw=(64, 96),
+    elevation_rate_hz=2.0,
+    world_size_m=16.0,
+    cameras=("hdr_front", "hdr_left", "hdr_right"),
+    show_progress=False,
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_pair(tmp_path_factory):
+    """The same tiny three-camera mission generated twice in two folders."""
+    root = tmp_path_factory.mktemp("tiny")
+    return root, syn.generate_mission(root / "a", **TINY), syn.generate_mission(root / "b", **TINY)
+
+
+def test_generation_is_deterministic_and_refuses_to_overwrite(tiny_pair):
+    root, a, b = tiny_pair
     assert a.name == b.name
     for sub in ("bags", "zarr"):
-        assert _digest(tmp_path / "a" / sub) == _digest(tmp_path / "b" / sub)
+        assert _digest(root / "a" / sub) == _digest(root / "b" / sub)
     gt_a, gt_b = syn.load_ground_truth(a.ground_truth_npz), syn.load_ground_truth(b.ground_truth_npz)
     np.testing.assert_array_equal(gt_a.trajectory_pose, gt_b.trajectory_pose)
     np.testing.assert_array_equal(gt_a.world.data, a.world.height)
     with pytest.raises(FileExistsError, match=a.name):
-        syn.generate_mission(tmp_path / "a", **kwargs)
-    other = syn.generate_mission(tmp_path / "c", **{**kwargs, "seed": 6})
-    assert other.name != a.name
+        syn.generate_mission(root / "a", **TINY)
+    assert syn.mission_name_for(6) != a.name
 
 
 def test_limo_synth_cli_writes_missions_and_reports_bad_flags(tmp_path, capsys):
@@ -428,3 +436,22 @@ def test_limo_synth_cli_writes_missions_and_reports_bad_flags(tmp_path, capsys):
     assert "already exists" in capsys.readouterr().err
     assert main([f"--output_dir={tmp_path}", "--cameras=[hdr_top]"]) == 1
     assert "hdr_top" in capsys.readouterr().err
+
+
+def test_side_cameras_have_their_own_bags_topics_and_views(tiny_pair):
+    m = tiny_pair[1]
+    store = ros1_typestore()
+    first = {}
+    for side in ("front", "left", "right"):
+        with Reader(m.bag_dir / f"{m.name}_hdr_{side}.bag") as reader:
+            topics = {c.topic for c in reader.connections}
+            assert topics == {f"/boxi/hdr/{side}/image_raw/compressed", f"/boxi/hdr/{side}/camera_info"}
+            conn = next(c for c in reader.connections if c.topic.endswith("compressed"))
+            _, _, raw = next(reader.messages(connections=[conn]))
+            msg = store.deserialize_ros1(raw, conn.msgtype)
+            assert msg.header.frame_id == f"hdr_{side}"
+            first[side] = cv2.imdecode(np.asarray(msg.data), cv2.IMREAD_COLOR).astype(int)
+    assert np.abs(first["front"] - first["left"]).mean() > 3
+    assert np.abs(first["left"] - first["right"]).mean() > 3
+    # Left camera looks along base +y.
+    np.testing.assert_allclose(m.cameras["hdr_left"].T_base_camera[:3, 2], [0, 1, 0], atol=1e-12)
