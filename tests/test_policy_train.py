@@ -117,3 +117,45 @@ def test_from_pretrained_gives_identical_outputs(trained_checkpoint):
         policy.select_action(pre({**observation, "observation.goal": torch.tensor([2.0, 0.5, 0.1])}))
     )
     assert single.shape == (1, 50, 3) and torch.isfinite(single).all()
+
+
+@pytest.mark.parametrize(
+    ("name", "cameras", "sources"),
+    [
+        ("d_aug", ("front",), ("teleop", "geometric")),
+        ("d_tel", ("front",), ("teleop",)),
+        ("side_cams", ("front", "left", "right"), ("teleop", "geometric")),
+    ],
+)
+def test_shipped_train_configs_parse(name, cameras, sources):
+    import draccus
+    from lerobot.configs.train import TrainPipelineConfig
+
+    path = Path(__file__).resolve().parents[1] / "configs" / f"train_limo_{name}.yaml"
+    cfg = draccus.parse(TrainPipelineConfig, config_path=str(path), args=["--dataset.repo_id=user/limo"])
+    assert cfg.policy.type == "limo" and cfg.batch_size == 16
+    assert cfg.policy.cameras == cameras and cfg.policy.train_goal_sources == sources
+    assert (
+        cfg.policy.image_normalization == "none" and cfg.policy.pretrained_backbone == "facebook/dinov2-small"
+    )
+
+
+def test_model_card_describes_limo(trained_checkpoint):
+    from lerobot.configs.train import TrainPipelineConfig
+
+    from lerobot_limo.modeling_limo import LimoPolicy
+
+    model_dir = trained_checkpoint / "pretrained_model"
+    policy = LimoPolicy.from_pretrained(model_dir)
+    train_cfg = TrainPipelineConfig.from_pretrained(model_dir)
+    card = policy.generate_model_card("local/limo_tiny", "limo", None, None, cfg=train_cfg)
+    text = str(card)
+    assert "library_name: lerobot" in text and "- limo" in text
+    for expected in (
+        "observation.goal",
+        "metres, radians",
+        "0.1 s apart",
+        "3 steps, batch size 2",
+        "make_pre_post_processors",
+    ):
+        assert expected in text, expected
