@@ -1202,9 +1202,9 @@ def generate_mission(
     store = ros1_typestore()
     types = store.types
     bags: dict[str, _Bag] = {}
-    staging = Path(
-        tempfile.mkdtemp(prefix=f".synth-{name}-", dir=output_dir if output_dir.exists() else None)
-    )
+    # Stage inside output_dir so the final moves are renames on one file system.
+    output_dir.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".synth-{name}-", dir=output_dir))
     try:
         bag_dir = staging / "bags"
         zarr_dir = staging / "zarr"

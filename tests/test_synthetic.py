@@ -455,3 +455,19 @@ def test_side_cameras_have_their_own_bags_topics_and_views(tiny_pair):
     assert np.abs(first["left"] - first["right"]).mean() > 3
     # Left camera looks along base +y.
     np.testing.assert_allclose(m.cameras["hdr_left"].T_base_camera[:3, 2], [0, 1, 0], atol=1e-12)
+
+
+def test_interrupted_generation_leaves_nothing_behind(tmp_path, monkeypatch):
+    calls = {"n": 0}
+    real_encode = syn.encode_jpeg
+
+    def failing_encode(image, quality=90):
+        calls["n"] += 1
+        if calls["n"] > 5:
+            raise KeyboardInterrupt
+        return real_encode(image, quality)
+
+    monkeypatch.setattr(syn, "encode_jpeg", failing_encode)
+    with pytest.raises(KeyboardInterrupt):
+        syn.generate_mission(tmp_path, **{**TINY, "cameras": ("hdr_front",)})
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no partial mission, no staging folder
