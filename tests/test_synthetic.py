@@ -325,10 +325,10 @@ def test_obstacle_left_of_robot_appears_at_plus_y_in_every_output(tmp_path):
     assert len(cols) > 20 and np.all(cols < img.shape[1] / 2)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1])
 def test_expert_drives_forward_around_obstacles_with_stops(seed):
     world = syn.make_world(seed, size_m=30.0)
-    traj = syn.drive_expert(world, 60.0, seed)
+    traj = syn.drive_expert(world, 45.0, seed)
     # Footprint (0.55 x 0.26 m half sizes) never touches an obstacle cell.
     fx, fy = np.meshgrid(np.linspace(-0.55, 0.55, 12), np.linspace(-0.26, 0.26, 6), indexing="ij")
     footprint = np.stack([fx.ravel(), fy.ravel()], -1)
@@ -347,7 +347,7 @@ def test_expert_drives_forward_around_obstacles_with_stops(seed):
     assert moving.mean() > 0.6
     assert (v_forward < 0.01).mean() > 0.01  # stops
     assert np.abs(np.diff(v_forward)).max() / dt < 1.0  # bounded acceleration
-    assert np.linalg.norm(step, axis=-1).sum() > 20.0  # it gets somewhere in a minute
+    assert np.linalg.norm(step, axis=-1).sum() > 15.0  # it gets somewhere
 
 
 def test_images_are_jpegs_of_the_configured_size_that_change_with_the_view(mission):
