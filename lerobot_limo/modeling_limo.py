@@ -274,7 +274,6 @@ class LimoPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """Paths for the goals in the batch: goal (B, 3) -> (B, T, 3); goal set (B, G, 3) -> (B, G, T, 3)."""
-        self.eval()
         goals = batch[GOAL_KEY]
         if goals.dim() not in (2, 3) or goals.shape[-1] != 3:
             raise ValueError(f"{GOAL_KEY} must be (B, 3) or (B, G, 3), got {tuple(goals.shape)}")

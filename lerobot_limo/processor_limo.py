@@ -93,6 +93,11 @@ class LimoImageProcessorStep(ObservationProcessorStep):
             image = image.float() / 255.0
         elif not image.is_floating_point():
             raise ValueError(f"{key} has dtype {image.dtype}; expected uint8 or float in [0, 1]")
+        elif image.numel() and image.max().item() > 1.0 + 1e-3:
+            raise ValueError(
+                f"{key} is a float image with values up to {image.max().item():.1f}; expected RGB in [0, 1] "
+                "(pass uint8 images to have them divided by 255)"
+            )
         if list(image.shape[-2:]) != self.image_size:
             image = F.interpolate(
                 image, size=self.image_size, mode="bilinear", antialias=True, align_corners=False

@@ -80,3 +80,9 @@ def test_pipelines_save_and_load(tmp_path):
     assert [type(s) for s in loaded_pre.steps] == [type(s) for s in pre.steps]
     for key in ("observation.images.front", "observation.goal"):
         torch.testing.assert_close(a[key], b[key])
+
+
+def test_image_step_refuses_unscaled_float_images():
+    step = LimoImageProcessorStep(["observation.images.front"], [28, 42])
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        step.observation({"observation.images.front": torch.full((1, 3, 28, 42), 200.0)})

@@ -120,11 +120,13 @@ def import_official(cfg: ImportOfficialConfig) -> Path:
     preprocessor, postprocessor = make_limo_pre_post_processors(config)
     preprocessor.save_pretrained(output_dir)
     postprocessor.save_pretrained(output_dir)
-    origin = (
-        f"Weights imported with `limo-import-official` from the LiMo authors' release ({path.name}"
-        + (f", hub repo `{cfg.checkpoint}`" if not Path(cfg.checkpoint).is_file() else "")
-        + "); trained on D_AUG (teleoperation + geometric goals) of GrandTour in the reference implementation."
-    )
+    origin = f"Weights imported with `limo-import-official` from the LiMo authors' release ({path.name}"
+    if not Path(cfg.checkpoint).is_file():
+        origin += f", hub repo `{cfg.checkpoint}`"
+    origin += ")"
+    if "d_aug" in path.name.lower():
+        origin += ", trained by the authors on D_AUG (teleoperation + geometric goals) of GrandTour"
+    origin += "."
     card = limo_model_card(config, policy.parameter_counts(), repo_id=cfg.repo_id, origin=origin)
     card.save(str(output_dir / "README.md"))
     logging.info("Wrote the LiMo policy (%s) to %s", ", ".join(config.cameras), output_dir)
