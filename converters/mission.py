@@ -378,7 +378,9 @@ def decode_image(payload: bytes | np.ndarray, target_hw: tuple[int, int], reduct
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     h, w = target_hw
     if rgb.shape[:2] != (h, w):
-        rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+        # Area averaging only pays off for large factors; reduced decoding already did most of the shrink.
+        large = rgb.shape[0] > 1.5 * h or rgb.shape[1] > 1.5 * w
+        rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if large else cv2.INTER_LINEAR)
     return np.ascontiguousarray(rgb)
 
 

@@ -1,0 +1,185 @@
+"""Conversion benchmark: frames/s and peak memory converting synthetic GrandTour missions (1920 x 1280 JPEGs).
+
+Usage::
+
+    flock /tmp/limo-bench.lock .venv/bin/python benchmarks/convert.py --durations 30 90 --repeats 3
+
+Missions are generated once with converters/synthetic.py (not timed) and cached under --work_dir. Each
+conversion runs in a fresh subprocess (so its peak RSS is its own) through the same writer the CLI uses.
+Reported per configuration: median wall time and frames/s, the ratio to real time (input at 10 Hz), CPU
+milliseconds per frame (all threads: the cost independent of how many cores the shared machine gives us),
+peak RSS and the RSS of the imports alone, and where the main thread's time went.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def _worker(args) -> None:
+    rss_imports = 0.0
+    from converters.grandtour_bags import GrandTourBagMission
+    from converters.to_lerobot import LimoDatasetWriter, WriterConfig
+
+    rss_imports = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    out = Path(args.out)
+    cfg = WriterConfig(
+        repo_id="bench/convert",
+        root=out,
+        overwrite=True,
+        show_progress=False,
+        with_elevation=args.with_elevation,
+        max_episode_frames=args.max_episode_frames,
+        decode_workers=args.decode_workers,
+    )
+    wall, cpu = time.perf_counter(), time.process_time()
+    with LimoDatasetWriter(cfg) as writer:
+        report = writer.add_mission(GrandTourBagMission(Path(args.worker)))
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    print(
+        json.dumps(
+            {
+                "frames": report.frames_kept,
+                "episodes": report.episodes,
+                "wall_s": wall,
+                "cpu_s": cpu,
+                "rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                "rss_imports_mb": rss_imports,
+                "timings_s": dict(writer.timings),
+            }
+        )
+    )
+
+
+def _micro(bag_dir: Path, n: int = 60) -> dict:
+    """Where per-frame time goes: reading records, JPEG decoding full size vs reduced, crop."""
+    import numpy as np
+
+    from converters.grandtour_bags import GrandTourBagMission
+    from converters.mission import ImageRecord, decode_image
+    from converters.transforms import robot_centric_crop_fast
+    from lerobot_limo.gridmap import robot_centric_crop
+
+    mission = GrandTourBagMission(bag_dir)
+    t = time.perf_counter()
+    images, maps, count = [], [], 0
+    for rec in mission.records(("front",), True):
+        count += isinstance(rec, ImageRecord)
+        if isinstance(rec, ImageRecord) and len(images) < n:
+            images.append(rec.payload)
+        elif not isinstance(rec, ImageRecord) and len(maps) < 10:
+            maps.append(rec.get())
+    read_s = time.perf_counter() - t
+    out = {"read_records_fps": count / read_s, "jpeg_bytes_mean": float(np.mean([len(p) for p in images]))}
+    for factor in (1, 2, 4):
+        t = time.perf_counter()
+        for payload in images:
+            decode_image(payload, (308, 476), factor)
+        out[f"decode_ms_reduced_{factor}"] = (time.perf_counter() - t) / len(images) * 1e3
+    pose = np.array([0.3, 0.1, 0.4])
+    for name, fn in (
+        ("crop_ms_gridmap_sample", robot_centric_crop),
+        ("crop_ms_cv2", robot_centric_crop_fast),
+    ):
+        t = time.perf_counter()
+        for m in maps:
+            fn(m.grid, np.array([m.grid.origin_xy[0] + 5, m.grid.origin_xy[1] + 5, 0.0]) + pose)
+        out[name] = (time.perf_counter() - t) / len(maps) * 1e3
+    return out
+
+
+def _mission(work_dir: Path, duration: float) -> Path:
+    from converters.synthetic import generate_mission
+
+    cache = work_dir / f"mission_{int(duration)}s"
+    found = sorted((cache / "bags").glob("*")) if (cache / "bags").is_dir() else []
+    if found:
+        return found[0]
+    print(f"generating a {duration:.0f} s synthetic mission at 1920 x 1280 (not timed) ...", flush=True)
+    m = generate_mission(cache, seed=7, duration_s=duration, write_zarr=False, show_progress=True)
+    return m.bag_dir
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--durations", type=float, nargs="+", default=[30.0, 90.0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--work_dir", type=Path, default=Path("/tmp/limo-bench-convert"))
+    parser.add_argument("--decode_workers", type=int, default=2)
+    parser.add_argument("--max_episode_frames", type=int, default=3000)
+    parser.add_argument("--with_elevation", type=lambda s: s.lower() in ("1", "true", "yes"), default=True)
+    parser.add_argument("--configs", nargs="+", default=["elevation", "no_elevation", "elevation_ep300"])
+    parser.add_argument("--worker", help=argparse.SUPPRESS)
+    parser.add_argument("--out", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.worker:
+        _worker(args)
+        return
+    args.work_dir.mkdir(parents=True, exist_ok=True)
+    missions = {d: _mission(args.work_dir, d) for d in args.durations}
+    print(json.dumps({"micro": _micro(missions[args.durations[0]])}, indent=1), flush=True)
+    presets = {
+        "elevation": ["--with_elevation", "true", "--max_episode_frames", "3000"],
+        "no_elevation": ["--with_elevation", "false", "--max_episode_frames", "3000"],
+        "elevation_ep300": ["--with_elevation", "true", "--max_episode_frames", "300"],
+    }
+    rows = []
+    for name in args.configs:
+        for duration, bag_dir in missions.items():
+            runs = []
+            for _ in range(args.repeats):
+                cmd = [
+                    sys.executable,
+                    __file__,
+                    "--worker",
+                    str(bag_dir),
+                    "--out",
+                    str(args.work_dir / "out"),
+                    "--decode_workers",
+                    str(args.decode_workers),
+                    *presets[name],
+                ]
+                proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+                if proc.returncode != 0:
+                    raise SystemExit(f"worker failed:\n{proc.stderr[-3000:]}")
+                runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+            wall = statistics.median(r["wall_s"] for r in runs)
+            frames = runs[0]["frames"]
+            row = {
+                "config": name,
+                "mission_s": duration,
+                "frames": frames,
+                "episodes": runs[0]["episodes"],
+                "wall_s_median": wall,
+                "fps_median": frames / wall,
+                "x_real_time": frames / wall / 10.0,
+                "cpu_ms_per_frame": statistics.median(r["cpu_s"] for r in runs) / frames * 1e3,
+                "rss_peak_mb": max(r["rss_peak_mb"] for r in runs),
+                "rss_imports_mb": runs[0]["rss_imports_mb"],
+                "main_thread_s": {k: round(v, 2) for k, v in runs[0]["timings_s"].items()},
+            }
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    print(
+        "\n| config | mission | frames | wall (median) | frames/s | x real time | CPU ms/frame | peak RSS (imports) |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['config']} | {r['mission_s']:.0f} s | {r['frames']} | {r['wall_s_median']:.1f} s | "
+            f"{r['fps_median']:.1f} | {r['x_real_time']:.2f} | {r['cpu_ms_per_frame']:.1f} | "
+            f"{r['rss_peak_mb']:.0f} MB ({r['rss_imports_mb']:.0f} MB) |"
+        )
+
+
+if __name__ == "__main__":
+    main()
