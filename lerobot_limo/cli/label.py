@@ -1,0 +1,214 @@
+"""``limo-label``: add geometric (MPPI) goal slots to an existing LiMo dataset, writing a new dataset.
+
+Examples::
+
+    # a dataset converted with limo-convert (it must store observation.elevation, the default)
+    limo-label --input_root=data/limo_demo --output_root=data/limo_demo_geo --geometric.goals_per_frame=10
+
+    # from the hub (or $HF_LEROBOT_HOME/<repo_id>), on a GPU, pushing the result
+    limo-label --repo_id=me/limo_gt --output_repo_id=me/limo_gt_geo --device=cuda --push_to_hub=true
+
+    # the elevation_mapping_cupy CNN instead of the geometric traversability, exact footprint costs
+    limo-label --input_root=... --output_root=... --planner.traversability_method=cnn \\
+        --planner.traversability_weights=/path/weights.dat --planner.mode=exact
+
+Slot 0 (teleop), images and every other column are kept exactly (videos are hard-linked or copied, never
+re-encoded); existing geometric slots are replaced by K new ones. The result is written beside the target
+in a temporary folder and moved into place when complete; ``--overwrite=true`` replaces an existing one.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import draccus
+from draccus.utils import ParsingError
+
+from lerobot_limo.planning.config import PlannerConfig
+from lerobot_limo.planning.goals import GoalSamplingConfig
+
+logger = logging.getLogger("limo-label")
+
+_GOALS = GoalSamplingConfig()
+
+
+@dataclass
+class GeometricLabelConfig:
+    """Geometric goals per frame (SPEC section 4).
+
+    Args:
+        goals_per_frame: K, geometric slots per frame after the teleop slot (paper: 10).
+        seed: seed of the per-frame random streams (goals and planner noise); results do not depend on
+            batch size or device chunking.
+        drop_collided: leave a slot empty when its plan touches an obstacle. Default: keep every plan of a
+            valid frame, best-effort paths to unreachable goals included (what the reference builder does).
+        goal_mean / goal_std: Gaussian of the goal [x (m), y (m), yaw (rad)] in the robot frame.
+        fold_forward: take |x| of the goal (no goals behind the robot).
+        max_unknown_fraction: skip frames whose map has more unknown cells than this (paper: 0.75).
+        min_unknown_distance_cells: skip frames with an unknown cell closer than this to the robot
+            (released code: 10 cells; 0 turns the rule off).
+    """
+
+    goals_per_frame: int = 10
+    seed: int = 0
+    drop_collided: bool = False
+    goal_mean: list[float] = field(default_factory=lambda: list(_GOALS.mean))
+    goal_std: list[float] = field(default_factory=lambda: list(_GOALS.std))
+    fold_forward: bool = _GOALS.fold_forward
+    max_unknown_fraction: float = _GOALS.max_unknown_fraction
+    min_unknown_distance_cells: float = _GOALS.min_unknown_distance_cells
+
+    def sampling(self) -> GoalSamplingConfig:
+        return GoalSamplingConfig(
+            goals_per_frame=self.goals_per_frame,
+            mean=list(self.goal_mean),
+            std=list(self.goal_std),
+            fold_forward=self.fold_forward,
+            max_unknown_fraction=self.max_unknown_fraction,
+            min_unknown_distance_cells=self.min_unknown_distance_cells,
+        )
+
+
+@dataclass
+class LabelConfig:
+    """``limo-label`` options.
+
+    Args:
+        input_root: folder of the LiMo dataset to label.
+        repo_id: or its id: read from ``$HF_LEROBOT_HOME/<repo_id>``, downloaded from the hub if absent.
+        output_root: folder of the new dataset; default ``$HF_LEROBOT_HOME/<output_repo_id>``.
+        output_repo_id: id of the new dataset; default ``<input repo id>_geo<K>``.
+        geometric: goals per frame, seed, goal distribution and frame-validity rules.
+        planner: MPPI and traversability parameters (``--planner.mode=fast|exact``,
+            ``--planner.traversability_method=geometric|cnn``, ``--planner.traversability_weights=PATH_OR_URL``,
+            ``--planner.population_size``, ...).
+        device: "cpu" or "cuda" (or "cuda:N").
+        batch_size: frames labelled together (their K goals go through one batched plan call).
+        link_videos: hard-link the video files instead of copying them (falls back to a copy across
+            filesystems); both keep them byte-identical.
+        overwrite: replace an existing dataset at the output.
+        push_to_hub: upload the result to ``output_repo_id`` with a dataset card.
+        private: create the hub repository private.
+        progress: show the progress bar.
+    """
+
+    input_root: Path | None = None
+    repo_id: str | None = None
+    output_root: Path | None = None
+    output_repo_id: str | None = None
+    geometric: GeometricLabelConfig = field(default_factory=GeometricLabelConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    device: str = "cpu"
+    batch_size: int = 16
+    link_videos: bool = True
+    overwrite: bool = False
+    push_to_hub: bool = False
+    private: bool = False
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.input_root is None and self.repo_id is None:
+            raise ValueError("give the dataset to label: --input_root=<folder> or --repo_id=<user/name>")
+        if self.geometric.goals_per_frame < 1:
+            raise ValueError(
+                f"--geometric.goals_per_frame must be >= 1, got {self.geometric.goals_per_frame}"
+            )
+        if self.batch_size < 1:
+            raise ValueError(f"--batch_size must be >= 1, got {self.batch_size}")
+
+
+def resolve_input_root(cfg: LabelConfig) -> Path:
+    """The input dataset folder: --input_root, else $HF_LEROBOT_HOME/<repo_id>, else downloaded."""
+    if cfg.input_root is not None:
+        return Path(cfg.input_root)
+    from lerobot.utils.constants import HF_LEROBOT_HOME
+
+    local = Path(HF_LEROBOT_HOME) / cfg.repo_id
+    if (local / "meta" / "info.json").is_file():
+        return local
+    from huggingface_hub import snapshot_download
+
+    try:
+        snapshot_download(cfg.repo_id, repo_type="dataset", local_dir=local)
+    except Exception as err:  # offline, missing repo, no access: say which dataset could not be had
+        raise FileNotFoundError(
+            f"dataset {cfg.repo_id} is neither at {local} nor downloadable from the hub ({type(err).__name__}: "
+            f"{err}); pass --input_root=<folder>"
+        ) from None
+    return local
+
+
+def resolve_output(cfg: LabelConfig, input_repo_id: str) -> tuple[Path, str]:
+    repo_id = cfg.output_repo_id or f"{input_repo_id}_geo{cfg.geometric.goals_per_frame}"
+    if cfg.output_root is not None:
+        return Path(cfg.output_root), repo_id
+    from lerobot.utils.constants import HF_LEROBOT_HOME
+
+    return Path(HF_LEROBOT_HOME) / repo_id, repo_id
+
+
+def check_device(device: str) -> str:
+    import torch
+
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise RuntimeError(f"--device={device} but CUDA is not available here; use --device=cpu")
+    torch.device(device)  # raises on a malformed name
+    return device
+
+
+def run(cfg: LabelConfig):
+    """Label the dataset; returns the `LabelDatasetReport`."""
+    from lerobot_limo.planning.labeller import check_labelable_dataset, label_dataset, make_label_frame
+
+    device = check_device(cfg.device)
+    input_root = resolve_input_root(cfg)
+    source = check_labelable_dataset(input_root)  # fail on a bad input before building the planner
+    input_repo_id = cfg.repo_id or source.limo.get("repo_id") or f"local/{input_root.name}"
+    output_root, output_repo_id = resolve_output(cfg, input_repo_id)
+    labeller = make_label_frame(
+        cfg.geometric.goals_per_frame,
+        cfg.geometric.seed,
+        planner_config=cfg.planner,
+        goal_config=cfg.geometric.sampling(),
+        device=device,
+        drop_collided=cfg.geometric.drop_collided,
+    )
+    return label_dataset(
+        input_root,
+        output_root,
+        labeller,
+        output_repo_id=output_repo_id,
+        overwrite=cfg.overwrite,
+        batch_size=cfg.batch_size,
+        link_videos=cfg.link_videos,
+        show_progress=cfg.progress,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        cfg = draccus.parse(LabelConfig, args=sys.argv[1:] if argv is None else argv)
+    except (ParsingError, ValueError) as err:
+        # draccus wraps the ValueError of a config's __post_init__: show the message that says what is wrong
+        print(f"limo-label: error: {err.__cause__ or err}", file=sys.stderr)
+        return 1
+    try:
+        report = run(cfg)
+    except (FileExistsError, FileNotFoundError, ValueError, RuntimeError) as err:
+        print(f"limo-label: error: {err}", file=sys.stderr)
+        return 1
+    print(report.format())
+    if cfg.push_to_hub:
+        from converters.to_lerobot import push_limo_dataset
+
+        push_limo_dataset(report.root, report.repo_id, private=cfg.private)
+        print(f"pushed to https://huggingface.co/datasets/{report.repo_id}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,635 @@
+"""D_GEO labelling: K planner paths per frame, written into the geometric goal slots of LiMo datasets.
+
+Two ways in, one labeller:
+
+- `make_label_frame` builds the ``label_frame`` hook that `converters.to_lerobot.LimoDatasetWriter` calls
+  during conversion (``limo-convert ... --geometric.goals_per_frame=10``);
+- `label_dataset` adds (or replaces) geometric slots in an existing LiMo dataset that stores
+  ``observation.elevation``, writing a new dataset (``limo-label``): videos are linked or copied as they
+  are, the data parquet files are rewritten with ``G' = 1 + K`` slots, and the feature shapes, the dataset
+  stats and the per-episode stats are updated so that `LeRobotDataset` and ``lerobot-train`` read it.
+
+Per frame (SPEC section 4): skip it by the map-validity rules (`check_frames`), draw K goals from the D_GEO
+Gaussian, prepare its maps once, and plan all goals of a batch of frames in one batched `plan_paths` call.
+
+Randomness. Frame ``f`` draws its goals and its K planner seeds from ``numpy.random.default_rng([seed, f])``,
+where ``f`` is the frame's position in the stream the hook sees (limo-convert) or its global ``index``
+(limo-label). Labels therefore depend only on the seed, the frame and its map, never on the batch size,
+the device's batch chunking or on which frames are skipped around it. For a dataset converted in one pass
+without dropped frames both numbers coincide, so converting with K goals equals converting with none and
+labelling afterwards.
+
+Planner failures. The reference builder (less-is-more, dataset_builder/src/build_paths.py) keeps the
+planner's path for every sampled goal of a valid frame: a goal that is unreachable (behind a wall, off the
+traversable area) gets the planner's best-effort path, which stops short of the goal and is still a valid
+example of what to do. We do the same by default; ``drop_collided`` leaves slots empty whose returned plan
+touches an obstacle cell (rare, since collisions cost 1e5 per waypoint), for users who prefer no such labels.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import time
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lerobot_limo import dataset_schema as schema
+from lerobot_limo.planning.config import PlannerConfig
+from lerobot_limo.planning.costs import prepare_maps
+from lerobot_limo.planning.goals import SKIP_REASONS, GoalSamplingConfig, check_frames, sample_goals
+from lerobot_limo.planning.mppi import plan_paths
+from lerobot_limo.planning.traversability import make_traversability
+
+logger = logging.getLogger(__name__)
+
+LIMO_META_FILE = "meta/limo.json"
+_SEED_BOUND = 2**62  # planner seeds are drawn below this (torch.Generator.manual_seed takes 64-bit ints)
+
+
+# --------------------------------------------------------------------------------------------------------
+# Frame labeller
+# --------------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class LabellerSummary:
+    """Counts of a labelling run.
+
+    Attributes:
+        frames: frames seen.
+        frames_labelled: frames whose K goals were planned.
+        skipped: frames skipped, by reason (`SKIP_TOO_UNKNOWN`, `SKIP_UNKNOWN_NEAR_ROBOT`).
+        plans: paths planned (K per labelled frame).
+        plans_reached: plans whose last waypoint is within the success radius of the goal, no collision.
+        plans_collided: plans with a waypoint centre on an obstacle cell.
+        plans_unreachable_goal: goals not reachable from the robot in the obstacle grid (best-effort plans).
+        slots_dropped: slots left empty by ``drop_collided``.
+        seconds: wall time spent in the labeller (map preparation and planning).
+    """
+
+    frames: int = 0
+    frames_labelled: int = 0
+    skipped: Counter = field(default_factory=Counter)
+    plans: int = 0
+    plans_reached: int = 0
+    plans_collided: int = 0
+    plans_unreachable_goal: int = 0
+    slots_dropped: int = 0
+    seconds: float = 0.0
+
+    @property
+    def plans_per_s(self) -> float:
+        return self.plans / self.seconds if self.seconds > 0 else 0.0
+
+    def to_dict(self) -> dict:
+        return {
+            "frames": self.frames,
+            "frames_labelled": self.frames_labelled,
+            "frames_skipped": {r: int(self.skipped.get(r, 0)) for r in SKIP_REASONS},
+            "plans": self.plans,
+            "plans_reached": self.plans_reached,
+            "plans_collided": self.plans_collided,
+            "plans_unreachable_goal": self.plans_unreachable_goal,
+            "slots_dropped": self.slots_dropped,
+            "seconds": round(self.seconds, 3),
+            "plans_per_s": round(self.plans_per_s, 3),
+        }
+
+    def format(self) -> str:
+        lines = [
+            f"frames: {self.frames}, labelled {self.frames_labelled}, skipped {sum(self.skipped.values())}",
+        ]
+        for reason in SKIP_REASONS:
+            if self.skipped.get(reason):
+                lines.append(f"    skipped {self.skipped[reason]:6d}: {reason}")
+        lines.append(
+            f"plans: {self.plans} ({self.plans_per_s:.2f} plans/s), reached {self.plans_reached}, "
+            f"collided {self.plans_collided}, unreachable goal {self.plans_unreachable_goal}, "
+            f"slots dropped {self.slots_dropped}"
+        )
+        return "\n".join(lines)
+
+
+@dataclass
+class LabelBatch:
+    """Labels of B frames.
+
+    Attributes:
+        goals: ``(B, K, 3)`` float32 goals [x, y, yaw] in the robot frame; NaN rows for empty slots.
+        paths: ``(B, K, 50, 3)`` float32 planned paths; NaN for empty slots.
+        filled: ``(B, K)`` bool, which slots hold a label.
+        skip_reasons: per frame, None if labelled, else why it was skipped.
+    """
+
+    goals: np.ndarray
+    paths: np.ndarray
+    filled: np.ndarray
+    skip_reasons: list[str | None]
+
+
+def frame_rng(seed: int, frame_id: int) -> np.random.Generator:
+    """The random stream of one frame: its goals, then its K planner seeds."""
+    return np.random.default_rng([int(seed), int(frame_id)])
+
+
+class GeometricLabeller:
+    """Labels frames with K MPPI paths to goals drawn from the D_GEO Gaussian (SPEC section 4).
+
+    Calling it is the `converters.to_lerobot.LabelFrameFn` hook: ``labeller(elevation (B, 200, 200), rng)
+    -> (goals (B, K, 3), paths (B, K, 50, 3))`` with NaN goal rows for empty slots. Frames are numbered in
+    the order the hook sees them; the ``rng`` argument is not consumed (see the module docstring).
+    `label` takes explicit frame ids instead (limo-label passes the dataset's global ``index``).
+
+    Args:
+        goals_per_frame: K, goal slots filled per valid frame.
+        seed: seed of every frame's random stream.
+        planner_config: `PlannerConfig` (defaults: released LiMo values, fast mode, geometric traversability).
+        goal_config: `GoalSamplingConfig` (goal Gaussian, frame validity); its goals_per_frame is ignored.
+        device: where maps are prepared and MPPI runs ("cpu", "cuda", ...); default CPU.
+        drop_collided: leave a slot empty when its plan touches an obstacle (default: keep all plans, as
+            the reference does).
+    """
+
+    def __init__(
+        self,
+        goals_per_frame: int,
+        seed: int = 0,
+        planner_config: PlannerConfig | None = None,
+        goal_config: GoalSamplingConfig | None = None,
+        device: str | torch.device | None = None,
+        drop_collided: bool = False,
+    ):
+        if goals_per_frame < 1:
+            raise ValueError(f"goals_per_frame must be >= 1, got {goals_per_frame}")
+        self.goals_per_frame = int(goals_per_frame)
+        self.seed = int(seed)
+        self.planner_config = planner_config or PlannerConfig()
+        if self.planner_config.horizon != schema.NUM_WAYPOINTS:
+            raise ValueError(
+                f"PlannerConfig.horizon must be {schema.NUM_WAYPOINTS} (the dataset stores "
+                f"{schema.NUM_WAYPOINTS} waypoints per path), got {self.planner_config.horizon}"
+            )
+        self.goal_config = goal_config or GoalSamplingConfig()
+        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self.drop_collided = bool(drop_collided)
+        self.summary = LabellerSummary()
+        self._traversability = make_traversability(self.planner_config)  # CNN weights are read once
+        self._next_frame = 0
+
+    def __call__(self, elevation: np.ndarray, rng: np.random.Generator | None = None):
+        frame_ids = range(self._next_frame, self._next_frame + len(elevation))
+        self._next_frame += len(elevation)
+        batch = self.label(elevation, frame_ids)
+        return batch.goals, batch.paths
+
+    @torch.no_grad()
+    def label(self, elevation: np.ndarray | torch.Tensor, frame_ids: Sequence[int]) -> LabelBatch:
+        """Label B frames: ``elevation (B, 200, 200)`` (NaN unknown), one id per frame."""
+        t_start = time.perf_counter()
+        z = torch.as_tensor(np.asarray(elevation, dtype=np.float32))
+        if z.dim() != 3 or tuple(z.shape[1:]) != schema.ELEVATION_SHAPE:
+            raise ValueError(
+                f"elevation must be (B, {schema.ELEVATION_SHAPE[0]}, {schema.ELEVATION_SHAPE[1]}), "
+                f"got {tuple(z.shape)}"
+            )
+        b, k = z.shape[0], self.goals_per_frame
+        frame_ids = [int(f) for f in frame_ids]
+        if len(frame_ids) != b:
+            raise ValueError(f"got {len(frame_ids)} frame ids for {b} maps")
+        goals = np.full((b, k, 3), np.nan, dtype=np.float32)
+        paths = np.full((b, k, schema.NUM_WAYPOINTS, 3), np.nan, dtype=np.float32)
+        filled = np.zeros((b, k), dtype=bool)
+        reasons = check_frames(z, self.goal_config) if b else []
+        valid = [i for i, r in enumerate(reasons) if r is None]
+        self.summary.frames += b
+        self.summary.skipped.update(r for r in reasons if r is not None)
+        if valid:
+            frame_goals, frame_seeds = [], []
+            for i in valid:
+                rng = frame_rng(self.seed, frame_ids[i])
+                frame_goals.append(sample_goals(rng, k, config=self.goal_config))
+                frame_seeds.extend(rng.integers(0, _SEED_BOUND, size=k).tolist())
+            goal_tensor = torch.stack(frame_goals).to(self.device)  # (V, K, 3)
+            maps = prepare_maps(z[valid].to(self.device), self.planner_config, self._traversability)
+            map_index = torch.arange(len(valid), device=self.device).repeat_interleave(k)
+            result = plan_paths(
+                maps, goal_tensor.view(-1, 3), self.planner_config, seed=frame_seeds, map_index=map_index
+            )
+            keep = torch.ones_like(result.collided_mask)
+            if self.drop_collided:
+                keep = ~result.collided_mask
+            goals[valid] = goal_tensor.cpu().numpy().astype(np.float32)
+            paths[valid] = result.paths.view(len(valid), k, schema.NUM_WAYPOINTS, 3).cpu().numpy()
+            filled[valid] = keep.view(len(valid), k).cpu().numpy()
+            goals[~filled] = np.nan
+            paths[~filled] = np.nan
+            s = self.summary
+            s.frames_labelled += len(valid)
+            s.plans += len(valid) * k
+            s.plans_reached += int(result.reached_mask.sum())
+            s.plans_collided += int(result.collided_mask.sum())
+            s.plans_unreachable_goal += int((~result.robot_reachable).sum())
+            s.slots_dropped += int((~keep).sum())
+        self.summary.seconds += time.perf_counter() - t_start
+        return LabelBatch(goals=goals, paths=paths, filled=filled, skip_reasons=reasons)
+
+    def metadata(self) -> dict:
+        """Parameters and counts, for the dataset's meta/limo.json."""
+        return {
+            "goals_per_frame": self.goals_per_frame,
+            "seed": self.seed,
+            "drop_collided": self.drop_collided,
+            "device": str(self.device),
+            "frame_randomness": "numpy default_rng([seed, frame_id]): K goals, then K planner seeds",
+            "planner": asdict(self.planner_config),
+            "goal_sampling": {k: v for k, v in asdict(self.goal_config).items() if k != "goals_per_frame"},
+            "summary": self.summary.to_dict(),
+        }
+
+
+def make_label_frame(
+    goals_per_frame: int,
+    seed: int = 0,
+    planner_config: PlannerConfig | None = None,
+    goal_config: GoalSamplingConfig | None = None,
+    device: str | torch.device | None = None,
+    drop_collided: bool = False,
+) -> GeometricLabeller:
+    """The ``label_frame`` hook of `LimoDatasetWriter` (see `GeometricLabeller`; ``.summary`` keeps counts)."""
+    return GeometricLabeller(goals_per_frame, seed, planner_config, goal_config, device, drop_collided)
+
+
+# --------------------------------------------------------------------------------------------------------
+# Labelling an existing LiMo dataset (limo-label)
+# --------------------------------------------------------------------------------------------------------
+
+_SLOT_KEYS = (schema.GOAL_KEY, schema.GOAL_SOURCE_KEY, schema.ACTION_KEY)
+_REWRITTEN_META = ("meta/info.json", "meta/stats.json", LIMO_META_FILE)
+
+
+class DatasetSchemaError(ValueError):
+    """The input folder is not a LiMo dataset limo-label can label (the message says what is wrong)."""
+
+
+@dataclass
+class LimoDatasetInfo:
+    """What `check_labelable_dataset` learned about an input dataset."""
+
+    root: Path
+    info: dict
+    limo: dict
+    num_goal_slots: int
+    data_files: list[Path]
+    episode_files: list[Path]
+
+
+def check_labelable_dataset(root: str | Path) -> LimoDatasetInfo:
+    """Validate that ``root`` is a LiMo LeRobotDataset (v3) with elevation maps; raise a clear error if not."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"input dataset {root} does not exist (or is not a folder)")
+    info_path = root / "meta" / "info.json"
+    if not info_path.is_file():
+        raise DatasetSchemaError(f"{root} is not a LeRobot dataset: {info_path} is missing")
+    info = json.loads(info_path.read_text())
+    version = str(info.get("codebase_version", ""))
+    if not version.startswith("v3"):
+        raise DatasetSchemaError(
+            f"{info_path}: codebase_version {version!r}; limo-label reads LeRobot v3 datasets (v3.x)"
+        )
+    features = info.get("features", {})
+    missing = [k for k in (*_SLOT_KEYS, schema.STATE_KEY) if k not in features]
+    if missing:
+        raise DatasetSchemaError(
+            f"{root} is not a LiMo dataset: {info_path} has no feature(s) {missing} (LiMo schema: "
+            f"{schema.GOAL_KEY} (G, 3), {schema.GOAL_SOURCE_KEY} (G,), {schema.ACTION_KEY} (G, 50, 3))"
+        )
+    if schema.ELEVATION_KEY not in features:
+        raise DatasetSchemaError(
+            f"{root} has no {schema.ELEVATION_KEY} feature, which limo-label plans on; convert the missions "
+            "again with limo-convert --with_elevation=true (the default)"
+        )
+    goal_shape = tuple(features[schema.GOAL_KEY]["shape"])
+    g = goal_shape[0] if len(goal_shape) == 2 else -1
+    expected = {
+        schema.GOAL_KEY: (g, 3),
+        schema.GOAL_SOURCE_KEY: (g,),
+        schema.ACTION_KEY: (g, schema.NUM_WAYPOINTS, 3),
+        schema.ELEVATION_KEY: schema.ELEVATION_SHAPE,
+    }
+    for key, shape in expected.items():
+        got = tuple(features[key]["shape"])
+        if got != shape or g < 1:
+            raise DatasetSchemaError(
+                f"{info_path}: feature {key} has shape {list(got)}, expected {list(shape)} "
+                f"(LiMo schema with G = {g} goal slots)"
+            )
+    limo_path = root / LIMO_META_FILE
+    if not limo_path.is_file():
+        raise DatasetSchemaError(
+            f"{root} is not a LiMo dataset: {limo_path} (written by limo-convert) is missing"
+        )
+    limo = json.loads(limo_path.read_text())
+    data_files = sorted((root / "data").glob("*/*.parquet"))
+    if not data_files:
+        raise DatasetSchemaError(f"{root}/data holds no parquet files")
+    episode_files = sorted((root / "meta" / "episodes").glob("*/*.parquet"))
+    if not episode_files:
+        raise DatasetSchemaError(f"{root}/meta/episodes holds no parquet files")
+    return LimoDatasetInfo(root, info, limo, g, data_files, episode_files)
+
+
+def _column_numpy(table, key: str, shape: tuple[int, ...], where: Path) -> np.ndarray:
+    """A fixed-shape column ``(N, *shape)`` of a parquet table as numpy (nested lists flattened)."""
+    import pyarrow as pa
+
+    column = table.column(key).combine_chunks()
+    if isinstance(column, pa.ExtensionArray):
+        column = column.storage
+    if column.null_count:
+        raise DatasetSchemaError(f"{where}: column {key} has {column.null_count} null rows")
+    values = column
+    while (
+        pa.types.is_list(values.type)
+        or pa.types.is_fixed_size_list(values.type)
+        or pa.types.is_large_list(values.type)
+    ):
+        values = values.flatten()
+    flat = values.to_numpy(zero_copy_only=False)
+    n = len(table)
+    if flat.size != n * int(np.prod(shape)):
+        raise DatasetSchemaError(
+            f"{where}: column {key} holds {flat.size} values for {n} rows; expected shape {list(shape)} per row"
+        )
+    return flat.reshape(n, *shape)
+
+
+def _link_or_copy(src: Path, dst: Path, link: bool) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    if link:
+        try:
+            os.link(src, dst)
+            return
+        except OSError:  # another filesystem, or links not supported: copy instead
+            pass
+    shutil.copy2(src, dst)
+
+
+def _replace_table_columns(table, new_columns: dict, hf_metadata: dict[bytes, bytes]):
+    """``table`` with the named columns replaced (same order), and the HF features metadata updated."""
+    import pyarrow as pa
+
+    arrays, fields = [], []
+    for name in table.column_names:
+        if name in new_columns:
+            column = new_columns[name]
+            arrays.append(column)
+            fields.append(pa.field(name, column.type))
+        else:
+            arrays.append(table.column(name))
+            fields.append(table.schema.field(name))
+    metadata = dict(table.schema.metadata or {})
+    metadata.update(hf_metadata)
+    return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=metadata))
+
+
+def _slot_columns(values: dict[str, np.ndarray], features: dict) -> dict:
+    """Arrow columns typed exactly as LeRobot types them (``get_hf_features_from_features``)."""
+    import datasets
+    from lerobot.datasets.feature_utils import get_hf_features_from_features
+
+    hf = get_hf_features_from_features({k: features[k] for k in values})
+    ds = datasets.Dataset.from_dict(values, features=datasets.Features({k: hf[k] for k in values}))
+    table = ds.with_format("arrow")[:]
+    return {k: table.column(k) for k in values}
+
+
+@dataclass
+class LabelDatasetReport:
+    """What `label_dataset` wrote."""
+
+    root: Path
+    repo_id: str
+    num_goal_slots: int
+    total_frames: int
+    summary: LabellerSummary
+
+    def format(self) -> str:
+        return (
+            f"{self.summary.format()}\n"
+            f"dataset with {self.num_goal_slots} goal slots ({self.total_frames} frames) written to {self.root}"
+        )
+
+
+def label_dataset(
+    input_root: str | Path,
+    output_root: str | Path,
+    labeller: GeometricLabeller,
+    output_repo_id: str | None = None,
+    overwrite: bool = False,
+    batch_size: int = 16,
+    link_videos: bool = True,
+    show_progress: bool = True,
+) -> LabelDatasetReport:
+    """Write a copy of the LiMo dataset at ``input_root`` whose goal slots 1..K hold ``labeller``'s paths.
+
+    Slot 0 (teleop) and every other column are kept exactly; existing geometric slots are replaced, so the
+    result has ``G' = 1 + K`` slots. Videos are hard-linked (``link_videos``; copied across filesystems or
+    when False), never re-encoded. ``meta/info.json`` (feature shapes), ``meta/stats.json`` and the
+    per-episode stats in ``meta/episodes`` are recomputed for the goal, source and action features with
+    LeRobot's own statistics code; ``meta/limo.json`` records the labelling parameters and counts.
+
+    Everything is written to ``.<name>.partial`` beside ``output_root`` and renamed at the end; the input is
+    only read. Frames are labelled in batches of ``batch_size``; frame ids are the dataset's ``index``.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    from lerobot.datasets.compute_stats import aggregate_stats, compute_episode_stats
+    from lerobot.datasets.feature_utils import get_hf_features_from_features
+    from lerobot.datasets.io_utils import load_stats, write_stats, write_table_one_row_group_per_episode
+    from tqdm import tqdm
+
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    source = check_labelable_dataset(input_root)
+    input_root = source.root
+    output_root = Path(output_root)
+    src_resolved, out_resolved = input_root.resolve(), output_root.resolve()
+    if (
+        out_resolved == src_resolved
+        or src_resolved in out_resolved.parents
+        or out_resolved in src_resolved.parents
+    ):
+        raise ValueError(
+            f"output {output_root} and input {input_root} overlap; limo-label writes a new dataset elsewhere"
+        )
+    if output_root.exists() and not overwrite:
+        raise FileExistsError(
+            f"{output_root} already exists; pass --overwrite=true to replace it, or pick another --output_root"
+        )
+    k = labeller.goals_per_frame
+    slots = 1 + k
+    repo_id = output_repo_id or f"{source.limo.get('repo_id', 'local/' + input_root.name)}_geo{k}"
+
+    features = json.loads(json.dumps(source.info["features"]))
+    new_shapes = {
+        schema.GOAL_KEY: [slots, 3],
+        schema.GOAL_SOURCE_KEY: [slots],
+        schema.ACTION_KEY: [slots, schema.NUM_WAYPOINTS, 3],
+    }
+    for key, shape in new_shapes.items():
+        features[key]["shape"] = shape
+    features_tuple = {key: {**ft, "shape": tuple(ft["shape"])} for key, ft in features.items()}
+    hf_metadata = get_hf_features_from_features(
+        {key: ft for key, ft in features_tuple.items() if ft["dtype"] != "video"}
+    ).arrow_schema.metadata
+
+    partial = output_root.parent / f".{output_root.name}.partial"
+    if partial.exists():
+        logger.warning("removing %s left by an interrupted run", partial)
+        shutil.rmtree(partial)
+    output_root.parent.mkdir(parents=True, exist_ok=True)
+    partial.mkdir()
+    total_frames = int(source.info.get("total_frames", 0))
+    progress = tqdm(total=total_frames, desc="limo-label", unit="frame", disable=not show_progress)
+    try:
+        # 1. Everything that does not change: videos linked, small files copied.
+        rewritten = (
+            {input_root / p for p in _REWRITTEN_META} | set(source.data_files) | set(source.episode_files)
+        )
+        for src in sorted(p for p in input_root.rglob("*") if p.is_file()):
+            if src in rewritten:
+                continue
+            rel = src.relative_to(input_root)
+            _link_or_copy(src, partial / rel, link=link_videos and rel.parts[0] == "videos")
+
+        # 2. Data files: label every frame, rewrite the three slot columns.
+        episode_stats: dict[int, dict] = {}
+        for data_file in source.data_files:
+            table = pq.read_table(data_file)
+            elevation = _column_numpy(table, schema.ELEVATION_KEY, schema.ELEVATION_SHAPE, data_file)
+            goal = _column_numpy(table, schema.GOAL_KEY, (source.num_goal_slots, 3), data_file)
+            goal_source = _column_numpy(table, schema.GOAL_SOURCE_KEY, (source.num_goal_slots,), data_file)
+            action = _column_numpy(
+                table, schema.ACTION_KEY, (source.num_goal_slots, schema.NUM_WAYPOINTS, 3), data_file
+            )
+            frame_ids = table.column("index").to_numpy()
+            episode_index = table.column("episode_index").to_numpy()
+            n = len(table)
+            new_goal = np.zeros((n, slots, 3), dtype=np.float32)
+            new_source = np.full((n, slots), schema.SOURCE_EMPTY, dtype=np.int64)
+            new_action = np.zeros((n, slots, schema.NUM_WAYPOINTS, 3), dtype=np.float32)
+            t = schema.TELEOP_SLOT
+            new_goal[:, t], new_source[:, t], new_action[:, t] = goal[:, t], goal_source[:, t], action[:, t]
+            for a in range(0, n, batch_size):
+                batch = labeller.label(elevation[a : a + batch_size], frame_ids[a : a + batch_size])
+                filled = batch.filled
+                new_goal[a : a + batch_size, 1:] = np.where(filled[..., None], batch.goals, 0.0)
+                new_action[a : a + batch_size, 1:] = np.where(filled[..., None, None], batch.paths, 0.0)
+                new_source[a : a + batch_size, 1:] = np.where(
+                    filled, schema.SOURCE_GEOMETRIC, schema.SOURCE_EMPTY
+                )
+                progress.update(len(filled))
+                s = labeller.summary
+                progress.set_postfix(
+                    plans_per_s=f"{s.plans_per_s:.1f}", skipped=sum(s.skipped.values()), refresh=False
+                )
+            values = {
+                schema.GOAL_KEY: new_goal,
+                schema.GOAL_SOURCE_KEY: new_source,
+                schema.ACTION_KEY: new_action,
+            }
+            columns = _slot_columns(values, features_tuple)
+            out_file = partial / data_file.relative_to(input_root)
+            out_file.parent.mkdir(parents=True, exist_ok=True)
+            write_table_one_row_group_per_episode(
+                _replace_table_columns(table, columns, hf_metadata), out_file
+            )
+            for ep in np.unique(episode_index).tolist():
+                rows = episode_index == ep
+                if ep in episode_stats:
+                    raise DatasetSchemaError(
+                        f"{data_file}: episode {ep} also appears in an earlier data file"
+                    )
+                episode_stats[ep] = compute_episode_stats(
+                    {key: v[rows] for key, v in values.items()}, features_tuple
+                )
+        progress.close()
+
+        # 3. Per-episode stats (meta/episodes) and dataset stats.
+        for episode_file in source.episode_files:
+            table = pq.read_table(episode_file)
+            eps = table.column("episode_index").to_pylist()
+            absent = [e for e in eps if e not in episode_stats]
+            if absent:
+                raise DatasetSchemaError(
+                    f"{episode_file}: episode(s) {absent[:5]} have no rows in {input_root}/data"
+                )
+            new_columns = {}
+            for key in _SLOT_KEYS:
+                for stat in episode_stats[eps[0]][key]:
+                    name = f"stats/{key}/{stat}"
+                    if name not in table.column_names:
+                        continue
+                    rows = [np.asarray(episode_stats[e][key][stat]).tolist() for e in eps]
+                    new_columns[name] = pa.array(rows, type=table.schema.field(name).type)
+            out_file = partial / episode_file.relative_to(input_root)
+            out_file.parent.mkdir(parents=True, exist_ok=True)
+            pq.write_table(_replace_table_columns(table, new_columns, {}), out_file)
+        stats = load_stats(input_root) or {}
+        ordered = [episode_stats[e] for e in sorted(episode_stats)]
+        aggregated = aggregate_stats(ordered)
+        for key in _SLOT_KEYS:
+            stats[key] = aggregated[key]
+        write_stats(stats, partial)
+
+        # 4. info.json and limo.json.
+        info = dict(source.info, features=features)
+        (partial / "meta" / "info.json").write_text(json.dumps(info, indent=4, ensure_ascii=False))
+        limo = dict(source.limo)
+        limo.update(
+            repo_id=repo_id,
+            num_goal_slots=slots,
+            geometric_goals_per_frame=k,
+            geometric_labelled=True,
+            geometric_labelling={
+                **labeller.metadata(),
+                "tool": "limo-label",
+                "created_at": datetime.now(UTC).isoformat(timespec="seconds"),
+                "source_dataset": {"root": str(input_root), "repo_id": source.limo.get("repo_id")},
+                "replaced_geometric_slots": source.num_goal_slots - 1,
+            },
+        )
+        (partial / LIMO_META_FILE).write_text(json.dumps(limo, indent=2, default=_json_default))
+    except BaseException:
+        progress.close()
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+
+    if output_root.exists():  # --overwrite (checked above)
+        old = output_root.parent / f".{output_root.name}.old"
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(output_root, old)
+        os.replace(partial, output_root)
+        shutil.rmtree(old)
+    else:
+        os.replace(partial, output_root)
+    return LabelDatasetReport(output_root, repo_id, slots, total_frames, labeller.summary)
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray | Path):
+        return value.tolist() if isinstance(value, np.ndarray) else str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
