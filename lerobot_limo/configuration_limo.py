@@ -49,6 +49,7 @@ class OneCycleSchedulerConfig(LRSchedulerConfig):
     base_momentum: float = 0.85
     max_momentum: float = 0.95
 
+    # (a comment here keeps draccus' help parser from reading the code below as the field's docstring)
     def build(self, optimizer: torch.optim.Optimizer, num_training_steps: int):
         if num_training_steps < 2:
             raise ValueError(f"one_cycle needs at least 2 training steps, got --steps={num_training_steps}")
@@ -119,7 +120,7 @@ class LimoConfig(PreTrainedConfig):
         optimizer_grad_clip_norm: Gradient clipping norm; 0 disables clipping (the reference does not clip).
         scheduler_div_factor: One-cycle start factor: the run starts at ``optimizer_lr / div_factor``.
         scheduler_final_div_factor: The run ends at ``optimizer_lr / (div_factor * final_div_factor)``.
-        scheduler_pct_start: Fraction of the run spent warming up.
+        scheduler_pct_start: Fraction of the run spent warming up (0.3: the first 30 percent).
     """
 
     normalization_mapping: dict[str, NormalizationMode] = field(
@@ -164,6 +165,7 @@ class LimoConfig(PreTrainedConfig):
     scheduler_final_div_factor: float = 1e4
     scheduler_pct_start: float = 0.3
 
+    # Validation: a bad value is a ValueError naming the field and what was expected.
     def __post_init__(self):
         super().__post_init__()
         self.cameras = tuple(self.cameras)

@@ -197,3 +197,18 @@ def test_pretrained_backbone_is_loaded_and_checked(tmp_path):
         torch.testing.assert_close(net.backbone.dinov2.state_dict()[name], tensor, msg=name)
     with pytest.raises(ValueError, match="backbone_hidden_size=32"):
         LimoNet(tiny_config(pretrained_backbone=str(tmp_path / "dino"), backbone_hidden_size=64))
+
+
+def test_help_text_of_every_field_is_printable():
+    # draccus builds `lerobot-train --help` from the docstrings around each field; a stray "%" in what it
+    # picks up crashes argparse's help formatting.
+    import dataclasses
+
+    from draccus.wrappers.docstring import get_attribute_docstring
+
+    from lerobot_limo.configuration_limo import OneCycleSchedulerConfig
+
+    for cls in (LimoConfig, OneCycleSchedulerConfig):
+        for f in dataclasses.fields(cls):
+            doc = get_attribute_docstring(cls, f.name)
+            assert "%" not in doc.comment_above + doc.comment_inline + doc.docstring_below, f.name
