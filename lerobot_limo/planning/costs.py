@@ -201,33 +201,37 @@ def footprint_cost_exact(
     map_index: torch.Tensor,
     states: torch.Tensor,
     config: PlannerConfig,
-    chunk: int = 4096,
+    chunk: int = 2048,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Exact mode: every footprint point of every state ``(B, ..., 3)`` looked up cell by cell."""
     fp = footprint_offsets(config, states.device)
+    fx, fy = fp[:, 0], fp[:, 1]
     m, h, w = cost.shape
-    known = torch.nan_to_num(cost, nan=0.0).reshape(-1)
-    unknown = torch.isnan(cost).float().reshape(-1)
+    res = config.map_resolution_m
+    half = config.map_size_cells * res / 2
+    # One table of [cost (unknown as 0), unknown flag, 1 (in-map point)] per cell, plus a zero row that
+    # every off-map point reads, so one gather gives all three sums.
+    table = torch.stack(
+        [torch.nan_to_num(cost, nan=0.0), torch.isnan(cost).float(), torch.ones_like(cost)], dim=-1
+    ).view(-1, 3)
+    table = torch.cat([table, torch.zeros(1, 3, device=cost.device)])
+    off_map = m * h * w
     b = states.shape[0]
     flat_states = states.reshape(b, -1, 3)
     n = flat_states.shape[1]
-    mean_cost = torch.empty(b, n, device=states.device)
-    frac_unknown = torch.empty(b, n, device=states.device)
-    base = (map_index * h * w).view(b, 1, 1)
-    for start in range(0, n, chunk):
-        st = flat_states[:, start : start + chunk]
+    sums = torch.empty(b, n, 3, device=states.device)
+    base = (map_index * (h * w)).view(b, 1, 1)
+    for lo in range(0, n, chunk):
+        st = flat_states[:, lo : lo + chunk]
         c, s = torch.cos(st[..., 2:3]), torch.sin(st[..., 2:3])
-        px = st[..., 0:1] + c * fp[:, 0] - s * fp[:, 1]
-        py = st[..., 1:2] + s * fp[:, 0] + c * fp[:, 1]
-        ij = world_to_cell(torch.stack([px, py], dim=-1), config)
-        inside = (ij[..., 0] >= 0) & (ij[..., 0] < h) & (ij[..., 1] >= 0) & (ij[..., 1] < w)
-        flat = base + ij[..., 0].clamp(0, h - 1) * w + ij[..., 1].clamp(0, w - 1)
-        insf = inside.float()
-        count = insf.sum(-1).clamp_min(1.0)
-        mean_cost[:, start : start + chunk] = (known[flat] * insf).sum(-1) / count
-        frac_unknown[:, start : start + chunk] = (unknown[flat] * insf).sum(-1) / count
+        i = torch.floor((st[..., 0:1] + half + (c * fx - s * fy)) / res).long()
+        j = torch.floor((st[..., 1:2] + half + (s * fx + c * fy)) / res).long()
+        inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+        flat = torch.where(inside, base + i * w + j, off_map)
+        sums[:, lo : lo + chunk] = table.index_select(0, flat.view(-1)).view(*flat.shape, 3).sum(dim=-2)
+    count = sums[..., 2].clamp_min(1.0)
     shape = states.shape[:-1]
-    return mean_cost.view(shape), frac_unknown.view(shape)
+    return (sums[..., 0] / count).view(shape), (sums[..., 1] / count).view(shape)
 
 
 @dataclass

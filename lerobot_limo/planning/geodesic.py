@@ -25,20 +25,22 @@ from lerobot_limo.planning.config import PlannerConfig
 _SQRT2 = math.sqrt(2.0)
 
 
-def _relax_rows(dist: torch.Tensor, free: torch.Tensor, reverse: bool) -> None:
-    """One pass along dim 1, in place: each row takes the best of its three predecessors + step."""
+def _relax_rows(dist: torch.Tensor, blocked: torch.Tensor, reverse: bool) -> None:
+    """One pass along dim 1, in place: each row takes the best of its three predecessors + step.
+
+    ``blocked`` is 0 on free cells and +inf on obstacles, added so obstacles stay unreachable.
+    """
     h = dist.shape[1]
-    inf = torch.tensor(float("inf"), device=dist.device, dtype=dist.dtype)
     rows = range(h - 2, -1, -1) if reverse else range(1, h)
     step = 1 if reverse else -1
     for r in rows:
         prev = dist[:, r + step]
         best = prev + 1.0
-        diag = torch.minimum(prev[:, :-1], prev[:, 1:]) + _SQRT2
-        best[:, 1:] = torch.minimum(best[:, 1:], diag)
-        best[:, :-1] = torch.minimum(best[:, :-1], diag)
-        cur = torch.minimum(dist[:, r], best)
-        dist[:, r] = torch.where(free[:, r], cur, inf)
+        diag = torch.minimum(prev[:, :-1], prev[:, 1:]).add_(_SQRT2)
+        torch.minimum(best[:, 1:], diag, out=best[:, 1:])
+        torch.minimum(best[:, :-1], diag, out=best[:, :-1])
+        best.add_(blocked[:, r])
+        torch.minimum(dist[:, r], best, out=dist[:, r])
 
 
 def geodesic_distance_cells(
@@ -53,17 +55,18 @@ def geodesic_distance_cells(
     free = free.clone()
     batch = torch.arange(b, device=free.device)
     free[batch, goal_ij[:, 0], goal_ij[:, 1]] = True
+    blocked = torch.zeros(b, h, w, device=free.device).masked_fill_(~free, float("inf"))
     dist = torch.full((b, h, w), float("inf"), device=free.device)
     dist[batch, goal_ij[:, 0], goal_ij[:, 1]] = 0.0
-    free_t = free.transpose(1, 2).contiguous()
+    blocked_t = blocked.transpose(1, 2).contiguous()
     sweeps = 0
     for sweeps in range(1, max_sweeps + 1):  # noqa: B007 (the count is returned)
         before = dist.clone()
-        _relax_rows(dist, free, reverse=False)
-        _relax_rows(dist, free, reverse=True)
+        _relax_rows(dist, blocked, reverse=False)
+        _relax_rows(dist, blocked, reverse=True)
         dist_t = dist.transpose(1, 2).contiguous()
-        _relax_rows(dist_t, free_t, reverse=False)
-        _relax_rows(dist_t, free_t, reverse=True)
+        _relax_rows(dist_t, blocked_t, reverse=False)
+        _relax_rows(dist_t, blocked_t, reverse=True)
         dist = dist_t.transpose(1, 2).contiguous()
         if torch.equal(dist, before):
             break

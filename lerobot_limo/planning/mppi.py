@@ -149,37 +149,45 @@ class _Objective:
             self.fp_size = fp.values.shape[2]
             self.fp_map_offset = (map_index * config.num_headings).view(b, 1, 1)
 
-    def _cells(self, x: torch.Tensor, y: torch.Tensor, pad: int = 0):
-        res = self.cfg.map_resolution_m
-        i = torch.floor((x + self.half_extent) / res).to(torch.int32) + pad
-        j = torch.floor((y + self.half_extent) / res).to(torch.int32) + pad
+    def _cells(self, x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Integer cells (int32, possibly off the map) of robot-centric points."""
+        inv = 1.0 / self.cfg.map_resolution_m
+        i = torch.floor((x + self.half_extent) * inv).to(torch.int32)
+        j = torch.floor((y + self.half_extent) * inv).to(torch.int32)
         return i, j
+
+    def _field_at(self, i: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
+        """Distance-field values at cells ``(B, ...)`` (clamped onto the map)."""
+        n = self.cfg.map_size_cells
+        b = i.shape[0]
+        offset = (torch.arange(b, device=i.device, dtype=torch.int32) * (n * n)).view(
+            (b,) + (1,) * (i.dim() - 1)
+        )
+        flat = offset + i.clamp(0, n - 1) * n + j.clamp(0, n - 1)
+        return self.field.view(-1).index_select(0, flat.view(-1)).view(i.shape)
 
     def goal_distance(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """max(Euclidean, field) distance ``(B, ...)`` of points ``(B, ...)`` to each problem's goal."""
         b = x.shape[0]
         view = (b,) + (1,) * (x.dim() - 1)
         euclid = torch.hypot(x - self.goal_x.view(view), y - self.goal_y.view(view))
-        n = self.cfg.map_size_cells
-        i, j = self._cells(x, y)
-        flat = (i.clamp(0, n - 1) * n + j.clamp(0, n - 1)).reshape(b, -1).long()
-        geo = torch.gather(self.field, 1, flat).view(euclid.shape)
-        return torch.maximum(euclid, geo)
+        return torch.maximum(euclid, self._field_at(*self._cells(x, y)))
 
-    def footprint_cost(self, x, y, yaw) -> tuple[torch.Tensor, torch.Tensor]:
+    def footprint_cost(self, x, y, yaw, cells=None) -> tuple[torch.Tensor, torch.Tensor]:
         """(mean footprint cost, unknown fraction) ``(B, P, H)``."""
         c = self.cfg
         if c.mode == "exact":
             states = torch.stack([x, y, yaw], dim=-1)
             return footprint_cost_exact(self.maps.cost, self.map_index, states, c)
-        s = self.fp_size
-        i, j = self._cells(x, y, self.fp_pad)
-        inside = (i >= 0) & (i < s) & (j >= 0) & (j < s)
+        s, pad = self.fp_size, self.fp_pad
+        i, j = cells if cells is not None else self._cells(x, y)
+        i, j = i + pad, j + pad
+        ic, jc = i.clamp(0, s - 1), j.clamp(0, s - 1)
+        inside = ((ic == i) & (jc == j)).unsqueeze(-1)
         heading = torch.round(yaw * (1.0 / c.heading_bin_width)).to(torch.int32).remainder_(c.num_headings)
-        flat = ((self.fp_map_offset + heading) * s + i.clamp_(0, s - 1)) * s + j.clamp_(0, s - 1)
-        vals = self.fp_values.index_select(0, flat.view(-1)).view(*flat.shape, 2)
-        zero = torch.zeros((), device=x.device)
-        return torch.where(inside, vals[..., 0], zero), torch.where(inside, vals[..., 1], zero)
+        flat = ((self.fp_map_offset + heading) * s + ic) * s + jc
+        vals = self.fp_values.index_select(0, flat.view(-1)).view(*flat.shape, 2) * inside
+        return vals[..., 0], vals[..., 1]
 
     def values(self, population: torch.Tensor) -> torch.Tensor:
         """MPPI value ``(B, P)`` of action sequences ``(B, P, 3, H)``: minus the mean waypoint cost."""
@@ -192,10 +200,10 @@ class _Objective:
             c.min_angular_speed,
         )
         x, y, yaw = _integrate(vx, vy, wz, self.start[:, None], c.dt, c.rotate_with_post_step_yaw)
-        mean_cost, unknown = self.footprint_cost(x, y, yaw)
-        trav = c.traversability_cost * mean_cost + c.unknown_cost * unknown
+        cells = self._cells(x, y)
+        mean_cost, unknown = self.footprint_cost(x, y, yaw, cells)
         effort = c.effort_vx * vx.abs() + c.effort_vy * vy.abs() + c.effort_wz * wz.abs()
-        dist = self.goal_distance(x, y)
+        dist = torch.maximum(torch.hypot(x - self.goal_x, y - self.goal_y), self._field_at(*cells))
         position = c.position_cost * torch.log1p(c.distance_pre_log_factor * dist)
         excess = (position.mean(dim=(1, 2), keepdim=True) - c.position_cost_mean_limit).clamp_min(0.0)
         heading_error = angle_difference(yaw, self.goal_yaw)
@@ -204,7 +212,8 @@ class _Objective:
             heading_weight = heading_weight.amax(dim=1, keepdim=True)
         cost = position - excess + effort + c.heading_cost * heading_error * heading_weight
         at_goal = (heading_error < c.at_goal_heading_tolerance) & (dist < c.at_goal_position_tolerance)
-        cost = torch.where(at_goal, torch.full((), -c.at_goal_reward, device=x.device), cost) + trav
+        cost = torch.where(at_goal, torch.full((), -c.at_goal_reward, device=x.device), cost)
+        cost += c.traversability_cost * mean_cost + c.unknown_cost * unknown
         return torch.nan_to_num(-cost.mean(dim=-1), nan=-1e10)
 
 
