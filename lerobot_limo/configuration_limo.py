@@ -23,6 +23,20 @@ CAMERA_LAYOUTS = (("front",), ("front", "left", "right"))
 IMAGE_NORMALIZATIONS = ("none", "imagenet")
 
 
+class _OneCycleLR(torch.optim.lr_scheduler.OneCycleLR):
+    """OneCycleLR that says clearly why a resumed run cannot change its length."""
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        saved, requested = state_dict.get("total_steps"), self.total_steps
+        if saved is not None and saved != requested:
+            raise ValueError(
+                f"the checkpoint's one_cycle schedule spans {saved} steps but this run asks for --steps="
+                f"{requested}; a one-cycle schedule is defined over the whole run, so resume with "
+                f"--steps={saved} (or start a new run from the weights with --policy.path=...)"
+            )
+        super().load_state_dict(state_dict)
+
+
 @LRSchedulerConfig.register_subclass("one_cycle")
 @dataclass
 class OneCycleSchedulerConfig(LRSchedulerConfig):
@@ -53,7 +67,7 @@ class OneCycleSchedulerConfig(LRSchedulerConfig):
     def build(self, optimizer: torch.optim.Optimizer, num_training_steps: int):
         if num_training_steps < 2:
             raise ValueError(f"one_cycle needs at least 2 training steps, got --steps={num_training_steps}")
-        return torch.optim.lr_scheduler.OneCycleLR(
+        return _OneCycleLR(
             optimizer,
             max_lr=[group["lr"] for group in optimizer.param_groups],
             total_steps=num_training_steps,

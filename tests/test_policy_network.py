@@ -212,3 +212,14 @@ def test_help_text_of_every_field_is_printable():
         for f in dataclasses.fields(cls):
             doc = get_attribute_docstring(cls, f.name)
             assert "%" not in doc.comment_above + doc.comment_inline + doc.docstring_below, f.name
+
+
+def test_one_cycle_resume_needs_the_same_run_length():
+    config = tiny_config()
+    params = [nn.Parameter(torch.zeros(2))]
+    first = config.get_scheduler_preset().build(config.get_optimizer_preset().build(params), 10)
+    same = config.get_scheduler_preset().build(config.get_optimizer_preset().build(params), 10)
+    same.load_state_dict(first.state_dict())
+    longer = config.get_scheduler_preset().build(config.get_optimizer_preset().build(params), 20)
+    with pytest.raises(ValueError, match="spans 10 steps but this run asks for --steps=20"):
+        longer.load_state_dict(first.state_dict())
