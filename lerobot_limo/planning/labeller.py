@@ -195,7 +195,7 @@ class GeometricLabeller:
     def label(self, elevation: np.ndarray | torch.Tensor, frame_ids: Sequence[int]) -> LabelBatch:
         """Label B frames: ``elevation (B, 200, 200)`` (NaN unknown), one id per frame."""
         t_start = time.perf_counter()
-        z = torch.as_tensor(np.asarray(elevation, dtype=np.float32))
+        z = torch.from_numpy(np.array(elevation, dtype=np.float32))  # a copy: inputs may be read-only
         if z.dim() != 3 or tuple(z.shape[1:]) != schema.ELEVATION_SHAPE:
             raise ValueError(
                 f"elevation must be (B, {schema.ELEVATION_SHAPE[0]}, {schema.ELEVATION_SHAPE[1]}), "

@@ -1,0 +1,292 @@
+"""D_GEO labelling of datasets: limo-convert --geometric.goals_per_frame, limo-label, limo-plan-viz.
+
+One tiny synthetic GrandTour mission (converters/synthetic.py) is converted twice, without and with
+geometric slots; limo-label then labels the first one. Checked: teleop slot, images and every other column
+unchanged, geometric slots filled (and equal to the ones made during conversion), stats consistent with the
+data, LeRobotDataset loads the result, the input untouched, bad inputs refused with clear messages.
+"""
+
+from __future__ import annotations
+
+import filecmp
+import functools
+import hashlib
+import json
+import shutil
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from converters.synthetic import generate_mission
+from lerobot_limo import dataset_schema as schema
+from lerobot_limo.cli import convert as convert_cli
+from lerobot_limo.cli import label as label_cli
+from lerobot_limo.cli import plan_viz
+from lerobot_limo.planning import PlannerConfig, labeller
+
+K = 2
+SMALL = {"population_size": 32, "num_iterations": 3, "num_headings": 8}
+SMALL_FLAGS = [f"--planner.{k}={v}" for k, v in SMALL.items()]
+DATA_FILE = "data/chunk-000/file-000.parquet"
+
+
+def _convert(bags, root, *extra):
+    args = [
+        "--source.type=grandtour_bags",
+        f"--source.path={bags}",
+        "--repo_id=test/label_src",
+        f"--root={root}",
+        "--image_height=32",
+        "--image_width=48",
+        "--progress=false",
+        "--teleop.variant=released",  # shorter goal times: most frames get a teleop sample
+        *extra,
+    ]
+    assert convert_cli.main(args) == 0
+
+
+def _tree_digest(root):
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.fixture(scope="module")
+def datasets(tmp_path_factory):
+    out = tmp_path_factory.mktemp("label")
+    mission = generate_mission(
+        out / "syn",
+        seed=4,
+        duration_s=7.0,
+        image_hw=(32, 48),
+        camera_rate_hz=2.0,
+        write_zarr=False,
+        show_progress=False,
+    )
+    bags = mission.bag_dir.parent
+    plain = out / "plain"
+    _convert(bags, plain)
+    # Conversion with geometric slots goes through the CLI's own labeller hook, with a small planner.
+    small_factory = functools.partial(labeller.make_label_frame, planner_config=PlannerConfig(**SMALL))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(labeller, "make_label_frame", small_factory)
+        converted = out / "converted"
+        _convert(bags, converted, f"--geometric.goals_per_frame={K}", "--geometric.seed=5")
+    before = _tree_digest(plain)
+    labelled = out / "labelled"
+    args = [
+        f"--input_root={plain}",
+        f"--output_root={labelled}",
+        "--output_repo_id=test/label_geo",
+        f"--geometric.goals_per_frame={K}",
+        "--geometric.seed=5",
+        "--batch_size=3",
+        "--progress=false",
+        *SMALL_FLAGS,
+    ]
+    assert label_cli.main(args) == 0
+    return {"plain": plain, "converted": converted, "labelled": labelled, "before": before, "out": out}
+
+
+def _table(root):
+    return pq.read_table(root / DATA_FILE)
+
+
+def _column_bits(table, name):
+    """The column's type and raw values, flattened (NaN-safe: bits, not float comparison)."""
+    import pyarrow as pa
+
+    column = table.column(name).combine_chunks()
+    if isinstance(column, pa.ExtensionArray):
+        column = column.storage
+    while pa.types.is_list(column.type) or pa.types.is_fixed_size_list(column.type):
+        column = column.flatten()
+    return str(table.schema.field(name).type), column.to_numpy(zero_copy_only=False).tobytes()
+
+
+def _slots(root):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("test/x", root=root)
+    hf = ds.hf_dataset.with_format("numpy")
+    g = ds.features[schema.GOAL_KEY]["shape"][0]
+    n = len(ds)
+    return ds, {
+        "goal": np.asarray(hf[schema.GOAL_KEY]).reshape(n, g, 3),
+        "source": np.asarray(hf[schema.GOAL_SOURCE_KEY]).reshape(n, g),
+        "action": np.asarray(hf[schema.ACTION_KEY]).reshape(n, g, schema.NUM_WAYPOINTS, 3),
+    }
+
+
+def test_convert_with_geometric_slots_fills_them(datasets):
+    ds, slots = _slots(datasets["converted"])
+    assert ds.features[schema.GOAL_KEY]["shape"] == (1 + K, 3)
+    assert (slots["source"][:, 1:] == schema.SOURCE_GEOMETRIC).all()
+    assert (slots["source"][:, 0] == schema.SOURCE_TELEOP).any()
+    paths = slots["action"][:, 1:]
+    assert np.abs(paths[:, :, 0, :2]).max() <= 0.1 + 1e-5  # paths start at the robot
+    item = ds[0]
+    assert tuple(item[schema.ACTION_KEY].shape) == (1 + K, schema.NUM_WAYPOINTS, 3)
+    meta = json.loads((datasets["converted"] / "meta/limo.json").read_text())
+    assert meta["geometric_labelled"] is True and meta["num_goal_slots"] == 1 + K
+
+
+def test_label_keeps_teleop_columns_and_images_exactly(datasets):
+    plain, labelled = datasets["plain"], datasets["labelled"]
+    src, dst = _table(plain), _table(labelled)
+    assert src.column_names == dst.column_names and len(src) == len(dst)
+    for name in src.column_names:
+        if name not in (schema.GOAL_KEY, schema.GOAL_SOURCE_KEY, schema.ACTION_KEY):
+            assert _column_bits(dst, name) == _column_bits(src, name), name
+    _, before = _slots(plain)
+    ds, after = _slots(labelled)
+    for key in ("goal", "source", "action"):
+        np.testing.assert_array_equal(after[key][:, 0], before[key][:, 0])  # slot 0, bit for bit
+    assert (before["source"][:, 0] == schema.SOURCE_TELEOP).any()
+    # Videos are the same files (linked, not re-encoded) and decode to the same frames.
+    src_videos = sorted((plain / "videos").rglob("*.mp4"))
+    assert src_videos
+    for video in src_videos:
+        assert filecmp.cmp(video, labelled / video.relative_to(plain), shallow=False)
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    original = LeRobotDataset("test/x", root=plain)
+    key = schema.image_key("front")
+    for i in (0, len(ds) // 2, len(ds) - 1):
+        assert (ds[i][key] == original[i][key]).all()
+    # The input is untouched.
+    assert _tree_digest(plain) == datasets["before"]
+
+
+def test_label_fills_geometric_slots_like_conversion_does(datasets):
+    ds, after = _slots(datasets["labelled"])
+    assert ds.features[schema.GOAL_KEY]["shape"] == (1 + K, 3)
+    assert ds.features[schema.GOAL_SOURCE_KEY]["shape"] == (1 + K,)
+    assert ds.features[schema.ACTION_KEY]["shape"] == (1 + K, schema.NUM_WAYPOINTS, 3)
+    assert (after["source"][:, 1:] == schema.SOURCE_GEOMETRIC).all()
+    # Same seed, same maps, frame ids = dataset index: the labels made during conversion (other batch
+    # size) and by limo-label agree.
+    _, converted = _slots(datasets["converted"])
+    np.testing.assert_allclose(after["goal"][:, 1:], converted["goal"][:, 1:], atol=1e-6)
+    np.testing.assert_allclose(after["action"][:, 1:], converted["action"][:, 1:], atol=1e-4)
+    meta = json.loads((datasets["labelled"] / "meta/limo.json").read_text())
+    geo = meta["geometric_labelling"]
+    assert meta["repo_id"] == "test/label_geo" and meta["num_goal_slots"] == 1 + K
+    assert geo["goals_per_frame"] == K and geo["seed"] == 5 and geo["planner"]["population_size"] == 32
+    assert geo["summary"]["frames"] == len(ds) and geo["summary"]["plans"] == K * len(ds)
+    assert geo["source_dataset"]["repo_id"] == "test/label_src"
+
+
+def test_label_stats_match_the_data(datasets):
+    from lerobot.datasets.compute_stats import compute_episode_stats
+
+    ds, after = _slots(datasets["labelled"])
+    stats = json.loads((datasets["labelled"] / "meta/stats.json").read_text())
+    for key, values in ((schema.GOAL_KEY, after["goal"]), (schema.ACTION_KEY, after["action"])):
+        flat = values.reshape(-1, 3)
+        np.testing.assert_allclose(stats[key]["mean"], flat.mean(0), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(stats[key]["min"], flat.min(0))
+        np.testing.assert_allclose(stats[key]["max"], flat.max(0))
+        np.testing.assert_allclose(stats[key]["std"], flat.std(0), rtol=1e-4, atol=1e-6)
+        assert stats[key]["count"] == [len(ds)]
+    np.testing.assert_allclose(stats[schema.GOAL_SOURCE_KEY]["mean"], after["source"].mean(0))
+    # Unchanged features keep their stats.
+    src_stats = json.loads((datasets["plain"] / "meta/stats.json").read_text())
+    assert stats[schema.STATE_KEY] == src_stats[schema.STATE_KEY]
+    # Per-episode stats in meta/episodes equal LeRobot's own computation on the new data.
+    episodes = pq.read_table(datasets["labelled"] / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    features = {k: {**v, "shape": tuple(v["shape"])} for k, v in ds.meta.features.items()}
+    episode_index = np.asarray(ds.hf_dataset.with_format("numpy")["episode_index"])
+    for row in episodes:
+        rows = episode_index == row["episode_index"]
+        expected = compute_episode_stats({schema.ACTION_KEY: after["action"][rows]}, features)
+        np.testing.assert_allclose(
+            row[f"stats/{schema.ACTION_KEY}/mean"], expected[schema.ACTION_KEY]["mean"]
+        )
+        np.testing.assert_allclose(row[f"stats/{schema.ACTION_KEY}/q50"], expected[schema.ACTION_KEY]["q50"])
+    assert ds.meta.stats[schema.ACTION_KEY]["mean"].shape == (3,)
+
+
+def test_label_refuses_bad_inputs_and_existing_output(datasets, tmp_path, capsys):
+    plain, labelled = datasets["plain"], datasets["labelled"]
+
+    def run(*args):
+        code = label_cli.main([*args, "--progress=false", *SMALL_FLAGS])
+        return code, capsys.readouterr().err
+
+    code, err = run(f"--input_root={plain}", f"--output_root={labelled}")
+    assert code == 1 and "already exists" in err and "--overwrite=true" in err
+    code, err = run(f"--input_root={plain}", f"--output_root={plain}", "--overwrite=true")
+    assert code == 1 and "overlap" in err
+    code, err = run(f"--input_root={tmp_path / 'nothing'}", f"--output_root={tmp_path / 'o'}")
+    assert code == 1 and "does not exist" in err
+    code, err = run(f"--input_root={datasets['out'] / 'syn'}", f"--output_root={tmp_path / 'o'}")
+    assert code == 1 and "is not a LeRobot dataset" in err and "meta/info.json" in err
+    code, err = run(
+        f"--input_root={plain}", f"--output_root={tmp_path / 'o'}", "--geometric.goals_per_frame=0"
+    )
+    assert code == 1 and "goals_per_frame must be >= 1" in err
+    code, err = run(f"--input_root={plain}", f"--output_root={tmp_path / 'o'}", "--planner.mode=slow")
+    assert code == 1 and "mode must be 'fast' or 'exact'" in err
+
+    # Only the metadata matters for these checks: copy meta/, then break it.
+    def broken(name, edit):
+        root = tmp_path / name
+        shutil.copytree(plain / "meta", root / "meta")
+        shutil.copytree(plain / "data", root / "data")
+        info = json.loads((root / "meta/info.json").read_text())
+        edit(info)
+        (root / "meta/info.json").write_text(json.dumps(info))
+        return root
+
+    no_elevation = broken("no_elev", lambda info: info["features"].pop(schema.ELEVATION_KEY))
+    code, err = run(f"--input_root={no_elevation}", f"--output_root={tmp_path / 'o'}")
+    assert code == 1 and "has no observation.elevation" in err and "--with_elevation=true" in err
+    not_limo = broken("not_limo", lambda info: info["features"].pop(schema.GOAL_KEY))
+    code, err = run(f"--input_root={not_limo}", f"--output_root={tmp_path / 'o'}")
+    assert code == 1 and "is not a LiMo dataset" in err and "observation.goal" in err
+    bad_shape = broken("bad_shape", lambda info: info["features"][schema.ACTION_KEY].update(shape=[1, 20, 3]))
+    code, err = run(f"--input_root={bad_shape}", f"--output_root={tmp_path / 'o'}")
+    assert code == 1 and "feature action has shape [1, 20, 3], expected [1, 50, 3]" in err
+    assert not (tmp_path / "o").exists() and not (tmp_path / ".o.partial").exists()
+
+
+def test_label_overwrite_replaces_and_failure_leaves_target(datasets, tmp_path, monkeypatch):
+    target = tmp_path / "geo"
+    small = labeller.make_label_frame(1, seed=0, planner_config=PlannerConfig(**SMALL))
+    labeller.label_dataset(datasets["labelled"], target, small, show_progress=False)  # relabel: G 3 -> 2
+    meta = json.loads((target / "meta/limo.json").read_text())
+    assert meta["num_goal_slots"] == 2 and meta["geometric_labelling"]["replaced_geometric_slots"] == K
+    digest = _tree_digest(target)
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("planner exploded")
+
+    again = labeller.make_label_frame(1, seed=1, planner_config=PlannerConfig(**SMALL))
+    monkeypatch.setattr(again, "label", fail)
+    with pytest.raises(RuntimeError, match="planner exploded"):
+        labeller.label_dataset(datasets["plain"], target, again, overwrite=True, show_progress=False)
+    assert _tree_digest(target) == digest  # the old dataset is still there, untouched
+    assert not (tmp_path / ".geo.partial").exists()
+
+
+def test_plan_viz_writes_a_png(datasets, tmp_path, capsys):
+    out = tmp_path / "frame.png"
+    args = [f"--root={datasets['labelled']}", "--episode_index=0", "--frame_index=1", f"--output={out}"]
+    assert plan_viz.main([*args, "--replan=true", *SMALL_FLAGS]) == 0
+    png = out.read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    from PIL import Image
+
+    image = Image.open(out)
+    assert image.width > 600 and image.height > 600  # stored and re-planned pictures, stacked
+    assert plan_viz.main([f"--root={datasets['labelled']}", "--index=999", f"--output={out}"]) == 1
+    assert "--index=999 is out of range" in capsys.readouterr().err
+    assert (
+        plan_viz.main([f"--root={datasets['labelled']}", "--index=0", "--episode_index=0", f"--output={out}"])
+        == 1
+    )
+    assert "pick the frame with --index=N" in capsys.readouterr().err
