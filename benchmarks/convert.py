@@ -115,9 +115,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--work_dir", type=Path, default=Path("/tmp/limo-bench-convert"))
     parser.add_argument("--decode_workers", type=int, default=2)
-    parser.add_argument("--max_episode_frames", type=int, default=3000)
+    parser.add_argument("--max_episode_frames", type=int, default=500)
     parser.add_argument("--with_elevation", type=lambda s: s.lower() in ("1", "true", "yes"), default=True)
-    parser.add_argument("--configs", nargs="+", default=["elevation", "no_elevation", "elevation_ep300"])
+    parser.add_argument("--configs", nargs="+", default=["elevation", "no_elevation", "elevation_ep3000"])
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     parser.add_argument("--out", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -128,9 +128,9 @@ def main() -> None:
     missions = {d: _mission(args.work_dir, d) for d in args.durations}
     print(json.dumps({"micro": _micro(missions[args.durations[0]])}, indent=1), flush=True)
     presets = {
-        "elevation": ["--with_elevation", "true", "--max_episode_frames", "3000"],
+        "elevation_ep3000": ["--with_elevation", "true", "--max_episode_frames", "3000"],
         "no_elevation": ["--with_elevation", "false", "--max_episode_frames", "3000"],
-        "elevation_ep300": ["--with_elevation", "true", "--max_episode_frames", "300"],
+        "elevation": ["--with_elevation", "true", "--max_episode_frames", "500"],
     }
     rows = []
     for name in args.configs:

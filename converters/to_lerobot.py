@@ -102,7 +102,7 @@ class WriterConfig:
     max_pose_gap_s: float = 0.5
     max_frame_gap_s: float = 0.5
     min_episode_frames: int = 2
-    max_episode_frames: int = 3000
+    max_episode_frames: int = 500
     batch_size: int = 16
     decode_workers: int = 2
     vcodec: str = "libsvtav1"

@@ -175,7 +175,7 @@ class ConvertConfig:
     skip_failed_missions: bool = False
     teleop: TeleopConfig = field(default_factory=TeleopConfig)
     geometric: GeometricConfig = field(default_factory=GeometricConfig)
-    max_episode_frames: int = 3000
+    max_episode_frames: int = 500
     decode_workers: int = 2
     vcodec: str = "libsvtav1"
     progress: bool = True
