@@ -161,3 +161,51 @@ def test_grandtour_preset_yaml_matches_builtin():
     assert json.loads(json.dumps(raw)) == json.loads(json.dumps(GRANDTOUR_TOPICS))
     split = yaml.safe_load((REPO_ROOT / "configs" / "grandtour_split.yaml").read_text())
     assert len(split["test"]) == 6 and len(split["val"]) == 2
+
+
+def test_side_cameras(tmp_path):
+    import pytest as _pytest
+
+    from converters.mission import MissionError
+
+    rec = Recording(duration_s=3.0, with_maps=False, cameras=("front", "left"))
+    write_ros1_mission(tmp_path / MISSION, rec)
+    mission = GrandTourBagMission(tmp_path / MISSION)
+    assert mission.cameras == ("front", "left")
+    cfg = WriterConfig(
+        repo_id="test/limo",
+        root=tmp_path / "ds",
+        image_hw=(32, 48),
+        cameras=("front", "left"),
+        show_progress=False,
+    )
+    with LimoDatasetWriter(cfg) as writer:
+        writer.add_mission(mission)
+    ds, _, _ = _columns(cfg.root)
+    assert tuple(ds[0]["observation.images.left"].shape) == (3, 32, 48)
+    cfg = WriterConfig(
+        repo_id="test/limo",
+        root=tmp_path / "ds2",
+        image_hw=(32, 48),
+        cameras=("front", "right"),
+        show_progress=False,
+    )
+    with _pytest.raises(MissionError, match=r"has no \['right'\] camera"), LimoDatasetWriter(cfg) as writer:
+        writer.add_mission(GrandTourBagMission(tmp_path / MISSION))
+    assert not cfg.root.exists()
+
+
+def test_push_to_hub_sends_card(converted, monkeypatch):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from converters.to_lerobot import push_limo_dataset
+
+    sent = {}
+    monkeypatch.setattr(
+        LeRobotDataset, "push_to_hub", lambda self, **kw: sent.update(kw, repo_id=self.repo_id)
+    )
+    _, root, _ = converted
+    push_limo_dataset(root, "me/limo_test", private=True)
+    assert sent["repo_id"] == "me/limo_test" and sent["private"] is True
+    assert "LiMo" in sent["tags"] and "observation.goal_source" in sent["dataset_description"]
+    assert "2601.17815" in sent["paper"]
