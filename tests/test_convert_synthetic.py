@@ -6,6 +6,8 @@ trajectory), elevation maps (2 cm where known, correct orientation), and the zar
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 from scipy import ndimage
@@ -91,28 +93,16 @@ def test_elevation_matches_world(synthetic):
     assert checked >= 10
 
 
-@pytest.mark.parametrize("packing", ["folders", "tars"])
-def test_zarr_route_equals_bag_route(synthetic, packing, tmp_path):
+def test_zarr_route_equals_bag_route(synthetic, tmp_path):
+    """The hub layout (only <topic>.tar files); extracted folders are covered in test_convert_zarr.py."""
     mission, _, _, from_bags, _, _ = synthetic
-    folder = mission.zarr_dir
-    if packing == "tars":  # the hub layout: only <topic>.tar files
-        import shutil
-
-        folder = tmp_path / mission.name
-        shutil.copytree(
-            mission.zarr_dir,
-            folder,
-            ignore=lambda d, names: [
-                n
-                for n in names
-                if (__import__("pathlib").Path(d) / n).is_dir() and d != str(mission.zarr_dir)
-            ],
-        )
-        for sub in ("data", "images"):
-            for p in (folder / sub).iterdir():
-                if p.is_dir():
-                    shutil.rmtree(p)
-        assert not [p for p in (folder / "data").iterdir() if p.is_dir()]
+    folder = tmp_path / mission.name
+    for sub in ("data", "images", "metadata"):
+        (folder / sub).mkdir(parents=True)
+        for p in (mission.zarr_dir / sub).iterdir():
+            if p.is_file():
+                shutil.copy(p, folder / sub / p.name)
+    assert sorted(p.suffix for p in (folder / "data").iterdir()) == [".tar"] * 4
     _, from_zarr = _convert(GrandTourZarrMission(folder), tmp_path / "ds_zarr")
     np.testing.assert_allclose(from_zarr["t"], from_bags["t"], atol=1e-6)
     np.testing.assert_allclose(from_zarr["observation.state"], from_bags["observation.state"], atol=2e-3)

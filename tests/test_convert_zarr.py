@@ -34,8 +34,9 @@ def _convert(mission, root):
     }
 
 
-@pytest.mark.parametrize("tarred", [False, True])
-def test_zarr_route_equals_bag_route(tmp_path, tarred):
+def test_zarr_route_equals_bag_route(tmp_path):
+    """Extracted folders here; the hub's tar-only layout is covered in test_convert_synthetic.py."""
+    tarred = False
     rec = Recording(duration_s=6.0, lever_arm=0.0)
     write_ros1_mission(tmp_path / "bags" / MISSION, rec, mission=MISSION)
     write_zarr_mission(tmp_path / "zarr" / MISSION, rec, tar_data=tarred, tar_images=tarred)
