@@ -282,9 +282,14 @@ class BagMission(Mission):
     def _read_topic_list(self) -> dict[str, str]:
         reader = self._open()
         try:
+            self._counts = {topic: int(info.msgcount) for topic, info in reader.topics.items()}
             return {topic: info.msgtype for topic, info in reader.topics.items()}
         finally:
             reader.close()
+
+    def expected_frames(self, camera: str = "front") -> int | None:
+        cam = self.topics.cameras.get(camera)
+        return self._counts.get(cam.topic) if cam is not None else None
 
     def _require(self, topic: str, role: str, types: set[str] | None = None) -> str:
         if topic not in self._present:

@@ -242,6 +242,12 @@ class GrandTourZarrMission(Mission):
             frame_id=str(info.get("frame_id", "")),
         )
 
+    def expected_frames(self, camera: str = "front") -> int | None:
+        try:
+            return len(self._camera_times(camera)) if camera in self.cameras else None
+        except MissionError:
+            return None
+
     def _camera_times(self, camera: str) -> np.ndarray:
         topic = CAMERA_TOPICS[camera]
         return self._array(

@@ -177,6 +177,10 @@ class Mission(ABC):
     def has_elevation(self) -> bool:
         return True
 
+    def expected_frames(self, camera: str = "front") -> int | None:
+        """Number of images of ``camera`` if cheaply known (for progress bars), else None."""
+        return None
+
     def description(self) -> dict:
         """Source details recorded in the dataset metadata (path, topics, frames)."""
         return {}

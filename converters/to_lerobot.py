@@ -327,7 +327,13 @@ class LimoDatasetWriter:
         if need_map and not read_maps:
             report.notes["mission has no elevation maps: maps stored as unknown (NaN)"] = 1
         drops = DropCounter()
-        progress = tqdm(desc=f"{mission.name}", unit="frame", disable=not cfg.show_progress, leave=False)
+        progress = tqdm(
+            desc=f"{mission.name}",
+            total=mission.expected_frames(cfg.assembly.key_camera),
+            unit="frame",
+            disable=not cfg.show_progress,
+            leave=False,
+        )
 
         def on_read():
             report.frames_read += 1
