@@ -145,6 +145,8 @@ class ConvertConfig:
         with_elevation: store the robot-centric elevation maps (needed by limo-label and limo-eval).
         fps: dataset frame rate (GrandTour cameras: 10 Hz).
         elevation_tolerance_s: the nearest map within this time of an image is used, else the map is unknown.
+        reorder_window_s: messages whose header stamps run up to this far behind the recording order are
+            put back in order; later ones are dropped and counted (raise it for maps published with a lag).
         split_file: YAML of mission splits (configs/grandtour_split.yaml); missions not listed get its default.
         split: one split for every mission (overrides split_file).
         missions: convert only these mission names.
@@ -169,6 +171,7 @@ class ConvertConfig:
     with_elevation: bool = True
     fps: int = 10
     elevation_tolerance_s: float = 0.25
+    reorder_window_s: float = 1.0
     split_file: Path | None = None
     split: str | None = None
     missions: list[str] | None = None
@@ -238,7 +241,9 @@ def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tupl
         fps=cfg.fps,
         overwrite=cfg.overwrite,
         teleop=cfg.teleop,
-        assembly=AssemblyConfig(elevation_tolerance_s=cfg.elevation_tolerance_s),
+        assembly=AssemblyConfig(
+            elevation_tolerance_s=cfg.elevation_tolerance_s, reorder_window_s=cfg.reorder_window_s
+        ),
         max_episode_frames=cfg.max_episode_frames,
         decode_workers=cfg.decode_workers,
         vcodec=cfg.vcodec,
