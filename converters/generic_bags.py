@@ -255,7 +255,7 @@ class BagMission(Mission):
                 raise MissionError(f"bag {p} does not exist")
         self.paths = paths
         self.topics = topics
-        self.name = name or (paths[0].stem if len(paths) == 1 else paths[0].parent.name)
+        self.name = name or mission_name_for(paths)
         self.is_ros2 = any(p.is_dir() or p.suffix != ".bag" for p in paths)
         self._typestore = ros_types.ros2_typestore() if self.is_ros2 else ros_types.ros1_typestore()
         self._present = self._read_topic_list()
@@ -480,6 +480,12 @@ class BagMission(Mission):
             "elevation_topic": self.topics.elevation.topic if self.topics.elevation else None,
             "elevation_layer": self.topics.elevation.layer if self.topics.elevation else None,
         }
+
+
+def mission_name_for(paths: list[Path]) -> str:
+    """A mission's name: the bag's (or rosbag2 folder's) stem, or the folder holding several bags."""
+    paths = [Path(p) for p in paths]
+    return paths[0].stem if len(paths) == 1 else paths[0].parent.name
 
 
 def find_bag_missions(path: Path) -> list[list[Path]]:

@@ -387,6 +387,14 @@ class LimoDatasetWriter:
         }
         return report
 
+    def record_failed_mission(self, name: str, split: str, error: str) -> MissionReport:
+        """Record a mission that could not be opened (``skip_failed_missions``): in the summary and metadata."""
+        report = MissionReport(mission=name, split=split, error=error)
+        self.reports.append(report)
+        self._missions[name] = {"split": split, "counts": report.to_dict()}
+        logger.error("skipping mission %s: %s", name, error)
+        return report
+
     def _camera_infos(self, mission: Mission) -> dict:
         out = {}
         for cam in self.config.cameras:
@@ -618,8 +626,10 @@ class LimoDatasetWriter:
     def limo_metadata(self) -> dict:
         cfg = self.config
         splits: dict[str, list[str]] = {}
-        for name, m in self._missions.items():
-            splits.setdefault(m["split"], []).append(name)
+        for episode in self._episodes:  # missions that gave at least one episode
+            names = splits.setdefault(episode["split"], [])
+            if episode["mission"] not in names:
+                names.append(episode["mission"])
         return {
             "schema_version": schema.SCHEMA_VERSION,
             "repo_id": cfg.repo_id,

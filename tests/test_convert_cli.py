@@ -115,3 +115,24 @@ def test_split_file_parsing(tmp_path):
     bad.write_text("test: [a]\nval: [a]\n")
     with pytest.raises(ValueError, match="mission a is in both test and val"):
         MissionSplit.from_yaml(bad)
+
+
+def test_folder_with_a_corrupt_mission(missions_dir, tmp_path, capsys):
+    import shutil
+
+    src = tmp_path / "missions"
+    shutil.copytree(missions_dir, src)
+    bad = src / MISSIONS[1] / f"{MISSIONS[1]}_dlio.bag"
+    bad.write_bytes(bad.read_bytes()[:100])  # truncated download
+    out = tmp_path / "ds"
+    args = _args(src, out)
+    args[0:2] = ["--source.type=grandtour_bags", f"--source.path={src}"]
+    assert cli.main(args) == 1
+    assert f"{MISSIONS[1]}_dlio.bag" in capsys.readouterr().err
+    assert not out.exists()
+    assert cli.main([*args, "--skip_failed_missions=true"]) == 0
+    printed = capsys.readouterr().out
+    assert f"{MISSIONS[1]} [train]: read 0, kept 0, ERROR: cannot open bag" in printed
+    meta = load_limo_metadata(out)
+    assert meta["splits"] == {"train": [MISSIONS[0]]}
+    assert "cannot open bag" in meta["missions"][MISSIONS[1]]["counts"]["error"]

@@ -19,9 +19,11 @@ beside it and moved into place only when complete; ``--overwrite=true`` replaces
 
 from __future__ import annotations
 
+import functools
 import importlib
 import logging
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -53,7 +55,8 @@ class SourceConfig(draccus.ChoiceRegistry):
 
     path: Path | None = None
 
-    def missions(self) -> list[Mission]:
+    def missions(self) -> list[tuple[str, Callable[[], Mission]]]:
+        """``(mission name, opener)`` for each mission under ``path``; missions are opened one at a time."""
         raise NotImplementedError
 
 
@@ -71,11 +74,14 @@ class GrandTourBagsSource(SourceConfig):
     pose_source: str = "dlio"
     elevation_layer: str = "elevation"
 
-    def missions(self) -> list[Mission]:
-        from converters.grandtour_bags import GrandTourBagMission, find_grandtour_missions
+    def missions(self) -> list[tuple[str, Callable[[], Mission]]]:
+        from converters.grandtour_bags import GrandTourBagMission, find_grandtour_missions, mission_name_of
 
         return [
-            GrandTourBagMission(p, self.pose_source, self.elevation_layer)
+            (
+                mission_name_of(sorted(p.glob("*.bag"))[0]),
+                functools.partial(GrandTourBagMission, p, self.pose_source, self.elevation_layer),
+            )
             for p in find_grandtour_missions(self.path)
         ]
 
@@ -94,11 +100,11 @@ class GrandTourZarrSource(SourceConfig):
     pose_topic: str = "dlio_map_odometry"
     elevation_topic: str = "elevation_map"
 
-    def missions(self) -> list[Mission]:
+    def missions(self) -> list[tuple[str, Callable[[], Mission]]]:
         from converters.grandtour_zarr import GrandTourZarrMission, find_zarr_missions
 
         return [
-            GrandTourZarrMission(p, self.pose_topic, self.elevation_topic)
+            (p.name, functools.partial(GrandTourZarrMission, p, self.pose_topic, self.elevation_topic))
             for p in find_zarr_missions(self.path)
         ]
 
@@ -110,15 +116,18 @@ class BagsSource(SourceConfig):
 
     topics: Path | None = None
 
-    def missions(self) -> list[Mission]:
-        from converters.generic_bags import BagMission, TopicConfig, find_bag_missions
+    def missions(self) -> list[tuple[str, Callable[[], Mission]]]:
+        from converters.generic_bags import BagMission, TopicConfig, find_bag_missions, mission_name_for
 
         if self.topics is None:
             raise ValueError(
                 "--source.type=bags needs --source.topics=<topic mapping YAML> (see configs/grandtour_topics.yaml)"
             )
         topics = TopicConfig.from_yaml(self.topics)
-        return [BagMission(paths, topics) for paths in find_bag_missions(self.path)]
+        return [
+            (mission_name_for(paths), functools.partial(BagMission, paths, topics))
+            for paths in find_bag_missions(self.path)
+        ]
 
 
 @dataclass
@@ -225,12 +234,13 @@ def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tupl
     missions = cfg.source.missions()
     if cfg.missions:
         wanted = set(cfg.missions)
-        unknown = wanted - {m.name for m in missions}
+        unknown = wanted - {name for name, _ in missions}
         if unknown:
             raise MissionError(
-                f"--missions {sorted(unknown)} not found under {cfg.source.path}; found {[m.name for m in missions]}"
+                f"--missions {sorted(unknown)} not found under {cfg.source.path}; "
+                f"found {[name for name, _ in missions]}"
             )
-        missions = [m for m in missions if m.name in wanted]
+        missions = [(name, opener) for name, opener in missions if name in wanted]
     writer_cfg = WriterConfig(
         repo_id=cfg.repo_id,
         root=cfg.output_root(),
@@ -254,12 +264,19 @@ def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tupl
     from tqdm import tqdm
 
     with LimoDatasetWriter(writer_cfg, label_frame=label_frame) as writer:
-        for mission in tqdm(
+        for name, open_mission in tqdm(
             missions, desc="missions", unit="mission", disable=not cfg.progress or len(missions) < 2
         ):
-            split = splits.split_of(mission.name)
+            split = splits.split_of(name)
             if split is None:
-                logger.info("mission %s is excluded by %s", mission.name, cfg.split_file)
+                logger.info("mission %s is excluded by %s", name, cfg.split_file)
+                continue
+            try:
+                mission = open_mission()
+            except MissionError as err:
+                if not cfg.skip_failed_missions:
+                    raise
+                writer.record_failed_mission(name, split, str(err))
                 continue
             writer.add_mission(mission, split)
     return writer_cfg.root, writer.reports
