@@ -262,7 +262,7 @@ class BagMission(Mission):
         self.cameras = tuple(
             c for c in CAMERAS if c in topics.cameras and topics.cameras[c].topic in self._present
         )
-        self._tf: TfTree | None = None
+        self._tf: dict[str, TfTree] = {}
         self._camera_info: dict[str, CameraInfo | None] = {}
 
     # ---- opening and errors
@@ -336,11 +336,17 @@ class BagMission(Mission):
 
     # ---- poses
 
-    def tf_tree(self) -> TfTree:
-        if self._tf is None:
+    def tf_tree(self, static_only: bool = False) -> TfTree:
+        """The TF tree of /tf_static (and /tf unless ``static_only``: a dense /tf is costly to read)."""
+        key = "static" if static_only else "full"
+        if key not in self._tf:
             tree = TfTree()
-            tf_topics = [t for t in (self.topics.tf_topic, self.topics.tf_static_topic) if t in self._present]
-            for topic, _, msg in self._messages(tf_topics):
+            wanted = (
+                (self.topics.tf_static_topic,)
+                if static_only
+                else (self.topics.tf_topic, self.topics.tf_static_topic)
+            )
+            for topic, _, msg in self._messages([t for t in wanted if t in self._present]):
                 for tr in msg.transforms:
                     t, q = tr.transform.translation, tr.transform.rotation
                     tree.add(
@@ -350,8 +356,8 @@ class BagMission(Mission):
                         matrix_from_pose(np.array([t.x, t.y, t.z]), np.array([q.x, q.y, q.z, q.w])),
                         is_static=topic == self.topics.tf_static_topic,
                     )
-            self._tf = tree
-        return self._tf
+            self._tf[key] = tree
+        return self._tf[key]
 
     def _pose_source_track(self, name: str) -> PoseTrack:
         src = self.topics.poses[name]
@@ -387,7 +393,11 @@ class BagMission(Mission):
         """``T_child_base``: exact from /tf_static when it connects the frames, else the planar correction."""
         if child == src.base_frame.lstrip("/"):
             return np.eye(4)
-        exact = self.tf_tree().static_transform(child, src.base_frame) if self._has_tf_static() else None
+        exact = (
+            self.tf_tree(static_only=True).static_transform(child, src.base_frame)
+            if self._has_tf_static()
+            else None
+        )
         if exact is not None:
             logger.info("pose source %s: using /tf_static chain %s -> %s", name, child, src.base_frame)
             return exact
