@@ -4,7 +4,7 @@ PYTHON ?= $(shell for p in python3.12 $(wildcard /root/.pyenv/versions/3.12*/bin
 VENV := .venv
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: test lint install clean
+.PHONY: test demo lint install clean
 
 install: $(STAMP)
 
@@ -17,6 +17,10 @@ $(STAMP): pyproject.toml
 
 test: $(STAMP)
 	HF_HUB_OFFLINE=1 $(VENV)/bin/python -m pytest -q tests
+
+# The zero-download demo (about 10 minutes on a 2-core CPU); pass flags with DEMO_ARGS="--device=cuda ...".
+demo: $(STAMP)
+	HF_HUB_OFFLINE=1 $(VENV)/bin/limo-demo --overwrite=true $(DEMO_ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -1,0 +1,478 @@
+"""``limo-demo``: LiMo's key idea end to end, offline, on synthetic GrandTour-format missions.
+
+A little teleoperation data, multiplied by planner labels. The demo
+
+1. synthesises ``--missions`` missions (ROS1 bags in the GrandTour layout, with their ground truth); the
+   last ``--test_missions`` of them are held out;
+2. converts them with ``limo-convert``'s code: the teleop slot plus ``--goals_per_frame`` geometric (MPPI)
+   slots per frame, elevation maps stored, a split file marking the held-out missions as ``test``;
+3. trains two LiMo policies with the real ``lerobot-train --policy.type=limo`` (subprocesses, a small
+   randomly initialised DINOv2, nothing downloaded): one on teleop goals only (D_TEL), one on teleop and
+   geometric goals (D_AUG), same steps, same seed;
+4. evaluates both on the held-out mission(s) with the paper's metrics (collision, success, SPL) on D_TEL and
+   D_AUG goals, beside the straight-line baseline, the dataset labels and the geometric planner as an
+   oracle, with collisions and geodesic distances measured on the ground-truth heightfield;
+5. draws a PNG of a few held-out frames (image, risk map, goals, predicted paths vs labels).
+
+Everything goes to ``--output_dir`` (report.md, report.json, demo_frames.png, the dataset, the runs).
+
+Examples::
+
+    limo-demo                                    # defaults, about 10 minutes on a 2-core CPU
+    limo-demo --output_dir=outputs/demo --overwrite=true --device=cuda --train_steps=2000
+    limo-demo --missions=2 --duration_s=10 --train_steps=4   # a smoke run
+
+The result is a smoke-scale demonstration (random backbone, minutes of CPU training, four short synthetic
+missions), not a reproduction of the paper's numbers: the report says so.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import draccus
+import numpy as np
+import torch
+
+logger = logging.getLogger("limo-demo")
+
+HONESTY_NOTE = (
+    "This is a smoke-scale demonstration of the pipeline, not the paper's experiment: the DINOv2 backbone is "
+    "small and randomly initialised (no pretrained weights are downloaded), each policy trains for a few "
+    "hundred steps on a CPU, and the missions are a few minutes of synthetic terrain. The numbers show that "
+    "every stage runs and how the comparison is set up; they are not comparable to the paper's table II."
+)
+
+
+@dataclass
+class DemoBackboneConfig:
+    """The small, randomly initialised LiMo network of the demo (``--policy.*`` flags of lerobot-train).
+
+    Args:
+        hidden_size / num_layers / num_heads / mlp_ratio / patch_size: DINOv2 architecture.
+        freeze: freeze the backbone as the paper does; a random backbone is better trained (default false).
+        image_height / image_width: policy input size (multiples of patch_size).
+        decoder_layers / decoder_heads / dim_feedforward / dropout: waypoint decoder.
+    """
+
+    hidden_size: int = 96
+    num_layers: int = 4
+    num_heads: int = 4
+    mlp_ratio: int = 2
+    patch_size: int = 14
+    freeze: bool = False
+    image_height: int = 112
+    image_width: int = 168
+    decoder_layers: int = 2
+    decoder_heads: int = 4
+    dim_feedforward: int = 384
+    dropout: float = 0.0
+
+    def policy_flags(self) -> list[str]:
+        flags = {
+            "pretrained_backbone": "",
+            "backbone_hidden_size": self.hidden_size,
+            "backbone_num_layers": self.num_layers,
+            "backbone_num_heads": self.num_heads,
+            "backbone_mlp_ratio": self.mlp_ratio,
+            "backbone_patch_size": self.patch_size,
+            "backbone_image_size": self.image_height,
+            "freeze_backbone": str(self.freeze).lower(),
+            "image_size": f"[{self.image_height}, {self.image_width}]",
+            "n_decoder_layers": self.decoder_layers,
+            "n_heads": self.decoder_heads,
+            "dim_feedforward": self.dim_feedforward,
+            "dropout": self.dropout,
+        }
+        return [f"--policy.{k}={v}" for k, v in flags.items()]
+
+
+@dataclass
+class DemoConfig:
+    """``limo-demo`` options.
+
+    Args:
+        output_dir: where everything goes (refused if it exists, unless ``overwrite``).
+        overwrite: delete ``output_dir`` first.
+        missions: synthetic missions in all; the last ``test_missions`` are held out.
+        test_missions: held-out missions (at least 1, fewer than ``missions``).
+        duration_s: length of each mission.
+        seed: first mission seed (mission i uses seed + i); also the training and labelling seed.
+        image_height / image_width: rendered camera size (the dataset stores the policy's input size).
+        camera_rate_hz: camera rate of the synthetic missions: fewer frames, fewer planner labels.
+        elevation_rate_hz: GridMap rate of the synthetic missions.
+        goals_per_frame: K geometric goal slots per frame (paper: 10).
+        planner_population / planner_iterations: MPPI samples and iterations for the labels and the
+            oracle (released planner: 512 and 15; lowered so that labelling fits a CPU budget).
+        train_steps / batch_size / learning_rate: lerobot-train settings (one-cycle schedule to this peak).
+        device: "cpu" or "cuda" for training, labelling and evaluation.
+        backbone: the small network (see `DemoBackboneConfig`).
+        eval_frame_stride: evaluate every n-th held-out frame.
+        figure_frames: frames drawn in demo_frames.png.
+    """
+
+    output_dir: Path = Path("outputs/demo")
+    overwrite: bool = False
+    missions: int = 4
+    test_missions: int = 1
+    duration_s: float = 60.0
+    seed: int = 0
+    image_height: int = 240
+    image_width: int = 360
+    camera_rate_hz: float = 2.5
+    elevation_rate_hz: float = 5.0
+    goals_per_frame: int = 3
+    planner_population: int = 128
+    planner_iterations: int = 8
+    train_steps: int = 250
+    batch_size: int = 8
+    learning_rate: float = 1e-3
+    device: str = "cpu"
+    backbone: DemoBackboneConfig = field(default_factory=DemoBackboneConfig)
+    eval_frame_stride: int = 2
+    figure_frames: int = 4
+
+    def validate(self) -> None:
+        if not 1 <= self.test_missions < self.missions:
+            raise ValueError(
+                f"--test_missions={self.test_missions} must be >= 1 and below --missions={self.missions} "
+                "(at least one mission trains, at least one is held out)"
+            )
+        if self.goals_per_frame < 1:
+            raise ValueError(
+                f"--goals_per_frame must be >= 1 (D_AUG needs planner goals), got {self.goals_per_frame}"
+            )
+        if self.train_steps < 2:
+            raise ValueError(f"--train_steps must be >= 2 (one-cycle schedule), got {self.train_steps}")
+        if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
+            raise ValueError(f"--device must be cpu or cuda, got {self.device!r}")
+        if self.device.startswith("cuda") and not torch.cuda.is_available():
+            raise ValueError(f"--device={self.device} but torch sees no CUDA device")
+
+
+class _Stages:
+    """Stage banners and wall times."""
+
+    def __init__(self):
+        self.times: dict[str, float] = {}
+        self._t0 = time.perf_counter()
+
+    def run(self, name: str, fn, *args, **kwargs):
+        print(f"\n=== [{len(self.times) + 1}/5] {name} ===", flush=True)
+        start = time.perf_counter()
+        result = fn(*args, **kwargs)
+        self.times[name] = round(time.perf_counter() - start, 1)
+        print(f"=== {name}: {self.times[name]:.1f} s ===", flush=True)
+        return result
+
+    @property
+    def total(self) -> float:
+        return round(time.perf_counter() - self._t0, 1)
+
+
+# ---- stage 1 ----------------------------------------------------------------------------------------------
+def synthesise(cfg: DemoConfig, out: Path):
+    from converters.synthetic import SyntheticMissionConfig, generate_mission
+
+    mission_cfg = SyntheticMissionConfig(
+        duration_s=cfg.duration_s,
+        image_hw=(cfg.image_height, cfg.image_width),
+        camera_rate_hz=cfg.camera_rate_hz,
+        elevation_rate_hz=cfg.elevation_rate_hz,
+        write_zarr=False,
+    )
+    missions = []
+    for i in range(cfg.missions):
+        m = generate_mission(out / "synthetic", seed=cfg.seed + i, config=mission_cfg)
+        role = "test" if i >= cfg.missions - cfg.test_missions else "train"
+        print(f"  mission {m.name} [{role}]: {len(m.image_times['hdr_front'])} frames")
+        missions.append((m.name, role, m.ground_truth_npz))
+    return missions
+
+
+# ---- stage 2 ----------------------------------------------------------------------------------------------
+def planner_config(cfg: DemoConfig):
+    from lerobot_limo.planning import PlannerConfig
+
+    return PlannerConfig(population_size=cfg.planner_population, num_iterations=cfg.planner_iterations)
+
+
+def convert_missions(cfg: DemoConfig, out: Path, missions):
+    from lerobot_limo.cli.convert import ConvertConfig, GeometricConfig, GrandTourBagsSource, convert
+    from lerobot_limo.planning.labeller import make_label_frame
+
+    split_file = out / "split.yaml"
+    split_file.write_text(
+        "default: train\ntest:\n" + "".join(f"  - '{name}'\n" for name, role, _ in missions if role == "test")
+    )
+    convert_cfg = ConvertConfig(
+        source=GrandTourBagsSource(path=out / "synthetic" / "bags"),
+        repo_id="local/limo_demo",
+        root=out / "dataset",
+        image_height=cfg.backbone.image_height,
+        image_width=cfg.backbone.image_width,
+        with_elevation=True,
+        fps=int(round(cfg.camera_rate_hz)) or 1,
+        split_file=split_file,
+        geometric=GeometricConfig(goals_per_frame=cfg.goals_per_frame, seed=cfg.seed),
+    )
+    device = "cuda" if cfg.device.startswith("cuda") else "cpu"
+    labeller = make_label_frame(
+        cfg.goals_per_frame, cfg.seed, planner_config=planner_config(cfg), device=device
+    )
+    root, reports = convert(convert_cfg, label_frame=labeller)
+    from converters.to_lerobot import format_summary
+
+    print(format_summary(reports))
+    print("geometric labeller:\n  " + labeller.summary.format().replace("\n", "\n  "))
+    meta = json.loads((root / "meta" / "limo.json").read_text())
+    return root, meta, labeller.summary.to_dict()
+
+
+# ---- stage 3 ----------------------------------------------------------------------------------------------
+TRAININGS = {"LiMo trained on D_TEL": ["teleop"], "LiMo trained on D_AUG": ["teleop", "geometric"]}
+
+
+def train_policies(cfg: DemoConfig, out: Path, dataset_root: Path, train_episodes: list[int]):
+    checkpoints, logs = {}, {}
+    for name, sources in TRAININGS.items():
+        tag = "d_tel" if sources == ["teleop"] else "d_aug"
+        run_dir = out / f"train_{tag}"
+        command = [
+            str(Path(sys.executable).with_name("lerobot-train")),
+            "--policy.type=limo",
+            "--dataset.repo_id=local/limo_demo",
+            f"--dataset.root={dataset_root}",
+            f"--dataset.episodes=[{', '.join(str(e) for e in train_episodes)}]",
+            f"--output_dir={run_dir}",
+            f"--job_name=limo_demo_{tag}",
+            f"--policy.device={cfg.device}",
+            "--policy.push_to_hub=false",
+            f"--policy.train_goal_sources=[{', '.join(sources)}]",
+            f"--policy.optimizer_lr={cfg.learning_rate}",
+            *cfg.backbone.policy_flags(),
+            f"--steps={cfg.train_steps}",
+            f"--batch_size={cfg.batch_size}",
+            "--num_workers=0",
+            f"--save_freq={cfg.train_steps}",
+            f"--log_freq={max(cfg.train_steps // 5, 1)}",
+            f"--seed={cfg.seed}",
+        ]
+        print(f"  {name}: lerobot-train ... --policy.train_goal_sources=[{', '.join(sources)}] -> {run_dir}")
+        env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+        start = time.perf_counter()
+        log_path = out / f"train_{tag}.log"
+        with log_path.open("w") as log:
+            proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env, text=True)
+            code = proc.wait()
+        text = log_path.read_text()
+        if code != 0:
+            raise RuntimeError(
+                f"lerobot-train for {name} failed (exit {code}); log {log_path}:\n{text[-3000:]}"
+            )
+        losses = [line for line in text.splitlines() if " loss:" in line and "step:" in line]
+        last = losses[-1].split("ot_train.py")[-1].strip() if losses else "(no log line)"
+        print(f"    done in {time.perf_counter() - start:.0f} s; last log: {last[:160]}")
+        checkpoints[name] = run_dir / "checkpoints" / "last" / "pretrained_model"
+        logs[name] = {
+            "log": str(log_path),
+            "last_log_line": last,
+            "seconds": round(time.perf_counter() - start, 1),
+        }
+    return checkpoints, logs
+
+
+# ---- stage 4 ----------------------------------------------------------------------------------------------
+def ground_truth_elevation_fn(meta: dict, gt_files: dict[str, Path]):
+    """Evaluation maps from the synthetic world's true heightfield, cropped at each frame's pose."""
+    from converters.synthetic import load_ground_truth
+    from lerobot_limo.gridmap import robot_centric_crop
+
+    episode_mission = {e["episode_index"]: e["mission"] for e in meta["episodes"]}
+    cache = {}
+
+    def fn(episode: int, states: np.ndarray, stored) -> np.ndarray:
+        mission = episode_mission[episode]
+        if mission not in cache:
+            cache[mission] = load_ground_truth(gt_files[mission]).world
+        return np.stack([robot_centric_crop(cache[mission], s) for s in states]).astype(np.float32)
+
+    return fn
+
+
+def evaluate(cfg: DemoConfig, dataset_root: Path, meta: dict, checkpoints: dict, test_episodes, gt_files):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_limo.evaluation.demo_report import PolicyUnderTest, evaluate_policy_on_dataset
+    from lerobot_limo.modeling_limo import LimoPolicy
+
+    dataset = LeRobotDataset("local/limo_demo", root=dataset_root)
+    candidates = []
+    for name, path in checkpoints.items():
+        policy = LimoPolicy.from_pretrained(path)
+        policy.to(cfg.device)
+        pre, post = make_pre_post_processors(policy.config, pretrained_path=str(path))
+        candidates.append(PolicyUnderTest(name, policy, pre, post))
+    return evaluate_policy_on_dataset(
+        candidates,
+        dataset,
+        test_episodes,
+        frame_stride=cfg.eval_frame_stride,
+        elevation_fn=ground_truth_elevation_fn(meta, gt_files),
+        planner_config=planner_config(cfg),
+        seed=cfg.seed + 1,
+    )
+
+
+# ---- stage 5 ----------------------------------------------------------------------------------------------
+def draw(cfg: DemoConfig, out: Path, result: dict) -> Path:
+    from lerobot_limo.evaluation.demo_figure import render_frames
+
+    frames = result["frames"]
+    f = len(frames.indices)
+    n_geo = (frames.sources == 1).sum(dim=1)
+    candidates = torch.argsort(n_geo, descending=True, stable=True)
+    rows = sorted(np.linspace(0, f - 1, min(cfg.figure_frames, f)).round().astype(int).tolist())
+    rows = [r if n_geo[r] > 0 else int(candidates[i % f]) for i, r in enumerate(rows)]
+    image_key = next(iter(frames.images))
+    return render_frames(
+        out / "demo_frames.png",
+        frames.images[image_key],
+        result["maps"].risk.nan_to_num(1.0),
+        frames.goals,
+        frames.sources,
+        frames.labels,
+        result["predictions"],
+        rows=list(dict.fromkeys(rows)),
+        oracle_paths=result["oracle_paths"],
+        title="limo-demo: held-out frames (smoke-scale, random backbone)",
+    )
+
+
+def write_report(cfg: DemoConfig, out: Path, report: dict, table: str) -> None:
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    times = "\n".join(f"| {k} | {v:.1f} |" for k, v in report["stage_seconds"].items())
+    d = report["dataset"]
+    md = f"""# limo-demo report
+
+> {HONESTY_NOTE}
+
+## Setup
+- {cfg.missions} synthetic GrandTour-format missions of {cfg.duration_s:.0f} s ({cfg.missions - cfg.test_missions} train, {cfg.test_missions} held out), cameras at {cfg.camera_rate_hz} Hz.
+- Dataset: {d["frames"]} frames, {d["teleop_slots"]["train"]} teleop and {d["geometric_slots"]["train"]} geometric goal slots in the train split ({cfg.goals_per_frame} planner goals per frame: D_AUG has {d["augmentation_factor"]:.1f}x the supervised paths of D_TEL).
+- Training: `lerobot-train --policy.type=limo`, {cfg.train_steps} steps, batch {cfg.batch_size}, peak lr {cfg.learning_rate}, random DINOv2 ({cfg.backbone.num_layers} layers, width {cfg.backbone.hidden_size}), device {cfg.device}.
+- Evaluation: {report["evaluation"]["num_frames"]} held-out frames; collisions and geodesic distances on the ground-truth heightfield; goals limited to those the oracle planner reaches (paper IV-C).
+
+## Results (collision % / success % / SPL %)
+{table}
+
+## Stage times (s)
+| stage | seconds |
+|---|---|
+{times}
+| total | {report["total_seconds"]:.1f} |
+"""
+    (out / "report.md").write_text(md)
+
+
+def run_demo(cfg: DemoConfig) -> dict:
+    """Run all five stages; returns the report dict (also written to ``output_dir``)."""
+    cfg.validate()
+    out = Path(cfg.output_dir)
+    if out.exists():
+        if not cfg.overwrite:
+            raise FileExistsError(f"{out} exists; pass --overwrite=true to replace it")
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    stages = _Stages()
+    missions = stages.run("synthesise missions", synthesise, cfg, out)
+    gt_files = {name: path for name, _, path in missions}
+    root, meta, label_summary = stages.run(
+        "convert + label (teleop + geometric goals)", convert_missions, cfg, out, missions
+    )
+    train_episodes = [e["episode_index"] for e in meta["episodes"] if e["split"] == "train"]
+    test_episodes = [e["episode_index"] for e in meta["episodes"] if e["split"] == "test"]
+    if not train_episodes or not test_episodes:
+        raise RuntimeError(
+            f"conversion gave train episodes {train_episodes} and test episodes {test_episodes}"
+        )
+    checkpoints, train_logs = stages.run(
+        "train D_TEL and D_AUG policies", train_policies, cfg, out, root, train_episodes
+    )
+    result = stages.run(
+        "evaluate on the held-out mission", evaluate, cfg, root, meta, checkpoints, test_episodes, gt_files
+    )
+    figure = stages.run("draw held-out frames", draw, cfg, out, result)
+
+    from lerobot_limo.evaluation.demo_report import format_table
+
+    table = format_table(result["goal_sets"])
+    slot_counts = _slot_counts(root, meta)
+    report = {
+        "note": HONESTY_NOTE,
+        "config": json.loads(json.dumps(asdict(cfg), default=str)),
+        "missions": [{"name": n, "split": r} for n, r, _ in missions],
+        "dataset": {
+            "root": str(root),
+            "frames": sum(e["num_frames"] for e in meta["episodes"]),
+            **slot_counts,
+        },
+        "labeller": label_summary,
+        "training": {name: {**train_logs[name], "checkpoint": str(p)} for name, p in checkpoints.items()},
+        "evaluation": {"num_frames": result["num_frames"], "goal_sets": result["goal_sets"]},
+        "figure": str(figure),
+        "stage_seconds": stages.times,
+        "total_seconds": stages.total,
+    }
+    write_report(cfg, out, report, table)
+    print("\n" + table)
+    print(f"\n{HONESTY_NOTE}")
+    print(
+        f"\nreport: {out / 'report.md'}, {out / 'report.json'}; figure: {figure}; total {stages.total:.0f} s"
+    )
+    return report
+
+
+def _slot_counts(root: Path, meta: dict) -> dict:
+    import pyarrow.parquet as pq
+
+    split_of = {e["episode_index"]: e["split"] for e in meta["episodes"]}
+    teleop, geometric = {}, {}
+    for file in sorted((root / "data").rglob("*.parquet")):
+        table = pq.read_table(file, columns=["episode_index", "observation.goal_source"])
+        episodes = np.asarray(table.column("episode_index").to_pylist())
+        sources = np.asarray(table.column("observation.goal_source").to_pylist())
+        for split in set(split_of.values()):
+            rows = np.isin(episodes, [e for e, s in split_of.items() if s == split])
+            teleop[split] = teleop.get(split, 0) + int((sources[rows] == 0).sum())
+            geometric[split] = geometric.get(split, 0) + int((sources[rows] == 1).sum())
+    train_tel = teleop.get("train", 0)
+    return {
+        "teleop_slots": teleop,
+        "geometric_slots": geometric,
+        "augmentation_factor": (train_tel + geometric.get("train", 0)) / max(train_tel, 1),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    cfg = draccus.parse(DemoConfig, args=sys.argv[1:] if argv is None else argv)
+    try:
+        run_demo(cfg)
+    except (FileExistsError, ValueError, RuntimeError) as err:
+        print(f"limo-demo: error: {err}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
