@@ -61,14 +61,19 @@ def render_frames(
             if oracle_paths is not None:
                 o = oracle_paths[f, s]
                 ax_map.plot(o[:, 1], o[:, 0], ":", color="lightgrey", lw=1.4)
-            for i, (name, pred) in enumerate(predictions.items()):
+            for i, pred in enumerate(predictions.values()):
                 p = pred[f, s]
                 ax_map.plot(p[:, 1], p[:, 0], "-", color=_METHOD_COLOURS[i % 4], lw=1.2, alpha=0.9)
             g = goals[f, s]
             ax_map.plot(g[1], g[0], "*", color=colour, ms=12, mec="white")
         ax_map.plot(0, 0, "o", color="cyan", ms=6)
-        ax_map.set_xlim(half, -half)
-        ax_map.set_ylim(-half, half)
+        # Goals may lie beyond the 8 m map (the D_GEO Gaussian is centred 5 m ahead): widen the view to them.
+        reach = goals[f][sources[f] >= 0]
+        y_lim = max(half, float(reach[:, 1].abs().max()) + 0.5) if len(reach) else half
+        x_top = max(half, float(reach[:, 0].max()) + 0.5) if len(reach) else half
+        ax_map.set_xlim(y_lim, -y_lim)
+        ax_map.set_ylim(-half, x_top)
+        ax_map.set_aspect("equal")
         ax_map.set_xlabel("y (m, left)")
         ax_map.set_ylabel("x (m, forward)")
         ax_map.set_title("risk (GT map), goals and 5 s paths")
