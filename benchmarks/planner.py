@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import time
@@ -49,11 +50,15 @@ def make_problems(seed: int, num_frames: int, goals_per_frame: int):
 
 
 def run(elevation, goals, map_index, config: PlannerConfig, seed: int):
-    """Full labelling of the problems (maps prepared inside the timed region); returns result, seconds."""
-    t0 = time.perf_counter()
+    """Full labelling of the problems (maps prepared inside the timed region).
+
+    Returns the result, wall seconds and this process's CPU seconds (all threads): on a shared machine the
+    CPU time says what the work costs, the wall time what it took next to the other jobs.
+    """
+    t0, c0 = time.perf_counter(), time.process_time()
     maps = prepare_maps(elevation, config)
     result = plan_paths(maps, goals, config, seed=seed, map_index=map_index)
-    return result, time.perf_counter() - t0
+    return result, time.perf_counter() - t0, time.process_time() - c0
 
 
 def quality(result) -> dict:
@@ -92,40 +97,47 @@ def main():
     exact_cfg = PlannerConfig(mode="exact", batch_size=8)
 
     run(elevation[:1], goals[:2], map_index[:2], fast_cfg, args.seed)  # warm-up (allocator, kernels)
-    fast_times, fast_result = [], None
+    fast_times, fast_cpu, fast_result = [], [], None
     for _ in range(args.repeats):
-        fast_result, seconds = run(elevation, goals, map_index, fast_cfg, args.seed)
+        fast_result, seconds, cpu = run(elevation, goals, map_index, fast_cfg, args.seed)
         fast_times.append(seconds)
+        fast_cpu.append(cpu)
     fast_s = statistics.median(fast_times)
-
-    subset = map_index < args.exact_frames
-    sub_n = int(subset.sum())
-    sub_args = (elevation[: args.exact_frames], goals[subset], map_index[subset])
-    exact_result, exact_s = run(*sub_args, exact_cfg, args.seed)
-    fast_sub_result, fast_sub_s = run(*sub_args, fast_cfg, args.seed)
-    agree = float((exact_result.reached_mask == fast_sub_result.reached_mask).float().mean()) * 100
+    load = os.getloadavg()[0]
 
     report = {
-        "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
-        f"{args.threads} threads, device {device}",
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared), torch "
+        f"{torch.__version__}, {args.threads} threads, device {device}, 1-min load average {load:.1f}",
         "problems": n,
         "frames": args.frames,
         "goals_per_frame": args.goals_per_frame,
         "fast": {
             "plans_per_s_median": n / fast_s,
+            "plans_per_cpu_s_median": n / statistics.median(fast_cpu),
             "seconds_per_repeat": fast_times,
+            "cpu_seconds_per_repeat": fast_cpu,
             **quality(fast_result),
         },
-        "exact_subset": {
+    }
+    if args.exact_frames > 0:
+        subset = map_index < args.exact_frames
+        sub_n = int(subset.sum())
+        sub_args = (elevation[: args.exact_frames], goals[subset], map_index[subset])
+        exact_result, exact_s, exact_cpu = run(*sub_args, exact_cfg, args.seed)
+        fast_sub_result, fast_sub_s, fast_sub_cpu = run(*sub_args, fast_cfg, args.seed)
+        agree = float((exact_result.reached_mask == fast_sub_result.reached_mask).float().mean()) * 100
+        report["exact_subset"] = {
             "problems": sub_n,
             "exact_plans_per_s": sub_n / exact_s,
+            "exact_plans_per_cpu_s": sub_n / exact_cpu,
             "fast_plans_per_s_same_subset": sub_n / fast_sub_s,
+            "fast_plans_per_cpu_s_same_subset": sub_n / fast_sub_cpu,
             "exact": quality(exact_result),
             "fast": quality(fast_sub_result),
             "success_agreement_pct": agree,
             "mean_abs_cost_gap": float((exact_result.cost - fast_sub_result.cost).abs().mean()),
-        },
-    }
+        }
+
     print(json.dumps(report, indent=2))
     if args.json:
         with open(args.json, "w") as f:

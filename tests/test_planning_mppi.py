@@ -147,3 +147,12 @@ def test_cuda_matches_shapes_and_reaches_free_goal():
     goals = torch.tensor([[2.5, 0.0, 0.0]], device="cuda")
     result = plan_paths(_scenes()[:1].cuda(), goals, cfg, seed=0)
     assert result.paths.device.type == "cuda" and result.reached_mask.all()
+
+
+def test_planner_preset_yaml_holds_the_defaults():
+    from pathlib import Path
+
+    import yaml
+
+    preset = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "planner.yaml").read_text())
+    assert PlannerConfig(**preset) == PlannerConfig()

@@ -14,6 +14,7 @@ window touches an unknown cell. The planner uses the risk ``1 - traversability``
 
 from __future__ import annotations
 
+import functools
 import io
 import os
 import pickle
@@ -244,10 +245,15 @@ class GeometricTraversability(nn.Module):
         return trav.float().masked_fill(reach.squeeze(1) > 0, float("nan"))
 
 
+@functools.lru_cache(maxsize=4)
+def _cached_cnn_weights(source: str) -> dict[str, np.ndarray]:
+    return load_cnn_weights(source)
+
+
 def make_traversability(config: PlannerConfig) -> nn.Module:
-    """The traversability filter the config asks for (CNN weights are read here, once)."""
+    """The traversability filter the config asks for (CNN weights are read once per source and process)."""
     if config.traversability_method == "cnn":
-        return CnnTraversability.from_source(config.traversability_weights)
+        return CnnTraversability(_cached_cnn_weights(str(config.traversability_weights)))
     return GeometricTraversability(config)
 
 
