@@ -26,6 +26,8 @@ Lower-level pieces
     geodesic:       geodesic_distance_cells, clip_goal_cells, goal_distance_field -> GoalDistanceField
     mppi:           rollout, zero_small_actions, problem_seeds
     visualize:      render_plan (PNG of elevation, risk, geodesic field, goals and paths; matplotlib)
+    scenes:         procedural robot-centric elevation maps for tests and benchmarks (random_scene,
+                    benchmark_scenes, flat_map, add_wall, add_box, add_ramp, add_unknown)
 
 Example::
 
