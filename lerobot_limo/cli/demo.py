@@ -31,6 +31,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -107,7 +108,8 @@ class DemoConfig:
         duration_s: length of each mission.
         seed: first mission seed (mission i uses seed + i); also the training and labelling seed.
         image_height / image_width: rendered camera size (the dataset stores the policy's input size).
-        camera_rate_hz: camera rate of the synthetic missions: fewer frames, fewer planner labels.
+        camera_rate_hz: camera rate of the synthetic missions (Hz, also the dataset fps): fewer frames,
+            fewer planner labels (GrandTour: 10).
         elevation_rate_hz: GridMap rate of the synthetic missions.
         goals_per_frame: K geometric goal slots per frame (paper: 10).
         planner_population / planner_iterations: MPPI samples and iterations for the labels and the
@@ -127,12 +129,12 @@ class DemoConfig:
     seed: int = 0
     image_height: int = 240
     image_width: int = 360
-    camera_rate_hz: float = 2.5
+    camera_rate_hz: int = 3
     elevation_rate_hz: float = 5.0
-    goals_per_frame: int = 3
+    goals_per_frame: int = 4
     planner_population: int = 128
     planner_iterations: int = 8
-    train_steps: int = 250
+    train_steps: int = 700
     batch_size: int = 8
     learning_rate: float = 1e-3
     device: str = "cpu"
@@ -150,6 +152,8 @@ class DemoConfig:
             raise ValueError(
                 f"--goals_per_frame must be >= 1 (D_AUG needs planner goals), got {self.goals_per_frame}"
             )
+        if self.camera_rate_hz < 1:
+            raise ValueError(f"--camera_rate_hz must be >= 1, got {self.camera_rate_hz}")
         if self.train_steps < 2:
             raise ValueError(f"--train_steps must be >= 2 (one-cycle schedule), got {self.train_steps}")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
@@ -220,7 +224,7 @@ def convert_missions(cfg: DemoConfig, out: Path, missions):
         image_height=cfg.backbone.image_height,
         image_width=cfg.backbone.image_width,
         with_elevation=True,
-        fps=int(round(cfg.camera_rate_hz)) or 1,
+        fps=cfg.camera_rate_hz,
         split_file=split_file,
         geometric=GeometricConfig(goals_per_frame=cfg.goals_per_frame, seed=cfg.seed),
     )
@@ -270,9 +274,7 @@ def train_policies(cfg: DemoConfig, out: Path, dataset_root: Path, train_episode
         env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
         start = time.perf_counter()
         log_path = out / f"train_{tag}.log"
-        with log_path.open("w") as log:
-            proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env, text=True)
-            code = proc.wait()
+        code = _run_logged(command, env, log_path, cfg.train_steps, desc=f"train {tag}")
         text = log_path.read_text()
         if code != 0:
             raise RuntimeError(
@@ -288,6 +290,30 @@ def train_policies(cfg: DemoConfig, out: Path, dataset_root: Path, train_episode
             "seconds": round(time.perf_counter() - start, 1),
         }
     return checkpoints, logs
+
+
+_STEP_RE = re.compile(r"Training:.*?(\d+)/(\d+) \[")
+
+
+def _run_logged(command: list[str], env: dict, log_path: Path, steps: int, desc: str) -> int:
+    """Run lerobot-train, keeping its whole output in ``log_path`` and showing one progress bar here."""
+    from tqdm import tqdm
+
+    with (
+        log_path.open("w") as log,
+        tqdm(total=steps, desc=f"  {desc}", unit="step") as bar,
+        subprocess.Popen(
+            command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True
+        ) as proc,
+    ):
+        for line in proc.stdout:  # text mode: tqdm's carriage returns arrive as line ends
+            log.write(line)
+            match = _STEP_RE.search(line)
+            if match:
+                bar.update(int(match.group(1)) - bar.n)
+            elif " step:" in line and " loss:" in line:
+                bar.set_postfix_str(line.split(" loss:")[1].split()[0], refresh=True)
+        return proc.wait()
 
 
 # ---- stage 4 ----------------------------------------------------------------------------------------------

@@ -48,7 +48,7 @@ def render_frames(
             np.flip(risk[f].numpy(), axis=(0, 1)),
             extent=(half, -half, -half, half),
             origin="upper",
-            cmap="magma",
+            cmap="Greys",
             vmin=0,
             vmax=1,
         )
@@ -60,13 +60,13 @@ def render_frames(
             ax_map.plot(path[:, 1], path[:, 0], style, color=colour, lw=1.6)
             if oracle_paths is not None:
                 o = oracle_paths[f, s]
-                ax_map.plot(o[:, 1], o[:, 0], ":", color="lightgrey", lw=1.4)
+                ax_map.plot(o[:, 1], o[:, 0], ":", color="darkorange", lw=1.4)
             for i, pred in enumerate(predictions.values()):
                 p = pred[f, s]
                 ax_map.plot(p[:, 1], p[:, 0], "-", color=_METHOD_COLOURS[i % 4], lw=1.2, alpha=0.9)
             g = goals[f, s]
-            ax_map.plot(g[1], g[0], "*", color=colour, ms=12, mec="white")
-        ax_map.plot(0, 0, "o", color="cyan", ms=6)
+            ax_map.plot(g[1], g[0], "*", color=colour, ms=12, mec="grey")
+        ax_map.plot(0, 0, "o", color="tab:cyan", ms=6)
         # Goals may lie beyond the 8 m map (the D_GEO Gaussian is centred 5 m ahead): widen the view to them.
         reach = goals[f][sources[f] >= 0]
         y_lim = max(half, float(reach[:, 1].abs().max()) + 0.5) if len(reach) else half
@@ -76,11 +76,11 @@ def render_frames(
         ax_map.set_aspect("equal")
         ax_map.set_xlabel("y (m, left)")
         ax_map.set_ylabel("x (m, forward)")
-        ax_map.set_title("risk (GT map), goals and 5 s paths")
+        ax_map.set_title("risk on the true map (dark = obstacle), goals *, 5 s paths")
     handles = [
         plt.Line2D([], [], color="limegreen", label="recorded path (teleop goal *)"),
         plt.Line2D([], [], color="black", ls="--", label="planner label (geometric goal *)"),
-        plt.Line2D([], [], color="lightgrey", ls=":", label="oracle planner"),
+        plt.Line2D([], [], color="darkorange", ls=":", label="oracle planner (true map)"),
     ] + [plt.Line2D([], [], color=_METHOD_COLOURS[i % 4], label=name) for i, name in enumerate(predictions)]
     fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=9)
     if title:
