@@ -21,6 +21,7 @@ risky_risk: 0.8
 fatal_risk: 0.9
 risky_cost: 2.0
 fatal_cost: 100000.0
+released_cost_mapping: false   # true: the released code's sequential thresholds (risk > 0.5 -> obstacle)
 fatal_cells_buffer: 0
 unknown_border_cells: 3
 gdf_obstacle_buffer: 1

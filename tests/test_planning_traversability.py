@@ -148,6 +148,20 @@ def test_risk_to_cost_thresholds_exact():
     assert torch.allclose(cost, expected, equal_nan=True, atol=1e-5)
 
 
+def test_released_cost_mapping_option_reproduces_the_sequential_thresholds():
+    cfg = PlannerConfig(released_cost_mapping=True, unknown_border_cells=0, gdf_obstacle_buffer=0)
+    risk = (
+        torch.tensor([0.1, 0.4, 0.5, 0.51, 0.53, 0.7, 0.85, 0.95, float("nan")]).view(1, 1, 9).expand(1, 9, 9)
+    )
+    cost = cost_map_from_risk(risk.contiguous(), cfg)[0, 0]
+    # ramp (r - 0.3) * 4: 0.4 -> 0.4, 0.5 -> 0.8; 0.51 -> 0.84 -> "risky" 2.0 -> above 0.9 -> fatal; the
+    # same for everything above 0.5
+    expected = torch.tensor([0.0, 0.4, 0.8, 1e5, 1e5, 1e5, 1e5, 1e5, float("nan")])
+    assert torch.allclose(cost, expected, equal_nan=True, atol=1e-5)
+    maps = prepare_maps(torch.zeros(1, 200, 200), cfg)
+    assert not maps.gdf_obstacle.any()
+
+
 def test_cost_map_border_buffer_and_obstacle_grid():
     cfg = PlannerConfig(fatal_cells_buffer=1)
     risk = torch.zeros(1, 20, 20)

@@ -33,6 +33,10 @@ class PlannerConfig:
         safe_risk / risky_risk / fatal_risk: risk thresholds; below `safe_risk` a cell costs 0, up to
             `risky_risk` the cost ramps linearly to `risky_cost`, then stays there until `fatal_risk`,
             from which on the cell is an obstacle of cost `fatal_cost`.
+        released_cost_mapping: False maps risk to cost with the SPEC thresholds. True reproduces the
+            released code, which applies the thresholds one after another to the already-mapped values:
+            every risk whose ramp value exceeds risky_risk (r > 0.5 by default) ends up an obstacle, and
+            its geodesic field treats any cost >= fatal_risk as a wall.
         fatal_cells_buffer: max-pool radius (cells) applied to the risk before mapping it to costs
             (released config: 0, i.e. off).
         unknown_border_cells: the outermost cells of the map marked unknown (released code: 3).
@@ -83,6 +87,7 @@ class PlannerConfig:
     fatal_risk: float = 0.9
     risky_cost: float = 2.0
     fatal_cost: float = 1.0e5
+    released_cost_mapping: bool = False
     fatal_cells_buffer: int = 0
     unknown_border_cells: int = 3
     gdf_obstacle_buffer: int = 1

@@ -38,6 +38,16 @@ def risk_to_cost(risk: torch.Tensor, config: PlannerConfig) -> torch.Tensor:
     return torch.where(torch.isnan(risk), risk, cost)
 
 
+def risk_to_cost_released(risk: torch.Tensor, config: PlannerConfig) -> torch.Tensor:
+    """The released code's mapping: each threshold is tested on the output of the previous step."""
+    c = config
+    slope = c.risky_cost / (c.risky_risk - c.safe_risk) if c.risky_risk > c.safe_risk else 0.0
+    t = torch.where(risk < c.safe_risk, torch.zeros_like(risk), risk)
+    t = torch.where((t >= c.safe_risk) & (t <= c.risky_risk), (t - c.safe_risk) * slope, t)
+    t = torch.where((t > c.risky_risk) & (t < c.fatal_risk), torch.full_like(t, c.risky_cost), t)
+    return torch.where(t > c.fatal_risk, torch.full_like(t, c.fatal_cost), t)
+
+
 def max_pool_known(grid: torch.Tensor, radius: int) -> torch.Tensor:
     """Square max-pool of radius ``radius`` that ignores and keeps NaN cells (released code's buffer)."""
     if radius < 1:
@@ -59,7 +69,7 @@ def cost_map_from_risk(risk: torch.Tensor, config: PlannerConfig) -> torch.Tenso
         risk[:, -b:, :] = float("nan")
         risk[:, :, :b] = float("nan")
         risk[:, :, -b:] = float("nan")
-    return risk_to_cost(risk, config)
+    return (risk_to_cost_released if config.released_cost_mapping else risk_to_cost)(risk, config)
 
 
 def obstacle_grid(
@@ -71,6 +81,17 @@ def obstacle_grid(
     if n > 0:
         obstacle = F.max_pool2d(obstacle.float().unsqueeze(1), 2 * n + 1, stride=1, padding=n).squeeze(1) > 0
     return obstacle
+
+
+def _gdf_obstacle(cost: torch.Tensor, config: PlannerConfig) -> torch.Tensor:
+    """Walls of the geodesic field (the released code thresholds the cost map at fatal_risk)."""
+    if not config.released_cost_mapping:
+        return obstacle_grid(cost, config)
+    wall = torch.nan_to_num(cost, nan=0.0) >= config.fatal_risk
+    n = config.gdf_obstacle_buffer
+    if n > 0:
+        wall = F.max_pool2d(wall.float().unsqueeze(1), 2 * n + 1, stride=1, padding=n).squeeze(1) > 0
+    return wall
 
 
 def footprint_offsets(config: PlannerConfig, device=None) -> torch.Tensor:
@@ -298,7 +319,7 @@ def prepare_maps(
         risk=risk,
         cost=cost,
         obstacle=obstacle_grid(cost, config, dilation_cells=0),
-        gdf_obstacle=obstacle_grid(cost, config),
+        gdf_obstacle=_gdf_obstacle(cost, config),
     )
     if with_footprint:
         maps.footprint = footprint_cost_maps(cost, config)
