@@ -2,9 +2,9 @@
 
 All B problems advance together: sampling, rollout, cost and the weighted update are tensor operations
 over ``(B, P, 3, H)`` (action components first, time last, so each component is one contiguous block
-and integrals over time are single cumsums). Randomness is drawn per problem from its own ``torch.Generator``, so a problem's
-result does not depend on which other problems share its batch: ``plan_paths`` on B problems equals B
-calls on one problem each with the matching seeds.
+and integrals over time are single cumsums). Randomness is drawn per problem from its own
+``torch.Generator``, so a problem's result does not depend on which other problems share its batch:
+``plan_paths`` on B problems equals B calls on one problem each with the matching seeds.
 """
 
 from __future__ import annotations
