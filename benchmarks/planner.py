@@ -113,6 +113,7 @@ def main():
         "goals_per_frame": args.goals_per_frame,
         "fast": {
             "plans_per_s_median": n / fast_s,
+            "plans_per_s_best": n / min(fast_times),  # the repeat least disturbed by other jobs
             "plans_per_cpu_s_median": n / statistics.median(fast_cpu),
             "seconds_per_repeat": fast_times,
             "cpu_seconds_per_repeat": fast_cpu,
