@@ -295,7 +295,9 @@ class LimoPolicy(PreTrainedPolicy):
         """
         goals, sources, targets = batch[GOAL_KEY], batch[GOAL_SOURCE_KEY], batch[ACTION_KEY]
         if goals.dim() == 2:  # one goal per frame
-            goals, sources, targets = goals[:, None], sources.reshape(-1, 1), targets[:, None]
+            goals, targets = goals[:, None], targets[:, None]
+        # LeRobot stores a (1,) feature as a scalar, so one-slot (teleop-only) datasets give sources (B,).
+        sources = sources.reshape(goals.shape[:-1])
         selected = torch.isin(sources, torch.tensor(self.config.train_source_ids, device=sources.device))
 
         # Decode only as many slots per frame as the fullest frame supervises: selected slots first.

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from convert_testing import Recording, write_ros1_mission
 from limo_policy_helpers import TINY_BACKBONE, TINY_DECODER
 
@@ -25,17 +26,20 @@ def _straight_ahead_labeller(elevation, rng):
     return goals, paths
 
 
-def test_lerobot_train_on_converted_dataset(tmp_path):
+# Zero geometric goals is the converter's default: one slot per frame, which LeRobot stores as scalars.
+@pytest.mark.parametrize("geometric_goals", [0, 1], ids=["teleop_only", "with_geometric"])
+def test_lerobot_train_on_converted_dataset(tmp_path, geometric_goals):
     mission = write_ros1_mission(tmp_path / "m", Recording(duration_s=8.0, map_hz=2.0))
     root = tmp_path / "ds"
     cfg = WriterConfig(
         repo_id="local/limo_converted",
         root=root,
         image_hw=(40, 60),
-        geometric_goals_per_frame=1,
+        geometric_goals_per_frame=geometric_goals,
         show_progress=False,
     )
-    with LimoDatasetWriter(cfg, _straight_ahead_labeller) as writer:
+    labeller = _straight_ahead_labeller if geometric_goals else None
+    with LimoDatasetWriter(cfg, labeller) as writer:
         writer.add_mission(GrandTourBagMission(mission))
     flags = [f"--policy.{k}={v}" for k, v in {**TINY_BACKBONE, **TINY_DECODER}.items()]
     command = [
@@ -58,5 +62,6 @@ def test_lerobot_train_on_converted_dataset(tmp_path):
     result = subprocess.run(command, capture_output=True, text=True, env=env, timeout=300)
     log = result.stdout + result.stderr
     assert result.returncode == 0, log[-4000:]
-    assert "loss_teleop" in log and "loss_geometric" in log
+    assert "loss_teleop" in log
+    assert ("loss_geometric" in log) == bool(geometric_goals)
     assert (tmp_path / "run" / "checkpoints" / "000002" / "pretrained_model" / "model.safetensors").is_file()

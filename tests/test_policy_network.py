@@ -130,6 +130,18 @@ def test_unselected_sources_do_not_contribute():
     assert logs["final_waypoint_error_m"] > 0
 
 
+def test_one_slot_dataset_with_scalar_goal_source():
+    # LeRobot returns a (1,)-shaped feature as a scalar per frame: a teleop-only dataset batches
+    # observation.goal_source as (B,) while observation.goal is (B, 1, 3).
+    policy = LimoPolicy(tiny_config(num_slots=1, dropout=0.0)).train()
+    batch = random_batch(policy.config, batch_size=3, num_slots=1)
+    loss, _, logs = _loss_and_grads(policy, batch)
+    squeezed = {**batch, "observation.goal_source": batch["observation.goal_source"].reshape(3)}
+    loss_squeezed, _, logs_squeezed = _loss_and_grads(policy, squeezed)
+    torch.testing.assert_close(loss, loss_squeezed)
+    assert logs_squeezed["supervised_slots_per_frame"] == logs["supervised_slots_per_frame"] == 1.0
+
+
 def test_per_frame_reduction_and_no_supervised_slot():
     policy = LimoPolicy(tiny_config(num_slots=3, dropout=0.0)).train()
     batch = random_batch(policy.config, batch_size=2, num_slots=3)
