@@ -636,6 +636,13 @@ class LimoDatasetWriter:
             "num_goal_slots": cfg.num_goal_slots,
             "geometric_goals_per_frame": cfg.geometric_goals_per_frame,
             "geometric_labelled": self.label_frame is not None and cfg.geometric_goals_per_frame > 0,
+            # A labeller that can describe itself (lerobot_limo.planning.labeller) records its parameters
+            # and counts, as limo-label does.
+            **(
+                {"geometric_labelling": {**self.label_frame.metadata(), "tool": "limo-convert"}}
+                if hasattr(self.label_frame, "metadata") and cfg.geometric_goals_per_frame > 0
+                else {}
+            ),
             "cameras": list(cfg.cameras),
             "image_hw": list(cfg.image_hw),
             "with_elevation": cfg.with_elevation,

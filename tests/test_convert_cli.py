@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 import pytest
 from convert_testing import Recording, write_ros1_mission
@@ -60,12 +58,10 @@ def test_cli_converts_folder_with_split_and_summary(missions_dir, tmp_path, caps
     assert meta["splits"] == {"train": [MISSIONS[1]]}
 
 
-def test_geometric_slots_fail_clearly_without_labeller(missions_dir, tmp_path, monkeypatch, capsys):
-    monkeypatch.setitem(sys.modules, cli.LABELLER_MODULE, None)  # import fails as if the module were absent
+def test_geometric_flags_are_checked_before_anything_is_written(missions_dir, tmp_path, capsys):
     out = tmp_path / "ds"
-    assert cli.main(_args(missions_dir, out, "--geometric.goals_per_frame=3")) == 1
-    err = capsys.readouterr().err
-    assert "--geometric.goals_per_frame=3 needs the geometric labeller" in err and "limo-label" in err
+    assert cli.main(_args(missions_dir, out, "--geometric.goals_per_frame=2", "--device=gpu0")) == 1
+    assert "gpu0" in capsys.readouterr().err
     assert not out.exists()
 
 

@@ -9,7 +9,6 @@ data, LeRobotDataset loads the result, the input untouched, bad inputs refused w
 from __future__ import annotations
 
 import filecmp
-import functools
 import hashlib
 import json
 import shutil
@@ -70,11 +69,8 @@ def datasets(tmp_path_factory):
     plain = out / "plain"
     _convert(bags, plain)
     # Conversion with geometric slots goes through the CLI's own labeller hook, with a small planner.
-    small_factory = functools.partial(labeller.make_label_frame, planner_config=PlannerConfig(**SMALL))
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(labeller, "make_label_frame", small_factory)
-        converted = out / "converted"
-        _convert(bags, converted, f"--geometric.goals_per_frame={K}", "--geometric.seed=5")
+    converted = out / "converted"
+    _convert(bags, converted, f"--geometric.goals_per_frame={K}", "--geometric.seed=5", *SMALL_FLAGS)
     before = _tree_digest(plain)
     labelled = out / "labelled"
     args = [
@@ -132,6 +128,9 @@ def test_convert_with_geometric_slots_fills_them(datasets):
     assert tuple(item[schema.ACTION_KEY].shape) == (1 + K, schema.NUM_WAYPOINTS, 3)
     meta = json.loads((datasets["converted"] / "meta/limo.json").read_text())
     assert meta["geometric_labelled"] is True and meta["num_goal_slots"] == 1 + K
+    geo = meta["geometric_labelling"]  # the labeller's parameters and counts, as limo-label records them
+    assert geo["tool"] == "limo-convert" and geo["seed"] == 5 and geo["planner"]["population_size"] == 32
+    assert geo["summary"]["plans"] == K * len(ds)
 
 
 def test_label_keeps_teleop_columns_and_images_exactly(datasets):

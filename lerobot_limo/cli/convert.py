@@ -20,7 +20,6 @@ beside it and moved into place only when complete; ``--overwrite=true`` replaces
 from __future__ import annotations
 
 import functools
-import importlib
 import logging
 import sys
 from collections.abc import Callable
@@ -41,12 +40,10 @@ from converters.to_lerobot import (
     push_limo_dataset,
 )
 from lerobot_limo.dataset_schema import DEFAULT_IMAGE_HW
+from lerobot_limo.planning.config import PlannerConfig
+from lerobot_limo.planning.labeller import GeometricLabelConfig, GeometricLabeller, check_device
 
 logger = logging.getLogger("limo-convert")
-
-#: Module and factory the geometric labeller provides: ``make_label_frame(goals_per_frame, seed) -> LabelFrameFn``.
-LABELLER_MODULE = "lerobot_limo.planning.labeller"
-LABELLER_FACTORY = "make_label_frame"
 
 
 @dataclass
@@ -131,11 +128,14 @@ class BagsSource(SourceConfig):
 
 
 @dataclass
-class GeometricConfig:
-    """Geometric (MPPI) goal slots. ``goals_per_frame``: K slots after the teleop slot (paper: 10; 0 = none)."""
+class GeometricConfig(GeometricLabelConfig):
+    """Geometric (MPPI) goal slots filled during conversion (the options of limo-label's --geometric.*).
+
+    ``goals_per_frame`` defaults to 0 here: no planner runs and slot 0 (teleop) is the only slot; add
+    geometric slots now (paper: 10) or later with limo-label, which gives the same labels for a seed.
+    """
 
     goals_per_frame: int = 0
-    seed: int = 0
 
 
 @dataclass
@@ -161,7 +161,10 @@ class ConvertConfig:
         missions: convert only these mission names.
         skip_failed_missions: record a failing mission's error and go on (default: stop, write nothing).
         teleop: teleop sampling (``--teleop.variant=paper|released``).
-        geometric: geometric goal slots (``--geometric.goals_per_frame``), filled by the MPPI labeller.
+        geometric: geometric goal slots (``--geometric.goals_per_frame``, ``--geometric.seed``, ...), filled by
+            the MPPI labeller during conversion.
+        planner: MPPI and traversability parameters of the labeller (as limo-label's ``--planner.*``).
+        device: where the labeller plans: "cpu" or "cuda" (or "cuda:N").
         max_episode_frames: longer contiguous segments are split into several episodes (bounds memory).
         decode_workers: JPEG decoding threads.
         vcodec: video codec.
@@ -187,6 +190,8 @@ class ConvertConfig:
     skip_failed_missions: bool = False
     teleop: TeleopConfig = field(default_factory=TeleopConfig)
     geometric: GeometricConfig = field(default_factory=GeometricConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    device: str = "cpu"
     max_episode_frames: int = 500
     decode_workers: int = 2
     vcodec: str = "libsvtav1"
@@ -208,26 +213,17 @@ class ConvertConfig:
         return Path(HF_LEROBOT_HOME) / self.repo_id
 
 
-def load_labeller(config: GeometricConfig) -> LabelFrameFn | None:
+def make_labeller(cfg: ConvertConfig) -> GeometricLabeller | None:
     """The geometric labeller's ``label_frame`` hook, or None when no geometric slots are requested."""
-    if config.goals_per_frame == 0:
+    if cfg.geometric.goals_per_frame == 0:
         return None
-    try:
-        module = importlib.import_module(LABELLER_MODULE)
-        factory = getattr(module, LABELLER_FACTORY)
-    except (ImportError, AttributeError) as err:
-        raise RuntimeError(
-            f"--geometric.goals_per_frame={config.goals_per_frame} needs the geometric labeller "
-            f"({LABELLER_MODULE}.{LABELLER_FACTORY}), which is not available: {err}. Convert with "
-            "--geometric.goals_per_frame=0 and add geometric goals later with limo-label."
-        ) from None
-    return factory(config.goals_per_frame, config.seed)
+    return cfg.geometric.make_labeller(cfg.planner, check_device(cfg.device))
 
 
 def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tuple[Path, list[MissionReport]]:
     """Run a conversion; returns the dataset folder and the per-mission reports."""
     if label_frame is None:
-        label_frame = load_labeller(cfg.geometric)
+        label_frame = make_labeller(cfg)
     splits = MissionSplit.from_yaml(cfg.split_file) if cfg.split_file else MissionSplit()
     if cfg.split:
         splits = MissionSplit(default=cfg.split)
@@ -279,6 +275,8 @@ def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tupl
                 writer.record_failed_mission(name, split, str(err))
                 continue
             writer.add_mission(mission, split)
+    if isinstance(label_frame, GeometricLabeller):
+        logger.info("geometric labelling:\n%s", label_frame.summary.format())
     return writer_cfg.root, writer.reports
 
 

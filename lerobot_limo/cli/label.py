@@ -28,48 +28,9 @@ import draccus
 from draccus.utils import ParsingError
 
 from lerobot_limo.planning.config import PlannerConfig
-from lerobot_limo.planning.goals import GoalSamplingConfig
+from lerobot_limo.planning.labeller import GeometricLabelConfig
 
 logger = logging.getLogger("limo-label")
-
-_GOALS = GoalSamplingConfig()
-
-
-@dataclass
-class GeometricLabelConfig:
-    """Geometric goals per frame (SPEC section 4).
-
-    Args:
-        goals_per_frame: K, geometric slots per frame after the teleop slot (paper: 10).
-        seed: seed of the per-frame random streams (goals and planner noise); results do not depend on
-            batch size or device chunking.
-        drop_collided: leave a slot empty when its plan touches an obstacle. Default: keep every plan of a
-            valid frame, best-effort paths to unreachable goals included (what the reference builder does).
-        goal_mean / goal_std: Gaussian of the goal [x (m), y (m), yaw (rad)] in the robot frame.
-        fold_forward: take |x| of the goal (no goals behind the robot).
-        max_unknown_fraction: skip frames whose map has more unknown cells than this (paper: 0.75).
-        min_unknown_distance_cells: skip frames with an unknown cell closer than this to the robot
-            (released code: 10 cells; 0 turns the rule off).
-    """
-
-    goals_per_frame: int = 10
-    seed: int = 0
-    drop_collided: bool = False
-    goal_mean: list[float] = field(default_factory=lambda: list(_GOALS.mean))
-    goal_std: list[float] = field(default_factory=lambda: list(_GOALS.std))
-    fold_forward: bool = _GOALS.fold_forward
-    max_unknown_fraction: float = _GOALS.max_unknown_fraction
-    min_unknown_distance_cells: float = _GOALS.min_unknown_distance_cells
-
-    def sampling(self) -> GoalSamplingConfig:
-        return GoalSamplingConfig(
-            goals_per_frame=self.goals_per_frame,
-            mean=list(self.goal_mean),
-            std=list(self.goal_std),
-            fold_forward=self.fold_forward,
-            max_unknown_fraction=self.max_unknown_fraction,
-            min_unknown_distance_cells=self.min_unknown_distance_cells,
-        )
 
 
 @dataclass
@@ -150,32 +111,16 @@ def resolve_output(cfg: LabelConfig, input_repo_id: str) -> tuple[Path, str]:
     return Path(HF_LEROBOT_HOME) / repo_id, repo_id
 
 
-def check_device(device: str) -> str:
-    import torch
-
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise RuntimeError(f"--device={device} but CUDA is not available here; use --device=cpu")
-    torch.device(device)  # raises on a malformed name
-    return device
-
-
 def run(cfg: LabelConfig):
     """Label the dataset; returns the `LabelDatasetReport`."""
-    from lerobot_limo.planning.labeller import check_labelable_dataset, label_dataset, make_label_frame
+    from lerobot_limo.planning.labeller import check_device, check_labelable_dataset, label_dataset
 
     device = check_device(cfg.device)
     input_root = resolve_input_root(cfg)
     source = check_labelable_dataset(input_root)  # fail on a bad input before building the planner
     input_repo_id = cfg.repo_id or source.limo.get("repo_id") or f"local/{input_root.name}"
     output_root, output_repo_id = resolve_output(cfg, input_repo_id)
-    labeller = make_label_frame(
-        cfg.geometric.goals_per_frame,
-        cfg.geometric.seed,
-        planner_config=cfg.planner,
-        goal_config=cfg.geometric.sampling(),
-        device=device,
-        drop_collided=cfg.geometric.drop_collided,
-    )
+    labeller = cfg.geometric.make_labeller(cfg.planner, device)
     return label_dataset(
         input_root,
         output_root,

@@ -268,6 +268,67 @@ def make_label_frame(
     return GeometricLabeller(goals_per_frame, seed, planner_config, goal_config, device, drop_collided)
 
 
+def check_device(device: str) -> str:
+    """``device`` if torch can plan there; a clear error for CUDA on a machine without it."""
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise RuntimeError(f"--device={device} but CUDA is not available here; use --device=cpu")
+    torch.device(device)  # raises on a malformed name
+    return device
+
+
+_GOALS = GoalSamplingConfig()
+
+
+@dataclass
+class GeometricLabelConfig:
+    """Geometric goals per frame (SPEC section 4).
+
+    Args:
+        goals_per_frame: K, geometric slots per frame after the teleop slot (paper: 10).
+        seed: seed of the per-frame random streams (goals and planner noise); results do not depend on
+            batch size or device chunking.
+        drop_collided: leave a slot empty when its plan touches an obstacle. Default: keep every plan of a
+            valid frame, best-effort paths to unreachable goals included (what the reference builder does).
+        goal_mean / goal_std: Gaussian of the goal [x (m), y (m), yaw (rad)] in the robot frame.
+        fold_forward: take |x| of the goal (no goals behind the robot).
+        max_unknown_fraction: skip frames whose map has more unknown cells than this (paper: 0.75).
+        min_unknown_distance_cells: skip frames with an unknown cell closer than this to the robot
+            (released code: 10 cells; 0 turns the rule off).
+    """
+
+    goals_per_frame: int = 10
+    seed: int = 0
+    drop_collided: bool = False
+    goal_mean: list[float] = field(default_factory=lambda: list(_GOALS.mean))
+    goal_std: list[float] = field(default_factory=lambda: list(_GOALS.std))
+    fold_forward: bool = _GOALS.fold_forward
+    max_unknown_fraction: float = _GOALS.max_unknown_fraction
+    min_unknown_distance_cells: float = _GOALS.min_unknown_distance_cells
+
+    def sampling(self) -> GoalSamplingConfig:
+        return GoalSamplingConfig(
+            goals_per_frame=self.goals_per_frame,
+            mean=list(self.goal_mean),
+            std=list(self.goal_std),
+            fold_forward=self.fold_forward,
+            max_unknown_fraction=self.max_unknown_fraction,
+            min_unknown_distance_cells=self.min_unknown_distance_cells,
+        )
+
+    def make_labeller(
+        self, planner_config: PlannerConfig | None = None, device: str | torch.device | None = None
+    ) -> GeometricLabeller:
+        """The labeller these options describe (also the `LimoDatasetWriter` hook)."""
+        return make_label_frame(
+            self.goals_per_frame,
+            self.seed,
+            planner_config=planner_config,
+            goal_config=self.sampling(),
+            device=device,
+            drop_collided=self.drop_collided,
+        )
+
+
 # --------------------------------------------------------------------------------------------------------
 # Labelling an existing LiMo dataset (limo-label)
 # --------------------------------------------------------------------------------------------------------
