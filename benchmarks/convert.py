@@ -64,8 +64,8 @@ def _micro(bag_dir: Path, n: int = 60) -> dict:
 
     from converters.grandtour_bags import GrandTourBagMission
     from converters.mission import ImageRecord, decode_image
-    from converters.transforms import robot_centric_crop_fast
-    from lerobot_limo.gridmap import robot_centric_crop
+    from lerobot_limo import se2
+    from lerobot_limo.gridmap import robot_centric_cell_centers, robot_centric_crop
 
     mission = GrandTourBagMission(bag_dir)
     t = time.perf_counter()
@@ -84,10 +84,12 @@ def _micro(bag_dir: Path, n: int = 60) -> dict:
             decode_image(payload, (308, 476), factor)
         out[f"decode_ms_reduced_{factor}"] = (time.perf_counter() - t) / len(images) * 1e3
     pose = np.array([0.3, 0.1, 0.4])
-    for name, fn in (
-        ("crop_ms_gridmap_sample", robot_centric_crop),
-        ("crop_ms_cv2", robot_centric_crop_fast),
-    ):
+
+    def crop_by_sampling(grid, robot_pose):  # the point-by-point definition the warp must equal
+        centres = se2.transform_points(robot_pose[None], robot_centric_cell_centers().reshape(1, -1, 2))
+        return grid.sample(centres.reshape(200, 200, 2))
+
+    for name, fn in (("crop_ms_gridmap_sample", crop_by_sampling), ("crop_ms_cv2", robot_centric_crop)):
         t = time.perf_counter()
         for m in maps:
             fn(m.grid, np.array([m.grid.origin_xy[0] + 5, m.grid.origin_xy[1] + 5, 0.0]) + pose)

@@ -47,8 +47,8 @@ from converters.mission import (
     reduction_factor,
 )
 from converters.teleop import TeleopConfig, teleop_samples
-from converters.transforms import robot_centric_crop_fast
 from lerobot_limo import dataset_schema as schema
+from lerobot_limo.gridmap import robot_centric_crop
 
 logger = logging.getLogger(__name__)
 
@@ -527,7 +527,7 @@ class LimoDatasetWriter:
             if not map_ok[k]:
                 report.notes["elevation unknown: no map-frame pose at the image time"] += 1
                 continue
-            out[k] = robot_centric_crop_fast(emap.grid, map_poses[k])
+            out[k] = robot_centric_crop(emap.grid, map_poses[k])
         return out
 
     def _label(self, elevation, goals, sources, paths, report) -> None:

@@ -10,11 +10,8 @@ from __future__ import annotations
 from collections import defaultdict, deque
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
-
-from lerobot_limo.gridmap import MAP_RESOLUTION_M, MAP_SIZE_CELLS, GridMap
 
 
 def matrix_from_pose(translation: np.ndarray, quaternion_xyzw: np.ndarray) -> np.ndarray:
@@ -167,37 +164,3 @@ class TfTree:
                 link = np.repeat(self.static[edge][None], len(times), axis=0)
             out = out @ (link if forward else invert(link))
         return times, out
-
-
-def robot_centric_crop_fast(
-    world_map: GridMap,
-    robot_pose: np.ndarray,
-    size: int = MAP_SIZE_CELLS,
-    resolution: float = MAP_RESOLUTION_M,
-) -> np.ndarray:
-    """:func:`lerobot_limo.gridmap.robot_centric_crop` with OpenCV: same result, about 20x faster.
-
-    The crop is an affine resampling of the world grid, so one ``cv2.warpAffine`` does it. Semantics match
-    ``GridMap.sample(interpolate=True)``: bilinear where the four neighbouring cells are known (NaN
-    propagates through OpenCV's bilinear weights), else the nearest cell, NaN outside the map. OpenCV
-    quantises bilinear weights to 1/32 of a cell (1.25 mm at 4 cm), far below the map's accuracy.
-    """
-    x, y, yaw = (float(v) for v in np.asarray(robot_pose, dtype=np.float64))
-    c, s = np.cos(yaw), np.sin(yaw)
-    k = resolution / world_map.resolution
-    first = -size * resolution / 2 + 0.5 * resolution  # robot-frame centre of cell 0
-    ox, oy = world_map.origin_xy
-    # Continuous source index (integer = cell centre) of destination cell (i, j): f = A [i, j] + b.
-    fx0 = (x + c * first - s * first - ox) / world_map.resolution - 0.5
-    fy0 = (y + s * first + c * first - oy) / world_map.resolution - 0.5
-    # OpenCV's (col, row) convention: rows are x_idx, columns y_idx, in both source and destination.
-    M = np.array([[c * k, s * k, fy0], [-s * k, c * k, fx0]], dtype=np.float64)
-    data = np.ascontiguousarray(world_map.data, dtype=np.float32)
-    flags = cv2.WARP_INVERSE_MAP
-    kw = {"borderMode": cv2.BORDER_CONSTANT, "borderValue": float("nan")}
-    out = cv2.warpAffine(data, M, (size, size), flags=flags | cv2.INTER_LINEAR, **kw)
-    holes = np.isnan(out)
-    if holes.any():
-        nearest = cv2.warpAffine(data, M, (size, size), flags=flags | cv2.INTER_NEAREST, **kw)
-        out[holes] = nearest[holes]
-    return out

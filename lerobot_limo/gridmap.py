@@ -10,9 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
-
-from lerobot_limo import se2
 
 MAP_SIZE_CELLS = 200
 MAP_RESOLUTION_M = 0.04
@@ -106,15 +105,32 @@ def robot_centric_crop(
     robot_pose: np.ndarray,
     size: int = MAP_SIZE_CELLS,
     resolution: float = MAP_RESOLUTION_M,
-    interpolate: bool = True,
 ) -> np.ndarray:
     """Resample a map given in some frame W into the robot-centric, yaw-aligned grid.
 
     ``robot_pose`` is the robot's ``[x, y, yaw]`` in W. The result is ``(size, size)`` float32, indexed
-    ``[x_idx, y_idx]`` in the robot frame (x forward, y left), NaN where W's map has no data.
+    ``[x_idx, y_idx]`` in the robot frame (x forward, y left), NaN where W's map has no data. It equals
+    ``world_map.sample(cell centres)``: bilinear where the four neighbouring cells are known, else the
+    nearest cell. The crop is an affine resampling, so one OpenCV warp does it (about 5x faster than
+    sampling point by point); OpenCV quantises bilinear weights to 1/32 of a cell (1.25 mm at 4 cm).
     """
-    centers_robot = robot_centric_cell_centers(size, resolution)
-    centers_world = se2.transform_points(
-        np.asarray(robot_pose, dtype=np.float64)[None], centers_robot.reshape(1, -1, 2)
-    )
-    return world_map.sample(centers_world.reshape(size, size, 2), interpolate=interpolate)
+    x, y, yaw = (float(v) for v in np.asarray(robot_pose, dtype=np.float64))
+    c, s = np.cos(yaw), np.sin(yaw)
+    scale = resolution / world_map.resolution
+    first = -size * resolution / 2 + 0.5 * resolution  # robot-frame centre of cell 0
+    ox, oy = world_map.origin_xy
+    # Continuous source index (integer = cell centre) of destination cell (i, j) is A [i, j] + b.
+    fx0 = (x + c * first - s * first - ox) / world_map.resolution - 0.5
+    fy0 = (y + s * first + c * first - oy) / world_map.resolution - 0.5
+    # OpenCV's (col, row) convention: rows are x_idx and columns y_idx, in source and destination alike.
+    affine = np.array([[c * scale, s * scale, fy0], [-s * scale, c * scale, fx0]], dtype=np.float64)
+    data = np.ascontiguousarray(world_map.data, dtype=np.float32)
+    options = {"borderMode": cv2.BORDER_CONSTANT, "borderValue": float("nan")}
+    out = cv2.warpAffine(data, affine, (size, size), flags=cv2.WARP_INVERSE_MAP | cv2.INTER_LINEAR, **options)
+    holes = np.isnan(out)  # NaN propagates through the bilinear weights: fall back to the nearest cell
+    if holes.any():
+        nearest = cv2.warpAffine(
+            data, affine, (size, size), flags=cv2.WARP_INVERSE_MAP | cv2.INTER_NEAREST, **options
+        )
+        out[holes] = nearest[holes]
+    return out

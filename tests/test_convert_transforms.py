@@ -10,10 +10,10 @@ from converters.transforms import (
     invert,
     matrix_from_pose,
     matrix_from_se2,
-    robot_centric_crop_fast,
     se2_from_matrix,
 )
-from lerobot_limo.gridmap import GridMap, robot_centric_crop
+from lerobot_limo import se2
+from lerobot_limo.gridmap import GridMap, robot_centric_cell_centers, robot_centric_crop
 
 
 def _quat_z(yaw):
@@ -52,14 +52,15 @@ def test_se2_of_tilted_transform_uses_heading():
 
 
 @pytest.mark.parametrize("pose", [[0.3, 0.2, 0.5], [-1.0, 0.7, -2.9], [0.013, -0.021, 1.3]])
-def test_fast_crop_matches_reference(pose):
+def test_crop_equals_point_sampling(pose):
     xs = np.linspace(-5, 5, 250)
     data = (np.sin(xs)[:, None] * np.cos(xs)[None] * 0.5).astype(np.float32)
     data[:10] = np.nan
     data[100:103, 50:60] = np.nan
     world = GridMap(data, 0.04, (-5.3, -4.1))
-    ref = robot_centric_crop(world, np.array(pose))
-    fast = robot_centric_crop_fast(world, np.array(pose))
+    centres = se2.transform_points(np.array(pose)[None], robot_centric_cell_centers().reshape(1, -1, 2))
+    ref = world.sample(centres.reshape(200, 200, 2))
+    fast = robot_centric_crop(world, np.array(pose))
     assert (np.isnan(ref) != np.isnan(fast)).mean() < 1e-3  # only ties between nearest cells can differ
     both = np.isfinite(ref) & np.isfinite(fast)
     assert both.mean() > 0.5
