@@ -134,7 +134,7 @@ class DemoConfig:
     goals_per_frame: int = 4
     planner_population: int = 128
     planner_iterations: int = 8
-    train_steps: int = 700
+    train_steps: int = 400
     batch_size: int = 8
     learning_rate: float = 1e-3
     device: str = "cpu"
