@@ -67,6 +67,7 @@ def render_frames(
             g = goals[f, s]
             ax_map.plot(g[1], g[0], "*", color=colour, ms=12, mec="grey")
         ax_map.plot(0, 0, "o", color="tab:cyan", ms=6)
+        ax_map.add_patch(plt.Rectangle((-half, -half), 2 * half, 2 * half, fill=False, ec="grey", lw=0.8))
         # Goals may lie beyond the 8 m map (the D_GEO Gaussian is centred 5 m ahead): widen the view to them.
         reach = goals[f][sources[f] >= 0]
         y_lim = max(half, float(reach[:, 1].abs().max()) + 0.5) if len(reach) else half
