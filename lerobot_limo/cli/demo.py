@@ -210,8 +210,8 @@ def planner_config(cfg: DemoConfig):
 
 
 def convert_missions(cfg: DemoConfig, out: Path, missions):
+    from converters.to_lerobot import format_summary
     from lerobot_limo.cli.convert import ConvertConfig, GeometricConfig, GrandTourBagsSource, convert
-    from lerobot_limo.planning.labeller import make_label_frame
 
     split_file = out / "split.yaml"
     split_file.write_text(
@@ -227,18 +227,18 @@ def convert_missions(cfg: DemoConfig, out: Path, missions):
         fps=cfg.camera_rate_hz,
         split_file=split_file,
         geometric=GeometricConfig(goals_per_frame=cfg.goals_per_frame, seed=cfg.seed),
+        planner=planner_config(cfg),
+        device="cuda" if cfg.device.startswith("cuda") else "cpu",
     )
-    device = "cuda" if cfg.device.startswith("cuda") else "cpu"
-    labeller = make_label_frame(
-        cfg.goals_per_frame, cfg.seed, planner_config=planner_config(cfg), device=device
-    )
-    root, reports = convert(convert_cfg, label_frame=labeller)
-    from converters.to_lerobot import format_summary
-
+    root, reports = convert(convert_cfg)
     print(format_summary(reports))
-    print("geometric labeller:\n  " + labeller.summary.format().replace("\n", "\n  "))
     meta = json.loads((root / "meta" / "limo.json").read_text())
-    return root, meta, labeller.summary.to_dict()
+    summary = meta["geometric_labelling"]["summary"]
+    print(
+        f"geometric labeller: {summary['plans']} plans on {summary['frames_labelled']} frames at "
+        f"{summary['plans_per_s']:.1f} plans/s; frames skipped: {summary['frames_skipped']}"
+    )
+    return root, meta, summary
 
 
 # ---- stage 3 ----------------------------------------------------------------------------------------------
