@@ -39,6 +39,7 @@ from converters.to_lerobot import (
     format_summary,
     push_limo_dataset,
 )
+from lerobot_limo.cli.common import parse_config
 from lerobot_limo.dataset_schema import DEFAULT_IMAGE_HW
 from lerobot_limo.planning.config import PlannerConfig
 from lerobot_limo.planning.labeller import GeometricLabelConfig, GeometricLabeller, check_device
@@ -282,7 +283,9 @@ def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tupl
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    cfg = draccus.parse(ConvertConfig, args=sys.argv[1:] if argv is None else argv)
+    cfg = parse_config(ConvertConfig, argv, "limo-convert")
+    if cfg is None:
+        return 1
     try:
         root, reports = convert(cfg)
     except (MissionError, FileExistsError, FileNotFoundError, ValueError, RuntimeError) as err:

@@ -39,9 +39,10 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import draccus
 import numpy as np
 import torch
+
+from lerobot_limo.cli.common import parse_config
 
 logger = logging.getLogger("limo-demo")
 
@@ -491,7 +492,9 @@ def _slot_counts(root: Path, meta: dict) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    cfg = draccus.parse(DemoConfig, args=sys.argv[1:] if argv is None else argv)
+    cfg = parse_config(DemoConfig, argv, "limo-demo")
+    if cfg is None:
+        return 1
     try:
         run_demo(cfg)
     except (FileExistsError, ValueError, RuntimeError) as err:

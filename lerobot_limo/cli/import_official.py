@@ -14,11 +14,13 @@ recognised and imported with cameras front, left and right.
 from __future__ import annotations
 
 import logging
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import draccus
 import torch
+
+from lerobot_limo.cli.common import parse_config
 
 OFFICIAL_REPO_ID = "yv1es/less-is-more"
 OFFICIAL_FILENAME = "limo_trained_on_D_aug.safetensors"
@@ -145,12 +147,19 @@ def import_official(cfg: ImportOfficialConfig) -> Path:
     return output_dir
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
-    cfg = draccus.parse(ImportOfficialConfig, args=argv)
-    output_dir = import_official(cfg)
+    cfg = parse_config(ImportOfficialConfig, argv, "limo-import-official")
+    if cfg is None:
+        return 1
+    try:
+        output_dir = import_official(cfg)
+    except (FileExistsError, FileNotFoundError, KeyError, ValueError, RuntimeError) as err:
+        print(f"limo-import-official: error: {err}", file=sys.stderr)
+        return 1
     print(f"LiMo pretrained_model folder: {output_dir}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -24,9 +24,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import draccus
-from draccus.utils import ParsingError
-
+from lerobot_limo.cli.common import parse_config
 from lerobot_limo.planning.config import PlannerConfig
 from lerobot_limo.planning.labeller import GeometricLabelConfig
 
@@ -135,11 +133,8 @@ def run(cfg: LabelConfig):
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        cfg = draccus.parse(LabelConfig, args=sys.argv[1:] if argv is None else argv)
-    except (ParsingError, ValueError) as err:
-        # draccus wraps the ValueError of a config's __post_init__: show the message that says what is wrong
-        print(f"limo-label: error: {err.__cause__ or err}", file=sys.stderr)
+    cfg = parse_config(LabelConfig, argv, "limo-label")
+    if cfg is None:
         return 1
     try:
         report = run(cfg)

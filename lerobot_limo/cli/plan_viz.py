@@ -18,11 +18,10 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import draccus
 import numpy as np
-from draccus.utils import ParsingError
 
 from lerobot_limo import dataset_schema as schema
+from lerobot_limo.cli.common import parse_config
 from lerobot_limo.planning.config import PlannerConfig
 
 logger = logging.getLogger("limo-plan-viz")
@@ -217,10 +216,8 @@ def render_frame(cfg: PlanVizConfig) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        cfg = draccus.parse(PlanVizConfig, args=sys.argv[1:] if argv is None else argv)
-    except (ParsingError, ValueError) as err:
-        print(f"limo-plan-viz: error: {err.__cause__ or err}", file=sys.stderr)
+    cfg = parse_config(PlanVizConfig, argv, "limo-plan-viz")
+    if cfg is None:
         return 1
     try:
         output = render_frame(cfg)

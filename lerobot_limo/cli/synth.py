@@ -24,9 +24,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import draccus
-
 from converters.synthetic import CAMERA_NAMES, SyntheticMissionConfig, generate_mission
+from lerobot_limo.cli.common import parse_config
 
 
 @dataclass
@@ -96,7 +95,9 @@ class SynthConfig:
 
 
 def main(argv: list[str] | None = None) -> int:
-    cfg = draccus.parse(SynthConfig, args=sys.argv[1:] if argv is None else argv)
+    cfg = parse_config(SynthConfig, argv, "limo-synth")
+    if cfg is None:
+        return 1
     try:
         cfg.validate()
         mission_cfg = cfg.mission_config()
