@@ -191,23 +191,28 @@ def test_bad_checkpoints_are_refused(reference_shapes, default_policy_state, edi
         check_reference_state_dict(state, default_policy_state, source="bad.safetensors")
 
 
-def test_cli_refuses_bad_files(tmp_path, reference_shapes):
+def test_cli_refuses_bad_files(tmp_path, reference_shapes, capsys):
+    def refused(argv, pattern):
+        # The command exits 1 with one "limo-import-official: error: ..." line naming the problem.
+        assert import_main(argv) == 1
+        err = capsys.readouterr().err
+        assert err.startswith("limo-import-official: error: ") and re.search(pattern, err), err
+
     garbage = tmp_path / "garbage.safetensors"
     garbage.write_bytes(b"not a safetensors file")
-    with pytest.raises(ValueError, match="not a readable safetensors"):
-        import_main([f"--checkpoint={garbage}", f"--output_dir={tmp_path / 'out1'}"])
+    refused([f"--checkpoint={garbage}", f"--output_dir={tmp_path / 'out1'}"], "not a readable safetensors")
     wrong = {k: torch.zeros(v) for k, v in reference_shapes.items() if not k.startswith("decoder.layers.3.")}
     save_file(wrong, str(tmp_path / "three_layers.safetensors"))
-    with pytest.raises(
-        CheckpointMismatchError, match=r"three_layers\.safetensors.*missing keys: decoder\.layers\.3"
-    ):
-        import_main(
-            [f"--checkpoint={tmp_path / 'three_layers.safetensors'}", f"--output_dir={tmp_path / 'out2'}"]
-        )
+    refused(
+        [f"--checkpoint={tmp_path / 'three_layers.safetensors'}", f"--output_dir={tmp_path / 'out2'}"],
+        r"three_layers\.safetensors.*missing keys: decoder\.layers\.3",
+    )
     assert not (tmp_path / "out2").exists()  # nothing written for a refused checkpoint
     (tmp_path / "busy").mkdir()
     (tmp_path / "busy" / "keep.txt").write_text("user data")
-    with pytest.raises(FileExistsError, match="overwrite"):
-        import_main([f"--checkpoint={garbage}", f"--output_dir={tmp_path / 'busy'}"])
-    with pytest.raises(FileNotFoundError, match="missing.safetensors"):
-        import_main([f"--checkpoint={tmp_path / 'missing.safetensors'}", f"--output_dir={tmp_path / 'out3'}"])
+    refused([f"--checkpoint={garbage}", f"--output_dir={tmp_path / 'busy'}"], "overwrite")
+    assert (tmp_path / "busy" / "keep.txt").read_text() == "user data"
+    refused(
+        [f"--checkpoint={tmp_path / 'missing.safetensors'}", f"--output_dir={tmp_path / 'out3'}"],
+        "missing.safetensors",
+    )
