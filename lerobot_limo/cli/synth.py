@@ -27,6 +27,9 @@ from pathlib import Path
 from converters.synthetic import CAMERA_NAMES, SyntheticMissionConfig, generate_mission
 from lerobot_limo.cli.common import parse_config
 
+# The flags default to the library's mission defaults, so the two cannot drift apart.
+_MISSION = SyntheticMissionConfig()
+
 
 @dataclass
 class SynthConfig:
@@ -53,18 +56,18 @@ class SynthConfig:
     output_dir: Path = Path("synthetic_grandtour")
     missions: int = 2
     seed: int = 0
-    duration_s: float = 60.0
-    image_height: int = 1280
-    image_width: int = 1920
-    cameras: list[str] = field(default_factory=lambda: ["hdr_front"])
-    camera_rate_hz: float = 10.0
-    elevation_rate_hz: float = 15.0
-    world_size_m: float = 40.0
-    bags: bool = True
-    zarr: bool = True
-    zarr_packing: str = "folders"
-    jpeg_quality: int = 90
-    overwrite: bool = False
+    duration_s: float = _MISSION.duration_s
+    image_height: int = _MISSION.image_hw[0]
+    image_width: int = _MISSION.image_hw[1]
+    cameras: list[str] = field(default_factory=lambda: list(_MISSION.cameras))
+    camera_rate_hz: float = _MISSION.camera_rate_hz
+    elevation_rate_hz: float = _MISSION.elevation_rate_hz
+    world_size_m: float = _MISSION.world_size_m
+    bags: bool = _MISSION.write_bags
+    zarr: bool = _MISSION.write_zarr
+    zarr_packing: str = _MISSION.zarr_packing
+    jpeg_quality: int = _MISSION.jpeg_quality
+    overwrite: bool = _MISSION.overwrite
 
     def validate(self) -> None:
         """Raise ValueError naming the flag that is wrong (called by main, so errors are messages)."""
