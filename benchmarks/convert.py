@@ -39,10 +39,11 @@ def _worker(args) -> None:
         max_episode_frames=args.max_episode_frames,
         decode_workers=args.decode_workers,
     )
-    wall, cpu = time.perf_counter(), time.process_time()
+    wall, cpu, main_cpu = time.perf_counter(), time.process_time(), time.thread_time()
     with LimoDatasetWriter(cfg) as writer:
         report = writer.add_mission(GrandTourBagMission(Path(args.worker)))
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    main_cpu = time.thread_time() - main_cpu
     print(
         json.dumps(
             {
@@ -50,6 +51,7 @@ def _worker(args) -> None:
                 "episodes": report.episodes,
                 "wall_s": wall,
                 "cpu_s": cpu,
+                "main_thread_cpu_s": main_cpu,
                 "rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                 "rss_imports_mb": rss_imports,
                 "timings_s": dict(writer.timings),

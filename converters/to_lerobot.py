@@ -295,11 +295,12 @@ class LimoDatasetWriter:
         if self._dataset is not None:
             return self._dataset
         from lerobot.configs.video import RGBEncoderConfig
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        from converters.lerobot_writing import LimoLeRobotDataset
 
         cfg = self.config
         features = schema.limo_features(cfg.num_goal_slots, cfg.image_hw, cfg.cameras, cfg.with_elevation)
-        self._dataset = LeRobotDataset.create(
+        self._dataset = LimoLeRobotDataset.create(
             repo_id=cfg.repo_id,
             fps=cfg.fps,
             features=features,

@@ -1,0 +1,371 @@
+"""LeRobot's dataset writer, tuned for offline conversion.
+
+:class:`LimoLeRobotDataset` is a ``LeRobotDataset`` whose episodes are written exactly as LeRobot writes them
+(same parquet, videos, metadata and stats keys), with three changes for converting recordings rather than
+recording live:
+
+- Video frames are never dropped. LeRobot's streaming encoder drops a frame when its queue stays full for
+  0.1 s (right for a live robot that must not stall); a converter that reads faster than AV1 encodes would
+  silently lose frames. :class:`BlockingVideoEncoder` applies back-pressure instead.
+- Image stats come from exact per-channel histograms of every frame (256 bins of uint8 values), about 6x
+  cheaper than LeRobot's running 5000-bin histograms and exact rather than estimated.
+- ``observation.elevation`` stats ignore unknown (NaN) cells. LeRobot's stats of a map with any unknown cell
+  are NaN everywhere; ours keep LeRobot's layout (reduced over every axis but the last) over known cells.
+- LeRobot's ``embed_images`` pass, a per-row ``datasets.map`` that only changes image-typed columns, is
+  skipped when the dataset has no image-typed features (a LiMo dataset stores images as video).
+
+The last two are applied only inside :meth:`LimoLeRobotDataset.save_episode`, by swapping the two functions
+that LeRobot's writer module looks up, and restored afterwards.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import shutil
+import tempfile
+import threading
+from collections.abc import Iterator
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+from lerobot.configs.video import DepthEncoderConfig, RGBEncoderConfig, rgb_encoder_defaults
+from lerobot.datasets import dataset_writer as _lerobot_writer
+from lerobot.datasets.compute_stats import DEFAULT_QUANTILES, compute_episode_stats
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from lerobot_limo import dataset_schema as schema
+
+logger = logging.getLogger(__name__)
+
+#: features whose NaN entries mean "unknown" and are left out of the stats
+NAN_AWARE_STATS_KEYS = (schema.ELEVATION_KEY,)
+
+
+def _quantile_key(q: float) -> str:
+    return f"q{int(round(q * 100)):02d}"
+
+
+# ---------------------------------------------------------------- image stats
+
+
+class ImageHistogramStats:
+    """Exact per-channel stats of uint8 images, accumulated as 256-bin histograms.
+
+    ``update`` takes one (H, W, C) uint8 frame. ``statistics`` returns LeRobot's stats keys (min, max, mean,
+    std, count, q01 ... q99) with shape (C,) in pixel units (0..255); ``count`` is the number of frames.
+    Quantiles follow numpy's default ("linear") definition over all pixels of all frames.
+    """
+
+    def __init__(self, channels: int = 3, quantiles: list[float] | None = None):
+        self.quantiles = list(DEFAULT_QUANTILES if quantiles is None else quantiles)
+        self.histogram = np.zeros((channels, 256), dtype=np.int64)
+        self.frames = 0
+
+    def update(self, image: np.ndarray) -> None:
+        import cv2  # calcHist releases the GIL and is ~2x faster than np.bincount here
+
+        for c in range(self.histogram.shape[0]):
+            self.histogram[c] += cv2.calcHist([image], [c], None, [256], [0, 256])[:, 0].astype(np.int64)
+        self.frames += 1
+
+    def statistics(self) -> dict[str, np.ndarray]:
+        if self.frames < 1:
+            raise ValueError("no frames: cannot compute image stats")
+        values = np.arange(256, dtype=np.float64)
+        hist = self.histogram.astype(np.float64)
+        n = hist.sum(axis=1)
+        mean = hist @ values / n
+        var = np.maximum(hist @ values**2 / n - mean**2, 0.0)
+        present = self.histogram > 0
+        stats = {
+            "min": present.argmax(axis=1).astype(np.float64),
+            "max": (255 - present[:, ::-1].argmax(axis=1)).astype(np.float64),
+            "mean": mean,
+            "std": np.sqrt(var),
+            "count": np.array([self.frames]),
+        }
+        cumulative = self.histogram.cumsum(axis=1)
+        for q in self.quantiles:
+            out = np.empty(len(n))
+            for c, total in enumerate(self.histogram.sum(axis=1)):
+                pos = q * (total - 1)
+                lo = int(np.floor(pos))
+                hi = min(lo + 1, int(total) - 1)
+                v_lo = np.searchsorted(cumulative[c], lo, side="right")
+                v_hi = np.searchsorted(cumulative[c], hi, side="right")
+                out[c] = v_lo + (pos - lo) * (v_hi - v_lo)
+            stats[_quantile_key(q)] = out
+        return stats
+
+
+# ---------------------------------------------------------------- NaN-aware feature stats
+
+
+def nan_aware_feature_stats(
+    values: np.ndarray, quantiles: list[float] | None = None
+) -> dict[str, np.ndarray]:
+    """LeRobot's stats of a numeric feature, over its finite entries only.
+
+    ``values`` is (N, ..., F); like LeRobot's ``compute_episode_stats`` for a non-1-D feature, every axis but
+    the last is reduced, so each stat has shape (F,) and ``count`` is N. A column with no finite entry gets
+    NaN stats. Quantiles are exact (numpy's "linear" definition).
+    """
+    quantiles = list(DEFAULT_QUANTILES if quantiles is None else quantiles)
+    values = np.asarray(values)
+    num_features = values.shape[-1]
+    columns = np.ascontiguousarray(values.reshape(-1, num_features).T, dtype=np.float32)
+    columns[~np.isfinite(columns)] = np.nan  # +-inf is not a height either
+    columns.sort(axis=1)  # NaN sorts last
+    known = (~np.isnan(columns)).sum(axis=1)
+    empty = known == 0
+    safe_known = np.maximum(known, 1)
+    rows = np.arange(num_features)
+    total = np.nansum(columns, axis=1, dtype=np.float64)
+    total_sq = np.nansum(np.square(columns, dtype=np.float64), axis=1)
+    mean = total / safe_known
+    stats = {
+        "min": columns[:, 0].astype(np.float64),
+        "max": columns[rows, safe_known - 1].astype(np.float64),
+        "mean": mean,
+        "std": np.sqrt(np.maximum(total_sq / safe_known - mean**2, 0.0)),
+        "count": np.array([values.shape[0]]),
+    }
+    for q in quantiles:
+        pos = q * (safe_known - 1)
+        lo = np.floor(pos).astype(np.int64)
+        hi = np.minimum(lo + 1, safe_known - 1)
+        v_lo = columns[rows, lo].astype(np.float64)
+        v_hi = columns[rows, hi].astype(np.float64)
+        stats[_quantile_key(q)] = v_lo + (pos - lo) * (v_hi - v_lo)
+    for key, value in stats.items():
+        if key != "count":
+            value[empty] = np.nan
+    return stats
+
+
+def limo_episode_stats(episode_data: dict, features: dict, quantile_list: list[float] | None = None) -> dict:
+    """``compute_episode_stats`` with NaN-aware stats for :data:`NAN_AWARE_STATS_KEYS`."""
+    special = {k: episode_data[k] for k in NAN_AWARE_STATS_KEYS if k in episode_data}
+    rest = {k: v for k, v in episode_data.items() if k not in special}
+    stats = compute_episode_stats(rest, features, quantile_list)
+    for key, data in special.items():
+        stats[key] = nan_aware_feature_stats(np.asarray(data), quantile_list)
+    return stats
+
+
+def _embed_images_if_any(dataset):
+    """LeRobot's ``embed_images``, skipped when no column holds images (the pass would change nothing)."""
+    import datasets
+
+    def has_image(feature) -> bool:
+        if isinstance(feature, datasets.Image):
+            return True
+        if isinstance(feature, dict):
+            return any(has_image(v) for v in feature.values())
+        if isinstance(feature, (list, tuple)):
+            return any(has_image(v) for v in feature)
+        if isinstance(feature, datasets.Sequence | datasets.LargeList):
+            return has_image(feature.feature)
+        return False
+
+    if any(has_image(f) for f in dataset.features.values()):
+        return _ORIGINAL_EMBED_IMAGES(dataset)
+    return dataset
+
+
+_ORIGINAL_EMBED_IMAGES = _lerobot_writer.embed_images
+
+
+@contextlib.contextmanager
+def _episode_save_shortcuts() -> Iterator[None]:
+    saved = (_lerobot_writer.compute_episode_stats, _lerobot_writer.embed_images)
+    _lerobot_writer.compute_episode_stats = limo_episode_stats
+    _lerobot_writer.embed_images = _embed_images_if_any
+    try:
+        yield
+    finally:
+        _lerobot_writer.compute_episode_stats, _lerobot_writer.embed_images = saved
+
+
+# ---------------------------------------------------------------- video encoding
+
+
+class _EncoderThread(threading.Thread):
+    """Encodes the frames of one camera for one episode into an MP4; accumulates the image stats."""
+
+    _SENTINEL = object()
+
+    def __init__(self, path: Path, fps: int, encoder: RGBEncoderConfig, threads: int | None, maxsize: int):
+        super().__init__(daemon=True, name=f"limo-encoder-{path.stem}")
+        self.path = path
+        self.fps = fps
+        self.encoder = encoder
+        self.codec_threads = threads
+        self.frames: queue.Queue = queue.Queue(maxsize=maxsize)
+        self.stats = ImageHistogramStats()
+        self.error: BaseException | None = None
+        self.count = 0
+        self._cancel = threading.Event()
+
+    def run(self) -> None:
+        import av
+
+        container = stream = None
+        try:
+            while True:
+                image = self.frames.get()
+                if image is self._SENTINEL or self._cancel.is_set():
+                    break
+                if container is None:
+                    self.path.parent.mkdir(parents=True, exist_ok=True)
+                    container = av.open(str(self.path), "w")
+                    stream = container.add_stream(
+                        self.encoder.vcodec,
+                        self.fps,
+                        options=self.encoder.get_codec_options(self.codec_threads, as_strings=True),
+                    )
+                    stream.pix_fmt = self.encoder.pix_fmt
+                    stream.height, stream.width = image.shape[:2]
+                    stream.time_base = Fraction(1, self.fps)
+                frame = av.VideoFrame.from_ndarray(image, format="rgb24")
+                frame.pts = self.count
+                frame.time_base = Fraction(1, self.fps)
+                for packet in stream.encode(frame):
+                    container.mux(packet)
+                self.stats.update(image)
+                self.count += 1
+            if stream is not None and not self._cancel.is_set():
+                for packet in stream.encode():
+                    container.mux(packet)
+        except BaseException as err:  # reported to the producer by feed_frame / finish
+            self.error = err
+            self._drain()
+        finally:
+            if container is not None:
+                with contextlib.suppress(Exception):
+                    container.close()
+
+    def _drain(self) -> None:
+        # Unblock a producer waiting on a full queue after a failure.
+        with contextlib.suppress(queue.Empty):
+            while True:
+                self.frames.get_nowait()
+
+    def put(self, image: np.ndarray) -> None:
+        while True:
+            if self.error is not None or not self.is_alive():
+                raise RuntimeError(f"video encoder for {self.path.name} stopped: {self.error!r}")
+            try:
+                self.frames.put(image, timeout=0.5)
+                return
+            except queue.Full:
+                continue
+
+    def finish(self) -> None:
+        if self.is_alive():
+            self.frames.put(self._SENTINEL)
+        self.join()
+        if self.error is not None:
+            raise RuntimeError(f"video encoding of {self.path.name} failed: {self.error!r}") from self.error
+
+    def cancel(self) -> None:
+        self._cancel.set()
+        self._drain()
+        with contextlib.suppress(queue.Full):
+            self.frames.put_nowait(self._SENTINEL)
+        self.join(timeout=30)
+
+
+class BlockingVideoEncoder:
+    """Drop-in for LeRobot's ``StreamingVideoEncoder`` that never drops a frame.
+
+    One encoder thread per camera and episode (PyAV releases the GIL while encoding); ``feed_frame`` blocks
+    while the camera's queue is full and raises if its encoder failed. Frames must be (H, W, 3) uint8 RGB
+    and must not be modified after they are fed (they are queued without a copy). Depth cameras are not
+    supported (LiMo datasets have none).
+    """
+
+    def __init__(
+        self,
+        fps: int,
+        rgb_encoder: RGBEncoderConfig | None = None,
+        queue_maxsize: int = 30,
+        encoder_threads: int | None = None,
+    ):
+        self.fps = fps
+        self.rgb_encoder = rgb_encoder or rgb_encoder_defaults()
+        self.queue_maxsize = max(1, queue_maxsize)
+        self.encoder_threads = encoder_threads
+        self._threads: dict[str, _EncoderThread] = {}
+
+    def start_episode(self, video_keys: list[str], temp_dir: Path, depth_video_keys: list[str] | None = None):
+        if depth_video_keys:
+            raise ValueError(f"BlockingVideoEncoder does not encode depth videos ({depth_video_keys})")
+        if self._threads:
+            self.cancel_episode()
+        for key in video_keys:
+            folder = Path(tempfile.mkdtemp(dir=temp_dir))
+            path = folder / f"{key.replace('/', '_')}_streaming.mp4"
+            thread = _EncoderThread(
+                path, self.fps, self.rgb_encoder, self.encoder_threads, self.queue_maxsize
+            )
+            thread.start()
+            self._threads[key] = thread
+
+    def feed_frame(self, video_key: str, image: np.ndarray) -> None:
+        if video_key not in self._threads:
+            raise RuntimeError(f"no episode is being encoded for {video_key}; call start_episode() first")
+        image = np.asarray(image)
+        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError(
+                f"{video_key}: expected an (H, W, 3) uint8 RGB image, got {image.dtype} {image.shape}"
+            )
+        self._threads[video_key].put(image)
+
+    def finish_episode(self) -> dict[str, tuple[Path, dict | None]]:
+        """Wait for every camera's video; returns ``{key: (mp4 path, stats in 0..255 or None)}``."""
+        if not self._threads:
+            raise RuntimeError("no episode to finish")
+        threads, self._threads = self._threads, {}
+        try:
+            for thread in threads.values():
+                thread.finish()
+        except BaseException:
+            for thread in threads.values():
+                thread.cancel()
+                shutil.rmtree(thread.path.parent, ignore_errors=True)
+            raise
+        return {key: (t.path, t.stats.statistics() if t.count >= 2 else None) for key, t in threads.items()}
+
+    def cancel_episode(self) -> None:
+        threads, self._threads = self._threads, {}
+        for thread in threads.values():
+            thread.cancel()
+            shutil.rmtree(thread.path.parent, ignore_errors=True)
+
+    def close(self) -> None:
+        self.cancel_episode()
+
+
+# ---------------------------------------------------------------- dataset
+
+
+class LimoLeRobotDataset(LeRobotDataset):
+    """A ``LeRobotDataset`` for offline conversion: never drops video frames, cheaper exact stats."""
+
+    @staticmethod
+    def _build_streaming_encoder(
+        fps: int,
+        rgb_encoder: RGBEncoderConfig | None,
+        depth_encoder: DepthEncoderConfig | None,
+        encoder_queue_maxsize: int,
+        encoder_threads: int | None,
+    ) -> BlockingVideoEncoder:
+        return BlockingVideoEncoder(fps, rgb_encoder, encoder_queue_maxsize, encoder_threads)
+
+    def save_episode(self, episode_data: dict | None = None, parallel_encoding: bool = True) -> None:
+        with _episode_save_shortcuts():
+            super().save_episode(episode_data, parallel_encoding)

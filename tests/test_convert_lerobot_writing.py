@@ -1,0 +1,191 @@
+"""converters/lerobot_writing.py: the conversion-tuned LeRobotDataset writes what LeRobot writes, drops no frame."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from converters.lerobot_writing import (
+    BlockingVideoEncoder,
+    ImageHistogramStats,
+    LimoLeRobotDataset,
+    nan_aware_feature_stats,
+)
+from lerobot_limo import dataset_schema as schema
+
+QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
+HW = (32, 48)
+
+
+def _decoded_frames(path) -> list[np.ndarray]:
+    import av
+
+    with av.open(str(path)) as container:
+        return [f.to_ndarray(format="rgb24") for f in container.decode(container.streams.video[0])]
+
+
+def test_image_histogram_stats_are_exact():
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(20, 200, size=(*HW, 3), dtype=np.uint8) for _ in range(5)]
+    frames[2][..., 1] = 255  # a saturated channel in one frame
+    acc = ImageHistogramStats()
+    for f in frames:
+        acc.update(f)
+    stats = acc.statistics()
+    pixels = np.stack(frames).reshape(-1, 3).astype(np.float64)
+    np.testing.assert_array_equal(stats["min"], pixels.min(0))
+    np.testing.assert_array_equal(stats["max"], pixels.max(0))
+    np.testing.assert_allclose(stats["mean"], pixels.mean(0), rtol=1e-12)
+    np.testing.assert_allclose(stats["std"], pixels.std(0), rtol=1e-9)
+    for key, q in QUANTILES.items():
+        np.testing.assert_allclose(stats[key], np.quantile(pixels, q, axis=0), rtol=1e-12, err_msg=key)
+    assert stats["count"].tolist() == [5]
+
+
+def test_nan_aware_stats_match_numpy_and_keep_lerobots_layout():
+    from lerobot.datasets.compute_stats import get_feature_stats
+
+    rng = np.random.default_rng(1)
+    maps = rng.normal(size=(7, 6, 5)).astype(np.float32)
+    clean = get_feature_stats(maps, axis=0, keepdims=False)  # LeRobot, no NaN: reduce all but the last axis
+    ours_clean = nan_aware_feature_stats(maps)
+    assert {k: v.shape for k, v in ours_clean.items()} == {k: v.shape for k, v in clean.items()}
+    for key in ("min", "max", "mean", "std"):
+        np.testing.assert_allclose(ours_clean[key], clean[key], rtol=1e-5, atol=1e-6, err_msg=key)
+    assert ours_clean["count"].tolist() == clean["count"].tolist() == [7]
+
+    maps[:, :, 0] = np.nan  # a column never observed
+    maps[::2, 1:4, 2] = np.nan  # partly unknown
+    stats = nan_aware_feature_stats(maps)
+    known = maps.reshape(-1, 5)[:, 1:].astype(np.float64)  # the columns with known entries
+    assert np.isnan([stats[k][0] for k in ("min", "max", "mean", "std", *QUANTILES)]).all()
+    np.testing.assert_allclose(stats["min"][1:], np.nanmin(known, 0), rtol=1e-6)
+    np.testing.assert_allclose(stats["max"][1:], np.nanmax(known, 0), rtol=1e-6)
+    np.testing.assert_allclose(stats["mean"][1:], np.nanmean(known, 0), rtol=1e-5)
+    np.testing.assert_allclose(stats["std"][1:], np.nanstd(known, 0), rtol=1e-5)
+    for key, q in QUANTILES.items():
+        np.testing.assert_allclose(stats[key][1:], np.nanquantile(known, q, axis=0), rtol=1e-5, err_msg=key)
+
+
+def test_blocking_encoder_keeps_every_frame(tmp_path):
+    # A queue of one frame: LeRobot's live encoder would drop frames fed faster than it encodes.
+    encoder = BlockingVideoEncoder(fps=10, queue_maxsize=1)
+    encoder.start_episode(["observation.images.front"], temp_dir=tmp_path)
+    rng = np.random.default_rng(2)
+    frames = [
+        np.full((*HW, 3), 8 * k, dtype=np.uint8) + rng.integers(0, 3, (*HW, 3), dtype=np.uint8)
+        for k in range(30)
+    ]
+    for f in frames:
+        encoder.feed_frame("observation.images.front", f)
+    ((path, stats),) = encoder.finish_episode().values()
+    decoded = _decoded_frames(path)
+    assert len(decoded) == len(frames)
+    means = np.array([d.astype(float).mean() for d in decoded])
+    np.testing.assert_allclose(means, [f.astype(float).mean() for f in frames], atol=3.0)
+    assert stats["count"].tolist() == [30] and stats["max"].max() <= 255
+
+
+def test_encoder_errors_are_clear(tmp_path):
+    from lerobot.configs.video import RGBEncoderConfig
+
+    encoder = BlockingVideoEncoder(fps=10)
+    with pytest.raises(RuntimeError, match="start_episode"):
+        encoder.feed_frame("observation.images.front", np.zeros((*HW, 3), np.uint8))
+    encoder.start_episode(["observation.images.front"], temp_dir=tmp_path)
+    with pytest.raises(ValueError, match=r"\(H, W, 3\) uint8"):
+        encoder.feed_frame("observation.images.front", np.zeros((3, *HW), np.float32))
+    encoder.cancel_episode()
+
+    broken = BlockingVideoEncoder(fps=10, rgb_encoder=RGBEncoderConfig(vcodec="libsvtav1", pix_fmt="yuv420p"))
+    broken.rgb_encoder.vcodec = "no_such_codec"  # fails when the encoder thread opens the stream
+    broken.start_episode(["observation.images.front"], temp_dir=tmp_path)
+    with pytest.raises(RuntimeError, match="observation.images.front"):
+        for _ in range(100):
+            broken.feed_frame("observation.images.front", np.zeros((*HW, 3), np.uint8))
+        broken.finish_episode()
+    assert not list(tmp_path.glob("*/*.mp4"))  # the failed episode's temporary video is removed
+
+
+def _write(dataset_cls, root, maps, images):
+    from lerobot.configs.video import RGBEncoderConfig
+
+    features = schema.limo_features(1, HW, ("front",), with_elevation=True)
+    ds = dataset_cls.create(
+        repo_id="test/writer",
+        fps=10,
+        features=features,
+        root=root,
+        use_videos=True,
+        streaming_encoding=True,
+        rgb_encoder=RGBEncoderConfig(),
+    )
+    for episode in (range(0, 6), range(6, len(images))):
+        for k in episode:
+            ds.add_frame(
+                {
+                    schema.STATE_KEY: np.array([k, -k, 0.1 * k], np.float32),
+                    schema.GOAL_KEY: np.full((1, 3), k, np.float32),
+                    schema.GOAL_SOURCE_KEY: np.zeros(1, np.int64),
+                    schema.ACTION_KEY: np.full((1, schema.NUM_WAYPOINTS, 3), 0.5 * k, np.float32),
+                    schema.ELEVATION_KEY: maps[k],
+                    schema.image_key("front"): images[k],
+                    "task": schema.DEFAULT_TASK,
+                }
+            )
+        ds.save_episode()
+    ds.finalize()
+    return json.loads((root / "meta" / "stats.json").read_text())
+
+
+def test_dataset_equals_lerobots_except_the_documented_stats(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    rng = np.random.default_rng(3)
+    n = 14
+    maps = rng.normal(0.2, 0.05, size=(n, *schema.ELEVATION_SHAPE)).astype(np.float32)
+    maps[:, :40] = np.nan  # unknown cells, as behind walls and beyond the map
+    images = [rng.integers(0, 255, size=(*HW, 3), dtype=np.uint8) for _ in range(n)]
+    ours = _write(LimoLeRobotDataset, tmp_path / "ours", maps, images)
+    theirs = _write(LeRobotDataset, tmp_path / "theirs", maps, images)
+
+    data = {
+        name: pq.read_table(next((tmp_path / name / "data").rglob("*.parquet")))
+        for name in ("ours", "theirs")
+    }
+    # Same schema and rows: skipping embed_images changed nothing (LeRobot's table only adds the map's
+    # datasets fingerprint to the schema metadata).
+    assert data["ours"].schema.equals(data["theirs"].schema)
+    meta = {name: json.loads(t.schema.metadata[b"huggingface"]) for name, t in data.items()}
+    assert meta["ours"]["info"] == meta["theirs"]["info"]
+    for column in data["ours"].column_names:
+        a, b = (np.asarray(data[name].column(column).to_pylist(), dtype=float) for name in ("ours", "theirs"))
+        np.testing.assert_array_equal(a, b, err_msg=column)  # NaN (unknown cells) compare equal here
+    for key in (schema.STATE_KEY, schema.GOAL_KEY, schema.ACTION_KEY):
+        for stat, value in theirs[key].items():
+            np.testing.assert_allclose(ours[key][stat], value, rtol=1e-6, err_msg=f"{key} {stat}")
+
+    # Elevation: LeRobot's stats are NaN as soon as one cell is unknown; ours cover the known cells.
+    assert np.isnan(theirs[schema.ELEVATION_KEY]["mean"]).all()
+    elev = {k: np.asarray(v) for k, v in ours[schema.ELEVATION_KEY].items()}
+    assert elev["mean"].shape == np.asarray(theirs[schema.ELEVATION_KEY]["mean"]).shape == (200,)
+    np.testing.assert_allclose(elev["mean"], np.nanmean(maps.reshape(-1, 200), axis=0), atol=1e-4)
+    assert np.isfinite(elev["q50"]).all() and elev["count"].tolist() == [n]
+
+    # Images: every frame encoded, stats per channel in [0, 1] like LeRobot's.
+    video = next((tmp_path / "ours" / "videos").rglob("*.mp4"))
+    assert len(_decoded_frames(video)) == n
+    img = {k: np.asarray(v) for k, v in ours[schema.image_key("front")].items()}
+    assert img["mean"].shape == np.asarray(theirs[schema.image_key("front")]["mean"]).shape == (3, 1, 1)
+    pixels = np.stack(images).reshape(-1, 3) / 255.0
+    np.testing.assert_allclose(img["mean"].ravel(), pixels.mean(0), rtol=1e-9)
+    episodes = pq.read_table(next((tmp_path / "ours" / "meta" / "episodes").rglob("*.parquet"))).to_pylist()
+    first = np.stack(images[:6]).reshape(-1, 3) / 255.0  # per-episode quantiles are exact
+    q50 = np.asarray(episodes[0][f"stats/{schema.image_key('front')}/q50"], dtype=float).ravel()
+    np.testing.assert_allclose(q50, np.quantile(first, 0.5, axis=0), rtol=1e-9)
+
+    reloaded = LeRobotDataset("test/writer", root=tmp_path / "ours")
+    assert len(reloaded) == n and tuple(reloaded[n - 1]["observation.images.front"].shape) == (3, *HW)
