@@ -3,9 +3,14 @@
 Usage::
 
     flock /tmp/limo-bench.lock .venv/bin/python benchmarks/convert.py --durations 30 90 --repeats 3
+    # the target as stated: a 10-minute mission, writer alone and limo-convert end to end
+    flock /tmp/limo-bench.lock .venv/bin/python benchmarks/convert.py --durations 600 --repeats 3 \
+        --configs elevation cli --skip_micro
 
 Missions are generated once with converters/synthetic.py (not timed) and cached under --work_dir. Each
-conversion runs in a fresh subprocess (so its peak RSS is its own) through the same writer the CLI uses.
+conversion runs in a fresh subprocess (so its peak RSS is its own) through the same writer the CLI uses;
+the writer configurations time the conversion after the imports, ``cli`` times the whole ``limo-convert``
+command with its defaults (startup, imports, metadata and summary included).
 Reported per configuration: median wall time and frames/s, the ratio to real time (input at 10 Hz), CPU
 milliseconds per frame (all threads: the cost independent of how many cores the shared machine gives us),
 peak RSS and the RSS of the imports alone, and where the main thread's time went.
@@ -58,6 +63,30 @@ def _worker(args) -> None:
             }
         )
     )
+
+
+def _cli_run(bag_dir: Path, out: Path) -> dict:
+    """``limo-convert`` end to end in a subprocess: startup and imports included, CLI defaults."""
+    exe = Path(sys.executable).with_name("limo-convert")
+    cmd = [str(exe), "--source.type=grandtour_bags", f"--source.path={bag_dir}", f"--root={out}"]
+    cmd += ["--overwrite=true", "--progress=false"]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    wall = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - wall
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise SystemExit(f"limo-convert failed:\n{proc.stderr[-3000:]}")
+    info = json.loads((out / "meta" / "info.json").read_text())
+    return {
+        "frames": info["total_frames"],
+        "episodes": info["total_episodes"],
+        "wall_s": wall,
+        "cpu_s": (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime),
+        "rss_peak_mb": after.ru_maxrss / 1024,  # the largest of all children so far
+        "rss_imports_mb": float("nan"),
+        "timings_s": {},
+    }
 
 
 def _micro(bag_dir: Path, n: int = 60) -> dict:
@@ -121,7 +150,13 @@ def main() -> None:
     parser.add_argument("--decode_workers", type=int, default=2)
     parser.add_argument("--max_episode_frames", type=int, default=500)
     parser.add_argument("--with_elevation", type=lambda s: s.lower() in ("1", "true", "yes"), default=True)
-    parser.add_argument("--configs", nargs="+", default=["elevation", "no_elevation", "elevation_ep3000"])
+    parser.add_argument(
+        "--configs",
+        nargs="+",
+        default=["elevation", "no_elevation", "elevation_ep3000"],
+        help="elevation (the default writer), no_elevation, elevation_ep3000, cli (limo-convert end to end)",
+    )
+    parser.add_argument("--skip_micro", action="store_true", help="skip the per-stage micro timings")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     parser.add_argument("--out", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -130,7 +165,8 @@ def main() -> None:
         return
     args.work_dir.mkdir(parents=True, exist_ok=True)
     missions = {d: _mission(args.work_dir, d) for d in args.durations}
-    print(json.dumps({"micro": _micro(missions[args.durations[0]])}, indent=1), flush=True)
+    if not args.skip_micro:
+        print(json.dumps({"micro": _micro(missions[args.durations[0]])}, indent=1), flush=True)
     presets = {
         "elevation_ep3000": ["--with_elevation", "true", "--max_episode_frames", "3000"],
         "no_elevation": ["--with_elevation", "false", "--max_episode_frames", "3000"],
@@ -141,6 +177,9 @@ def main() -> None:
         for duration, bag_dir in missions.items():
             runs = []
             for _ in range(args.repeats):
+                if name == "cli":
+                    runs.append(_cli_run(bag_dir, args.work_dir / "out"))
+                    continue
                 cmd = [
                     sys.executable,
                     __file__,

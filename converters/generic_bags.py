@@ -209,11 +209,6 @@ def _stamp_s(msg, fallback_ns: int) -> float:
     return fallback_ns * 1e-9
 
 
-def _pose_matrix(pose) -> np.ndarray:
-    p, q = pose.position, pose.orientation
-    return matrix_from_pose(np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w]))
-
-
 def _raw_image_rgb(msg, topic: str) -> np.ndarray:
     enc = msg.encoding.lower()
     channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "8uc1": 1, "8uc3": 3}
@@ -280,12 +275,26 @@ class BagMission(Mission):
         return reader
 
     def _read_topic_list(self) -> dict[str, str]:
-        reader = self._open()
-        try:
-            self._counts = {topic: int(info.msgcount) for topic, info in reader.topics.items()}
-            return {topic: info.msgtype for topic, info in reader.topics.items()}
-        finally:
-            reader.close()
+        # Each bag file on its own, so that a read later opens only the files holding its topics: opening a
+        # ROS1 bag parses its whole index, which for GrandTour's map and image bags costs far more than
+        # reading a small odometry topic.
+        present: dict[str, str] = {}
+        self._counts: dict[str, int] = {}
+        self._topic_paths: dict[str, list[Path]] = {}
+        for path in self.paths:
+            reader = self._open([path])
+            try:
+                for topic, info in reader.topics.items():
+                    present[topic] = info.msgtype
+                    self._counts[topic] = self._counts.get(topic, 0) + int(info.msgcount)
+                    self._topic_paths.setdefault(topic, []).append(path)
+            finally:
+                reader.close()
+        return present
+
+    def _paths_for(self, topics: list[str]) -> list[Path]:
+        wanted = {p for t in topics for p in self._topic_paths.get(t, [])}
+        return [p for p in self.paths if p in wanted]
 
     def expected_frames(self, camera: str = "front") -> int | None:
         cam = self.topics.cameras.get(camera)
@@ -307,7 +316,10 @@ class BagMission(Mission):
 
     def _messages(self, topics: list[str]) -> Iterator[tuple[str, int, object]]:
         """Deserialized ``(topic, bag_time_ns, msg)`` of ``topics`` in bag-time order; errors name the bag."""
-        reader = self._open()
+        paths = self._paths_for(topics)
+        if not paths:
+            return
+        reader = self._open(paths)
         try:
             conns = [c for c in reader.connections if c.topic in topics]
             if not conns:
@@ -320,7 +332,7 @@ class BagMission(Mission):
                     return
                 except Exception as err:
                     raise MissionError(
-                        f"mission {self.name}: reading {bag_error_context(self.paths)} failed while reading "
+                        f"mission {self.name}: reading {bag_error_context(paths)} failed while reading "
                         f"{topics}: {err} (truncated or corrupt bag?)"
                     ) from None
                 try:
@@ -370,18 +382,24 @@ class BagMission(Mission):
         else:
             types = ODOMETRY_TYPES if src.type == "odometry" else POSE_STAMPED_TYPES
             self._require(src.topic, f"pose source {name!r}", types)
-            times_l, mats_l = [], []
+            times_l, poses_l = [], []
             child, parent = src.child_frame, src.parent_frame
             for _, t_ns, msg in self._messages([src.topic]):
                 pose = msg.pose.pose if hasattr(msg.pose, "pose") else msg.pose
+                p, q = pose.position, pose.orientation
                 times_l.append(_stamp_s(msg, t_ns))
-                mats_l.append(_pose_matrix(pose))
+                poses_l.append((p.x, p.y, p.z, q.x, q.y, q.z, q.w))
                 if src.type == "odometry":
                     child = child or msg.child_frame_id
                 parent = parent or msg.header.frame_id
             if not times_l:
                 raise MissionError(f"mission {self.name}: pose topic {src.topic} has no messages")
-            times, mats = np.asarray(times_l), np.stack(mats_l)
+            poses = np.asarray(poses_l, dtype=np.float64)
+            try:
+                mats = matrix_from_pose(poses[:, :3], poses[:, 3:])  # one vectorised call for the whole topic
+            except ValueError as err:
+                raise MissionError(f"mission {self.name}: pose topic {src.topic}: {err}") from None
+            times = np.asarray(times_l)
         child = (child or src.base_frame).lstrip("/")
         mats = mats @ self._child_to_base(name, child, src)
         track = PoseTrack.from_samples(times, se2_from_matrix(mats), (parent or "").lstrip("/"), source=name)

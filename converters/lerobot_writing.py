@@ -10,7 +10,8 @@ recording live:
 - Image stats come from exact per-channel histograms of every frame (256 bins of uint8 values), about 6x
   cheaper than LeRobot's running 5000-bin histograms and exact rather than estimated.
 - ``observation.elevation`` stats ignore unknown (NaN) cells. LeRobot's stats of a map with any unknown cell
-  are NaN everywhere; ours keep LeRobot's layout (reduced over every axis but the last) over known cells.
+  are NaN everywhere; ours keep LeRobot's layout (reduced over every axis but the last) over known cells,
+  with quantiles over the frames LeRobot samples for image stats.
 - LeRobot's ``embed_images`` pass, a per-row ``datasets.map`` that only changes image-typed columns, is
   skipped when the dataset has no image-typed features (a LiMo dataset stores images as video).
 
@@ -107,36 +108,44 @@ class ImageHistogramStats:
 def nan_aware_feature_stats(
     values: np.ndarray, quantiles: list[float] | None = None
 ) -> dict[str, np.ndarray]:
-    """LeRobot's stats of a numeric feature, over its finite entries only.
+    """LeRobot's stats of a numeric feature, over its known (not NaN) entries only.
 
     ``values`` is (N, ..., F); like LeRobot's ``compute_episode_stats`` for a non-1-D feature, every axis but
-    the last is reduced, so each stat has shape (F,) and ``count`` is N. A column with no finite entry gets
-    NaN stats. Quantiles are exact (numpy's "linear" definition).
+    the last is reduced, so each stat has shape (F,) and ``count`` is N. A column with no known entry gets
+    NaN stats. min, max, mean and std are exact over all N frames; the quantiles are exact (numpy's "linear"
+    definition) over the frames LeRobot samples for image stats (``sample_indices``: every frame up to 100,
+    then about N^0.75), which keeps the sort that quantiles need off most of a long episode.
     """
+    from lerobot.datasets.compute_stats import sample_indices
+
     quantiles = list(DEFAULT_QUANTILES if quantiles is None else quantiles)
     values = np.asarray(values)
     num_features = values.shape[-1]
-    columns = np.ascontiguousarray(values.reshape(-1, num_features).T, dtype=np.float32)
-    columns[~np.isfinite(columns)] = np.nan  # +-inf is not a height either
-    columns.sort(axis=1)  # NaN sorts last
-    known = (~np.isnan(columns)).sum(axis=1)
-    empty = known == 0
-    safe_known = np.maximum(known, 1)
-    rows = np.arange(num_features)
-    total = np.nansum(columns, axis=1, dtype=np.float64)
-    total_sq = np.nansum(np.square(columns, dtype=np.float64), axis=1)
-    mean = total / safe_known
+    flat = values.reshape(-1, num_features)
+    unknown = np.isnan(flat)
+    count = flat.shape[0] - unknown.sum(axis=0)
+    empty = count == 0
+    safe_count = np.maximum(count, 1)
+    zeroed = np.where(unknown, np.float32(0), flat)
+    mean = np.add.reduce(zeroed, axis=0, dtype=np.float64) / safe_count  # float64 accumulation, no copy
+    mean_sq = np.add.reduce(np.square(zeroed), axis=0, dtype=np.float64) / safe_count
     stats = {
-        "min": columns[:, 0].astype(np.float64),
-        "max": columns[rows, safe_known - 1].astype(np.float64),
+        "min": np.fmin.reduce(flat, axis=0).astype(np.float64),  # fmin / fmax skip NaN
+        "max": np.fmax.reduce(flat, axis=0).astype(np.float64),
         "mean": mean,
-        "std": np.sqrt(np.maximum(total_sq / safe_known - mean**2, 0.0)),
+        "std": np.sqrt(np.maximum(mean_sq - mean**2, 0.0)),
         "count": np.array([values.shape[0]]),
     }
+
+    sample = values[sample_indices(values.shape[0])].reshape(-1, num_features)
+    columns = np.ascontiguousarray(sample.T, dtype=np.float32)
+    columns.sort(axis=1)  # NaN sorts last
+    k = np.maximum((~np.isnan(columns)).sum(axis=1), 1)
+    rows = np.arange(num_features)
     for q in quantiles:
-        pos = q * (safe_known - 1)
+        pos = q * (k - 1)
         lo = np.floor(pos).astype(np.int64)
-        hi = np.minimum(lo + 1, safe_known - 1)
+        hi = np.minimum(lo + 1, k - 1)
         v_lo = columns[rows, lo].astype(np.float64)
         v_hi = columns[rows, hi].astype(np.float64)
         stats[_quantile_key(q)] = v_lo + (pos - lo) * (v_hi - v_lo)

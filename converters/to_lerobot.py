@@ -21,10 +21,13 @@ index, source time and source image index, teleop validity).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
+import queue
 import shutil
+import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Iterator
@@ -81,6 +84,7 @@ class WriterConfig:
         max_episode_frames: longer segments are split; bounds the memory of LeRobot's episode buffer.
         batch_size: frames per labelling / processing batch.
         decode_workers: threads decoding JPEGs (cv2 releases the GIL).
+        prefetch_frames: decoded frames the reader thread may hold ahead of the writer.
         vcodec: video codec for LeRobot's encoder ("libsvtav1", "h264", ...).
         seed: seed of the geometric labeller's generator.
         show_progress: tqdm progress bars.
@@ -105,6 +109,7 @@ class WriterConfig:
     max_episode_frames: int = 500
     batch_size: int = 16
     decode_workers: int = 2
+    prefetch_frames: int = 64
     vcodec: str = "libsvtav1"
     seed: int = 0
     show_progress: bool = True
@@ -128,6 +133,8 @@ class WriterConfig:
             raise ValueError(
                 f"min_episode_frames must be >= 2 (one-frame episodes break LeRobot's stats), got {self.min_episode_frames}"
             )
+        if self.prefetch_frames < 1:
+            raise ValueError(f"prefetch_frames must be >= 1, got {self.prefetch_frames}")
         if self.max_episode_frames < self.min_episode_frames:
             raise ValueError(
                 f"max_episode_frames ({self.max_episode_frames}) < min_episode_frames ({self.min_episode_frames})"
@@ -235,6 +242,70 @@ class _Processed:
     teleop_valid: bool
 
 
+class _Prefetch:
+    """Iterates ``make_iterator()`` in a background thread, at most ``maxsize`` items ahead.
+
+    An exception in the thread is raised in the consumer at the point the item would have come; ``close()``
+    stops the thread and closes its iterator (so bag readers are closed in the thread that opened them).
+    """
+
+    def __init__(self, make_iterator: Callable[[], Iterator], maxsize: int, name: str):
+        self._queue: queue.Queue = queue.Queue(maxsize=maxsize)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(make_iterator,), daemon=True, name=name)
+        self.wait_s = 0.0  # time the consumer waited for items
+
+    def _put(self, item) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._queue.put(item, timeout=0.2)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self, make_iterator) -> None:
+        iterator = None
+        try:
+            iterator = make_iterator()
+            for item in iterator:
+                if not self._put(("item", item)):
+                    return
+            self._put(("end", None))
+        except BaseException as err:  # handed to the consumer
+            self._put(("error", err))
+        finally:
+            close = getattr(iterator, "close", None)
+            if close is not None:
+                with contextlib.suppress(Exception):
+                    close()
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def __iter__(self):
+        if not self._thread.is_alive() and self._thread.ident is None:
+            self._thread.start()
+        while True:
+            t = time.perf_counter()
+            kind, value = self._queue.get()
+            self.wait_s += time.perf_counter() - t
+            if kind == "item":
+                yield value
+            elif kind == "end":
+                return
+            else:
+                raise value
+
+    def close(self) -> None:
+        self._stop.set()
+        with contextlib.suppress(queue.Empty):
+            while True:
+                self._queue.get_nowait()
+        if self._thread.is_alive():
+            self._thread.join()
+
+
 class LimoDatasetWriter:
     """Writes missions into one LiMo LeRobotDataset.
 
@@ -328,6 +399,7 @@ class LimoDatasetWriter:
         if need_map and not read_maps:
             report.notes["mission has no elevation maps: maps stored as unknown (NaN)"] = 1
         drops = DropCounter()
+        read_drops = DropCounter()  # counted by the reader thread (a Counter is not safe to share)
         progress = tqdm(
             desc=f"{mission.name}",
             total=mission.expected_frames(cfg.assembly.key_camera),
@@ -347,22 +419,39 @@ class LimoDatasetWriter:
                 raise MissionError(
                     f"mission {mission.name} has no {missing} camera(s); it provides {mission.cameras}"
                 )
-            track = mission.pose_track()
-            map_track = mission.map_pose_track() if read_maps else None
             self._current = (mission.name, split)
             self._segment_index = 0
-            frames = assemble_frames(
-                mission.records(cfg.cameras, read_maps), cfg.cameras, read_maps, cfg.assembly, drops, on_read
-            )
             with ThreadPoolExecutor(max_workers=max(1, cfg.decode_workers)) as pool:
-                batch: list[tuple[Frame, dict[str, np.ndarray]]] = []
-                for frame, images in self._decoded(frames, pool, mission, drops):
-                    batch.append((frame, images))
-                    if len(batch) >= cfg.batch_size:
+
+                def decoded_frames():
+                    records = mission.records(cfg.cameras, read_maps)
+                    frames = assemble_frames(
+                        records, cfg.cameras, read_maps, cfg.assembly, read_drops, on_read
+                    )
+                    return self._decoded(frames, pool, mission, read_drops)
+
+                # Reading, assembling and decoding run in a thread ahead of this one: they go on while this
+                # thread reads the pose tracks, creates the dataset (LeRobot's imports), adds frames and
+                # saves episodes (LeRobot's stats and parquet writing are single-threaded).
+                reader = _Prefetch(
+                    decoded_frames, maxsize=cfg.prefetch_frames, name=f"limo-read-{mission.name}"
+                )
+                reader.start()
+                try:
+                    track = mission.pose_track()
+                    map_track = mission.map_pose_track() if read_maps else None
+                    self._ensure_dataset()
+                    batch: list[tuple[Frame, dict[str, np.ndarray]]] = []
+                    for frame, images in reader:
+                        batch.append((frame, images))
+                        if len(batch) >= cfg.batch_size:
+                            self._write_batch(batch, mission, track, map_track, report, drops)
+                            batch = []
+                    if batch:
                         self._write_batch(batch, mission, track, map_track, report, drops)
-                        batch = []
-                if batch:
-                    self._write_batch(batch, mission, track, map_track, report, drops)
+                finally:
+                    reader.close()
+                    self.timings["wait_reader_s"] += reader.wait_s
             self._close_segment(report, drops)
         except MissionError as err:
             if not cfg.skip_failed_missions:
@@ -375,6 +464,7 @@ class LimoDatasetWriter:
             camera_infos = self._camera_infos(mission)
             mission.close()
         report.dropped.update(drops)
+        report.dropped.update(read_drops)
         if report.frames_read == 0 and report.error is None:
             report.error = "no key-camera images in the mission"
         self._missions[mission.name] = {
@@ -413,7 +503,7 @@ class LimoDatasetWriter:
         cfg = self.config
         reductions: dict[str, int] = {}
         queue: deque[tuple[Frame, dict[str, Future]]] = deque()
-        lookahead = max(4, 2 * cfg.decode_workers * len(cfg.cameras))
+        lookahead = max(8, 8 * cfg.decode_workers * len(cfg.cameras))
 
         def reduction_for(cam: str, payload) -> int:
             if cam not in reductions:
