@@ -43,6 +43,7 @@ def _worker(args) -> None:
         with_elevation=args.with_elevation,
         max_episode_frames=args.max_episode_frames,
         decode_workers=args.decode_workers,
+        encoder_threads=args.encoder_threads,
     )
     wall, cpu, main_cpu = time.perf_counter(), time.process_time(), time.thread_time()
     with LimoDatasetWriter(cfg) as writer:
@@ -149,6 +150,7 @@ def main() -> None:
     parser.add_argument("--work_dir", type=Path, default=Path("/tmp/limo-bench-convert"))
     parser.add_argument("--decode_workers", type=int, default=2)
     parser.add_argument("--max_episode_frames", type=int, default=500)
+    parser.add_argument("--encoder_threads", type=int, default=None)
     parser.add_argument("--with_elevation", type=lambda s: s.lower() in ("1", "true", "yes"), default=True)
     parser.add_argument(
         "--configs",

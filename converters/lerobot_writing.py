@@ -1,22 +1,23 @@
 """LeRobot's dataset writer, tuned for offline conversion.
 
 :class:`LimoLeRobotDataset` is a ``LeRobotDataset`` whose episodes are written exactly as LeRobot writes them
-(same parquet, videos, metadata and stats keys), with three changes for converting recordings rather than
+(same parquet, videos, metadata and stats keys), with four changes for converting recordings rather than
 recording live:
 
 - Video frames are never dropped. LeRobot's streaming encoder drops a frame when its queue stays full for
   0.1 s (right for a live robot that must not stall); a converter that reads faster than AV1 encodes would
   silently lose frames. :class:`BlockingVideoEncoder` applies back-pressure instead.
-- Image stats come from exact per-channel histograms of every frame (256 bins of uint8 values), about 6x
-  cheaper than LeRobot's running 5000-bin histograms and exact rather than estimated.
+- Image stats come from exact per-channel histograms (256 bins of uint8 values) of the same pixels LeRobot
+  samples, many times cheaper than LeRobot's running 5000-bin histograms and exact rather than estimated.
 - ``observation.elevation`` stats ignore unknown (NaN) cells. LeRobot's stats of a map with any unknown cell
   are NaN everywhere; ours keep LeRobot's layout (reduced over every axis but the last) over known cells,
   with quantiles over the frames LeRobot samples for image stats.
 - LeRobot's ``embed_images`` pass, a per-row ``datasets.map`` that only changes image-typed columns, is
-  skipped when the dataset has no image-typed features (a LiMo dataset stores images as video).
+  skipped when the dataset has no image-typed features (a LiMo dataset stores images as video), and the
+  short-lived ``datasets.Dataset`` of an episode gets a random fingerprint instead of a hash of its data.
 
-The last two are applied only inside :meth:`LimoLeRobotDataset.save_episode`, by swapping the two functions
-that LeRobot's writer module looks up, and restored afterwards.
+The last two are applied only inside :meth:`LimoLeRobotDataset.save_episode`, by swapping the functions
+that LeRobot's writer module and ``datasets`` look up, and restored afterwards.
 """
 
 from __future__ import annotations
@@ -34,7 +35,11 @@ from pathlib import Path
 import numpy as np
 from lerobot.configs.video import DepthEncoderConfig, RGBEncoderConfig, rgb_encoder_defaults
 from lerobot.datasets import dataset_writer as _lerobot_writer
-from lerobot.datasets.compute_stats import DEFAULT_QUANTILES, compute_episode_stats
+from lerobot.datasets.compute_stats import (
+    DEFAULT_QUANTILES,
+    auto_downsample_height_width,
+    compute_episode_stats,
+)
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_limo import dataset_schema as schema
@@ -55,7 +60,8 @@ def _quantile_key(q: float) -> str:
 class ImageHistogramStats:
     """Exact per-channel stats of uint8 images, accumulated as 256-bin histograms.
 
-    ``update`` takes one (H, W, C) uint8 frame. ``statistics`` returns LeRobot's stats keys (min, max, mean,
+    ``update`` takes one (H, W, C) uint8 frame and counts the pixels LeRobot's streaming encoder uses for
+    its stats (``auto_downsample_height_width``: every pixel of images under 300 px, else a regular stride). ``statistics`` returns LeRobot's stats keys (min, max, mean,
     std, count, q01 ... q99) with shape (C,) in pixel units (0..255); ``count`` is the number of frames.
     Quantiles follow numpy's default ("linear") definition over all pixels of all frames.
     """
@@ -68,6 +74,10 @@ class ImageHistogramStats:
     def update(self, image: np.ndarray) -> None:
         import cv2  # calcHist releases the GIL and is ~2x faster than np.bincount here
 
+        # The pixels LeRobot's own streaming encoder takes for stats: a stride bringing the long side to ~150.
+        image = np.ascontiguousarray(
+            auto_downsample_height_width(image.transpose(2, 0, 1)).transpose(1, 2, 0)
+        )
         for c in range(self.histogram.shape[0]):
             self.histogram[c] += cv2.calcHist([image], [c], None, [256], [0, 256])[:, 0].astype(np.int64)
         self.frames += 1
@@ -190,13 +200,27 @@ _ORIGINAL_EMBED_IMAGES = _lerobot_writer.embed_images
 
 @contextlib.contextmanager
 def _episode_save_shortcuts() -> Iterator[None]:
-    saved = (_lerobot_writer.compute_episode_stats, _lerobot_writer.embed_images)
+    import datasets.arrow_dataset as hf_arrow_dataset
+    from datasets.fingerprint import generate_random_fingerprint
+
+    saved = (
+        _lerobot_writer.compute_episode_stats,
+        _lerobot_writer.embed_images,
+        hf_arrow_dataset.generate_fingerprint,
+    )
     _lerobot_writer.compute_episode_stats = limo_episode_stats
     _lerobot_writer.embed_images = _embed_images_if_any
+    # The episode's in-memory datasets.Dataset only lives until its table is written; hashing all its data
+    # for a cache fingerprint (datasets' default) costs more than building it.
+    hf_arrow_dataset.generate_fingerprint = lambda dataset: generate_random_fingerprint()
     try:
         yield
     finally:
-        _lerobot_writer.compute_episode_stats, _lerobot_writer.embed_images = saved
+        (
+            _lerobot_writer.compute_episode_stats,
+            _lerobot_writer.embed_images,
+            hf_arrow_dataset.generate_fingerprint,
+        ) = saved
 
 
 # ---------------------------------------------------------------- video encoding

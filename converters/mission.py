@@ -136,12 +136,13 @@ class MapRecord:
 
     stamp: float
     index: int
-    decode: Callable[[], ElevationMap]
+    decode: Callable[[], ElevationMap] | None
     _decoded: ElevationMap | None = field(default=None, repr=False)
 
     def get(self) -> ElevationMap:
         if self._decoded is None:
             self._decoded = self.decode()
+            self.decode = None  # let go of the raw message (every layer) once the wanted one is decoded
         return self._decoded
 
 

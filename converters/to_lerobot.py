@@ -86,6 +86,7 @@ class WriterConfig:
         decode_workers: threads decoding JPEGs (cv2 releases the GIL).
         prefetch_frames: decoded frames the reader thread may hold ahead of the writer.
         vcodec: video codec for LeRobot's encoder ("libsvtav1", "h264", ...).
+        encoder_threads: threads of each video encoder (SVT-AV1's ``lp``); None lets the codec decide.
         seed: seed of the geometric labeller's generator.
         show_progress: tqdm progress bars.
         skip_failed_missions: on a read error (corrupt bag, missing topic) record it in the mission's report
@@ -109,8 +110,9 @@ class WriterConfig:
     max_episode_frames: int = 500
     batch_size: int = 16
     decode_workers: int = 2
-    prefetch_frames: int = 64
+    prefetch_frames: int = 256
     vcodec: str = "libsvtav1"
+    encoder_threads: int | None = None
     seed: int = 0
     show_progress: bool = True
     skip_failed_missions: bool = False
@@ -380,6 +382,7 @@ class LimoDatasetWriter:
             use_videos=True,
             streaming_encoding=True,
             rgb_encoder=RGBEncoderConfig(vcodec=cfg.vcodec),
+            encoder_threads=cfg.encoder_threads,
         )
         return self._dataset
 
@@ -502,7 +505,7 @@ class LimoDatasetWriter:
         """Decode images ahead of use in the pool; yields ``(frame, {camera: rgb})`` in order."""
         cfg = self.config
         reductions: dict[str, int] = {}
-        queue: deque[tuple[Frame, dict[str, Future]]] = deque()
+        in_flight: deque[tuple[Frame, dict[str, Future]]] = deque()
         lookahead = max(8, 8 * cfg.decode_workers * len(cfg.cameras))
 
         def reduction_for(cam: str, payload) -> int:
@@ -518,7 +521,7 @@ class LimoDatasetWriter:
             return reductions[cam]
 
         def pop():
-            frame, futures = queue.popleft()
+            frame, futures = in_flight.popleft()
             t = time.perf_counter()
             try:
                 images = {c: f.result() for c, f in futures.items()}
@@ -530,14 +533,16 @@ class LimoDatasetWriter:
             return frame, images
 
         for frame in frames:
+            if frame.elevation is not None:
+                frame.elevation.get()  # decode the picked map here, ahead of the writer thread
             futures = {
                 cam: pool.submit(decode_image, payload, cfg.image_hw, reduction_for(cam, payload))
                 for cam, payload in frame.images.items()
             }
-            queue.append((frame, futures))
-            if len(queue) > lookahead and (item := pop()) is not None:
+            in_flight.append((frame, futures))
+            if len(in_flight) > lookahead and (item := pop()) is not None:
                 yield item
-        while queue:
+        while in_flight:
             if (item := pop()) is not None:
                 yield item
 

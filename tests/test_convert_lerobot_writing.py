@@ -44,6 +44,14 @@ def test_image_histogram_stats_are_exact():
         np.testing.assert_allclose(stats[key], np.quantile(pixels, q, axis=0), rtol=1e-12, err_msg=key)
     assert stats["count"].tolist() == [5]
 
+    # Large images: the pixels LeRobot's streaming encoder samples (a stride of 3 for 480 columns).
+    big = rng.integers(0, 256, size=(320, 480, 3), dtype=np.uint8)
+    acc = ImageHistogramStats()
+    acc.update(big)
+    sampled = big[::3, ::3].reshape(-1, 3).astype(np.float64)
+    np.testing.assert_allclose(acc.statistics()["mean"], sampled.mean(0), rtol=1e-12)
+    np.testing.assert_allclose(acc.statistics()["q90"], np.quantile(sampled, 0.9, axis=0), rtol=1e-12)
+
 
 def test_nan_aware_stats_match_numpy_and_keep_lerobots_layout():
     from lerobot.datasets.compute_stats import get_feature_stats
