@@ -383,6 +383,9 @@ class LimoDatasetWriter:
             streaming_encoding=True,
             rgb_encoder=RGBEncoderConfig(vcodec=cfg.vcodec),
             encoder_threads=cfg.encoder_threads,
+            # The writer never decodes video; naming the backend skips LeRobot's torchcodec probe, which on a
+            # machine without a matching FFmpeg prints a long (harmless) traceback.
+            video_backend="pyav",
         )
         return self._dataset
 

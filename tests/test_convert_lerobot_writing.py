@@ -197,3 +197,39 @@ def test_dataset_equals_lerobots_except_the_documented_stats(tmp_path):
 
     reloaded = LeRobotDataset("test/writer", root=tmp_path / "ours")
     assert len(reloaded) == n and tuple(reloaded[n - 1]["observation.images.front"].shape) == (3, *HW)
+
+
+def test_prefetch_keeps_order_raises_in_place_and_closes_its_iterator():
+    import threading
+
+    from converters.to_lerobot import _Prefetch
+
+    assert list(_Prefetch(lambda: iter(range(100)), maxsize=3, name="t")) == list(range(100))
+
+    def failing():
+        yield from range(5)
+        raise ValueError("bag corrupt at message 5")
+
+    got = []
+    with pytest.raises(ValueError, match="message 5"):
+        for item in _Prefetch(failing, maxsize=2, name="t"):
+            got.append(item)
+    assert got == [0, 1, 2, 3, 4]
+
+    closed = threading.Event()
+
+    def endless():
+        try:
+            k = 0
+            while True:
+                yield k
+                k += 1
+        finally:
+            closed.set()  # e.g. a bag reader's close(), run in the reader thread
+
+    reader = _Prefetch(endless, maxsize=2, name="t")
+    for item in reader:
+        if item == 3:
+            break
+    reader.close()  # the thread is blocked on the full queue: close must still stop it
+    assert closed.is_set() and not reader._thread.is_alive()

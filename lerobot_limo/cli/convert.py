@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import os
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -283,6 +284,7 @@ def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tupl
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its whole configuration for every episode
     cfg = parse_config(ConvertConfig, argv, "limo-convert")
     if cfg is None:
         return 1

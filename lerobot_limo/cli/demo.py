@@ -492,6 +492,7 @@ def _slot_counts(root: Path, meta: dict) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1 prints its whole configuration for every episode
     cfg = parse_config(DemoConfig, argv, "limo-demo")
     if cfg is None:
         return 1
