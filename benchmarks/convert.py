@@ -13,7 +13,8 @@ the writer configurations time the conversion after the imports, ``cli`` times t
 command with its defaults (startup, imports, metadata and summary included).
 Reported per configuration: median wall time and frames/s, the ratio to real time (input at 10 Hz), CPU
 milliseconds per frame (all threads: the cost independent of how many cores the shared machine gives us),
-peak RSS and the RSS of the imports alone, and where the main thread's time went.
+peak RSS and the RSS of the imports alone, and the wall time of each stage (wait_decode_s in the reader thread,
+the others in the writer thread).
 """
 
 from __future__ import annotations
@@ -66,17 +67,26 @@ def _worker(args) -> None:
     )
 
 
+def _cli_child(argv: list[str]) -> None:
+    """Run limo-convert's entry point in this fresh process, then report this process's own peak RSS."""
+    from lerobot_limo.cli.convert import main as limo_convert
+
+    code = limo_convert(argv)
+    print(json.dumps({"rc": code, "rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+
+
 def _cli_run(bag_dir: Path, out: Path) -> dict:
-    """``limo-convert`` end to end in a subprocess: startup and imports included, CLI defaults."""
-    exe = Path(sys.executable).with_name("limo-convert")
-    cmd = [str(exe), "--source.type=grandtour_bags", f"--source.path={bag_dir}", f"--root={out}"]
-    cmd += ["--overwrite=true", "--progress=false"]
+    """``limo-convert`` end to end in a fresh process: interpreter start and imports included, CLI defaults."""
+    argv = ["--source.type=grandtour_bags", f"--source.path={bag_dir}", f"--root={out}"]
+    argv += ["--overwrite=true", "--progress=false"]
+    cmd = [sys.executable, __file__, "--cli_child", *argv]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     wall = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     wall = time.perf_counter() - wall
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    if proc.returncode != 0:
+    result = json.loads(proc.stdout.strip().splitlines()[-1]) if proc.returncode == 0 else {"rc": 1}
+    if result["rc"] != 0:
         raise SystemExit(f"limo-convert failed:\n{proc.stderr[-3000:]}")
     info = json.loads((out / "meta" / "info.json").read_text())
     return {
@@ -84,7 +94,7 @@ def _cli_run(bag_dir: Path, out: Path) -> dict:
         "episodes": info["total_episodes"],
         "wall_s": wall,
         "cpu_s": (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime),
-        "rss_peak_mb": after.ru_maxrss / 1024,  # the largest of all children so far
+        "rss_peak_mb": result["rss_peak_mb"],
         "rss_imports_mb": float("nan"),
         "timings_s": {},
     }
@@ -160,8 +170,12 @@ def main() -> None:
     )
     parser.add_argument("--skip_micro", action="store_true", help="skip the per-stage micro timings")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
+    parser.add_argument("--cli_child", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     parser.add_argument("--out", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.cli_child is not None:
+        _cli_child(args.cli_child)
+        return
     if args.worker:
         _worker(args)
         return
@@ -210,7 +224,7 @@ def main() -> None:
                 "cpu_ms_per_frame": statistics.median(r["cpu_s"] for r in runs) / frames * 1e3,
                 "rss_peak_mb": max(r["rss_peak_mb"] for r in runs),
                 "rss_imports_mb": runs[0]["rss_imports_mb"],
-                "main_thread_s": {k: round(v, 2) for k, v in runs[0]["timings_s"].items()},
+                "stage_wall_s": {k: round(v, 2) for k, v in runs[0]["timings_s"].items()},
             }
             rows.append(row)
             print(json.dumps(row), flush=True)
@@ -222,7 +236,7 @@ def main() -> None:
         print(
             f"| {r['config']} | {r['mission_s']:.0f} s | {r['frames']} | {r['wall_s_median']:.1f} s | "
             f"{r['fps_median']:.1f} | {r['x_real_time']:.2f} | {r['cpu_ms_per_frame']:.1f} | "
-            f"{r['rss_peak_mb']:.0f} MB ({r['rss_imports_mb']:.0f} MB) |"
+            f"{r['rss_peak_mb']:.0f} MB ({r['rss_imports_mb']:.0f} MB) |".replace("(nan MB)", "(-)")
         )
 
 

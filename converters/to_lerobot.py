@@ -5,10 +5,12 @@ the image time (``observation.state``, interpolated), the teleop sample in goal 
 goals in slots 1..K (filled by a ``label_frame`` hook, batched over frames), and the robot-centric elevation
 map (nearest map within the tolerance, else all NaN).
 
-Streaming and memory: records are read once, in time order, with bounded buffers; JPEGs are decoded at
-reduced size in a thread pool while the next ones are read; video is encoded by LeRobot's streaming
-encoder. The only per-mission growth is LeRobot's episode buffer, capped by ``max_episode_frames`` (a
-longer segment continues in a new episode of the same mission).
+Streaming and memory: records are read once, in time order, with bounded buffers, by a reader thread that
+runs up to ``prefetch_frames`` frames ahead of the writer; JPEGs are decoded at reduced size in a thread
+pool; video is encoded while frames are added, by :mod:`converters.lerobot_writing` (LeRobot's writer with a
+streaming encoder that never drops a frame, and cheaper exact stats). The only per-mission growth is
+LeRobot's episode buffer, capped by ``max_episode_frames`` (a longer segment continues in a new episode of
+the same mission).
 
 Safety: everything is written to ``.<name>.partial`` beside the target and renamed onto the target only
 after ``finalize()``; an exception or Ctrl-C removes the partial folder, so the target never holds a
