@@ -23,6 +23,7 @@ import heapq
 import math
 import tarfile
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -93,6 +94,29 @@ class _ImageSource:
         if self._tar is not None:
             self._tar.close()
             self._tar = None
+
+
+class _ChunkedRows:
+    """Rows of a zarr array read one storage chunk at a time.
+
+    Maps are wanted in time order, and a zarr read of a single row costs milliseconds (zarr decodes the whole
+    chunk for it), so the chunk holding the last row asked for is kept.
+    """
+
+    def __init__(self, array):
+        self.array = array
+        self.block = max(1, int(array.chunks[0]))
+        self._start = -1
+        self._rows: np.ndarray | None = None
+        self._lock = threading.Lock()
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        start = (i // self.block) * self.block
+        with self._lock:
+            if start != self._start:
+                self._rows = np.asarray(self.array[start : start + self.block])
+                self._start = start
+            return self._rows[i - start]
 
 
 class GrandTourZarrMission(Mission):
@@ -293,9 +317,11 @@ class GrandTourZarrMission(Mission):
         if len(times) != maps.shape[0]:
             raise MissionError(f"{where}: {maps.shape[0]} maps but {len(times)} timestamps")
 
+        rows = _ChunkedRows(maps)
+
         def decoder(i: int, t: float):
             return lambda: ElevationMap(
-                float(t), GridMap.robot_centric(np.asarray(maps[i], np.float32)), "base", robot_centric=True
+                float(t), GridMap.robot_centric(np.asarray(rows[i], np.float32)), "base", robot_centric=True
             )
 
         for i, t in enumerate(times):
