@@ -32,6 +32,7 @@ from pathlib import Path
 def _worker(args) -> None:
     rss_imports = 0.0
     from converters.grandtour_bags import GrandTourBagMission
+    from converters.grandtour_zarr import GrandTourZarrMission
     from converters.to_lerobot import LimoDatasetWriter, WriterConfig
 
     rss_imports = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -48,7 +49,8 @@ def _worker(args) -> None:
     )
     wall, cpu, main_cpu = time.perf_counter(), time.process_time(), time.thread_time()
     with LimoDatasetWriter(cfg) as writer:
-        report = writer.add_mission(GrandTourBagMission(Path(args.worker)))
+        reader = GrandTourZarrMission if args.source == "zarr" else GrandTourBagMission
+        report = writer.add_mission(reader(Path(args.worker)))
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     main_cpu = time.thread_time() - main_cpu
     print(
@@ -139,16 +141,22 @@ def _micro(bag_dir: Path, n: int = 60) -> dict:
     return out
 
 
-def _mission(work_dir: Path, duration: float) -> Path:
+def _mission(work_dir: Path, duration: float, zarr: bool = False) -> Path:
+    """The cached synthetic mission of ``duration`` seconds: its bag folder, or its zarr folder."""
     from converters.synthetic import generate_mission
 
-    cache = work_dir / f"mission_{int(duration)}s"
-    found = sorted((cache / "bags").glob("*")) if (cache / "bags").is_dir() else []
+    cache = work_dir / (f"mission_{int(duration)}s" + ("_zarr" if zarr else ""))
+    kind = "zarr" if zarr else "bags"
+    found = sorted((cache / kind).glob("*")) if (cache / kind).is_dir() else []
     if found:
         return found[0]
-    print(f"generating a {duration:.0f} s synthetic mission at 1920 x 1280 (not timed) ...", flush=True)
-    m = generate_mission(cache, seed=7, duration_s=duration, write_zarr=False, show_progress=True)
-    return m.bag_dir
+    print(
+        f"generating a {duration:.0f} s synthetic mission ({kind}) at 1920 x 1280 (not timed) ...", flush=True
+    )
+    m = generate_mission(
+        cache, seed=7, duration_s=duration, write_bags=not zarr, write_zarr=zarr, show_progress=True
+    )
+    return sorted((cache / kind).glob("*"))[0] if zarr else m.bag_dir
 
 
 def main() -> None:
@@ -166,10 +174,12 @@ def main() -> None:
         "--configs",
         nargs="+",
         default=["elevation", "no_elevation", "elevation_ep3000"],
-        help="elevation (the default writer), no_elevation, elevation_ep3000, cli (limo-convert end to end)",
+        help="elevation (the default writer), no_elevation, elevation_ep3000, zarr (elevation, from the zarr "
+        "layout), cli (limo-convert end to end)",
     )
     parser.add_argument("--skip_micro", action="store_true", help="skip the per-stage micro timings")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
+    parser.add_argument("--source", default="bags", help=argparse.SUPPRESS)
     parser.add_argument("--cli_child", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     parser.add_argument("--out", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -187,10 +197,13 @@ def main() -> None:
         "elevation_ep3000": ["--with_elevation", "true", "--max_episode_frames", "3000"],
         "no_elevation": ["--with_elevation", "false", "--max_episode_frames", "3000"],
         "elevation": ["--with_elevation", "true", "--max_episode_frames", "500"],
+        "zarr": ["--with_elevation", "true", "--max_episode_frames", "500", "--source", "zarr"],
     }
     rows = []
     for name in args.configs:
         for duration, bag_dir in missions.items():
+            if name == "zarr":
+                bag_dir = _mission(args.work_dir, duration, zarr=True)
             runs = []
             for _ in range(args.repeats):
                 if name == "cli":
