@@ -51,7 +51,22 @@ NAN_AWARE_STATS_KEYS = (schema.ELEVATION_KEY,)
 
 
 def _quantile_key(q: float) -> str:
-    return f"q{int(round(q * 100)):02d}"
+    return f"q{int(q * 100):02d}"  # as LeRobot's RunningQuantileStats names them
+
+
+def _linear_quantiles(order_statistic, count: np.ndarray, quantiles: list[float]) -> dict[str, np.ndarray]:
+    """numpy's "linear" quantiles of F columns of ``count`` values each, from their order statistics.
+
+    ``order_statistic(ranks)`` returns, for integer ranks (F,), the values (F,) of that rank in each column.
+    """
+    out = {}
+    for q in quantiles:
+        pos = q * (count - 1)
+        lo = np.floor(pos).astype(np.int64)
+        hi = np.minimum(lo + 1, count - 1)
+        v_lo, v_hi = order_statistic(lo), order_statistic(hi)
+        out[_quantile_key(q)] = v_lo + (pos - lo) * (v_hi - v_lo)
+    return out
 
 
 # ---------------------------------------------------------------- image stats
@@ -61,9 +76,10 @@ class ImageHistogramStats:
     """Exact per-channel stats of uint8 images, accumulated as 256-bin histograms.
 
     ``update`` takes one (H, W, C) uint8 frame and counts the pixels LeRobot's streaming encoder uses for
-    its stats (``auto_downsample_height_width``: every pixel of images under 300 px, else a regular stride). ``statistics`` returns LeRobot's stats keys (min, max, mean,
-    std, count, q01 ... q99) with shape (C,) in pixel units (0..255); ``count`` is the number of frames.
-    Quantiles follow numpy's default ("linear") definition over all pixels of all frames.
+    its stats (``auto_downsample_height_width``: every pixel of images under 300 px, else a regular stride).
+    ``statistics`` returns LeRobot's stats keys (min, max, mean, std, count, q01 ... q99) with shape (C,) in
+    pixel units (0..255); ``count`` is the number of frames. Quantiles follow numpy's default ("linear")
+    definition over all counted pixels of all frames.
     """
 
     def __init__(self, channels: int = 3, quantiles: list[float] | None = None):
@@ -99,16 +115,12 @@ class ImageHistogramStats:
             "count": np.array([self.frames]),
         }
         cumulative = self.histogram.cumsum(axis=1)
-        for q in self.quantiles:
-            out = np.empty(len(n))
-            for c, total in enumerate(self.histogram.sum(axis=1)):
-                pos = q * (total - 1)
-                lo = int(np.floor(pos))
-                hi = min(lo + 1, int(total) - 1)
-                v_lo = np.searchsorted(cumulative[c], lo, side="right")
-                v_hi = np.searchsorted(cumulative[c], hi, side="right")
-                out[c] = v_lo + (pos - lo) * (v_hi - v_lo)
-            stats[_quantile_key(q)] = out
+
+        def value_of_rank(ranks: np.ndarray) -> np.ndarray:  # the pixel value at each channel's rank
+            pairs = zip(cumulative, ranks, strict=True)
+            return np.array([np.searchsorted(cum, r, side="right") for cum, r in pairs], dtype=np.float64)
+
+        stats.update(_linear_quantiles(value_of_rank, self.histogram.sum(axis=1), self.quantiles))
         return stats
 
 
@@ -150,15 +162,11 @@ def nan_aware_feature_stats(
     sample = values[sample_indices(values.shape[0])].reshape(-1, num_features)
     columns = np.ascontiguousarray(sample.T, dtype=np.float32)
     columns.sort(axis=1)  # NaN sorts last
-    k = np.maximum((~np.isnan(columns)).sum(axis=1), 1)
+    known_in_sample = np.maximum((~np.isnan(columns)).sum(axis=1), 1)
     rows = np.arange(num_features)
-    for q in quantiles:
-        pos = q * (k - 1)
-        lo = np.floor(pos).astype(np.int64)
-        hi = np.minimum(lo + 1, k - 1)
-        v_lo = columns[rows, lo].astype(np.float64)
-        v_hi = columns[rows, hi].astype(np.float64)
-        stats[_quantile_key(q)] = v_lo + (pos - lo) * (v_hi - v_lo)
+    stats.update(
+        _linear_quantiles(lambda ranks: columns[rows, ranks].astype(np.float64), known_in_sample, quantiles)
+    )
     for key, value in stats.items():
         if key != "count":
             value[empty] = np.nan
@@ -175,27 +183,16 @@ def limo_episode_stats(episode_data: dict, features: dict, quantile_list: list[f
     return stats
 
 
+_ORIGINAL_EMBED_IMAGES = _lerobot_writer.embed_images
+
+
 def _embed_images_if_any(dataset):
-    """LeRobot's ``embed_images``, skipped when no column holds images (the pass would change nothing)."""
-    import datasets
+    """LeRobot's ``embed_images``, skipped when no column needs embedding (the pass would change nothing)."""
+    from datasets.features.features import require_storage_embed  # embed_table_storage's own test
 
-    def has_image(feature) -> bool:
-        if isinstance(feature, datasets.Image):
-            return True
-        if isinstance(feature, dict):
-            return any(has_image(v) for v in feature.values())
-        if isinstance(feature, (list, tuple)):
-            return any(has_image(v) for v in feature)
-        if isinstance(feature, datasets.Sequence | datasets.LargeList):
-            return has_image(feature.feature)
-        return False
-
-    if any(has_image(f) for f in dataset.features.values()):
+    if any(require_storage_embed(f) for f in dataset.features.values()):
         return _ORIGINAL_EMBED_IMAGES(dataset)
     return dataset
-
-
-_ORIGINAL_EMBED_IMAGES = _lerobot_writer.embed_images
 
 
 @contextlib.contextmanager

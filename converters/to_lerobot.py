@@ -288,7 +288,7 @@ class _Prefetch:
         self._thread.start()
 
     def __iter__(self):
-        if not self._thread.is_alive() and self._thread.ident is None:
+        if self._thread.ident is None:  # not started yet
             self._thread.start()
         while True:
             t = time.perf_counter()
