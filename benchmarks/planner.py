@@ -24,7 +24,7 @@ import time
 
 import torch
 
-from lerobot_limo.evaluation import metrics
+from lerobot_limo import metrics
 from lerobot_limo.planning import (
     PlannerConfig,
     check_frames,

@@ -18,7 +18,7 @@ from converters import synthetic as syn
 
 
 def time_frames(world, trajectory, image_hw, frames: int) -> tuple[float, float]:
-    camera = syn.FisheyeCamera.grandtour("hdr_front", image_hw)
+    camera = syn.grandtour_camera("hdr_front", image_hw)
     renderer = syn.HeightfieldRenderer(world, camera)
     render_s, jpeg_s = [], []
     idx = np.linspace(0, len(trajectory.t) - 1, frames).astype(int)

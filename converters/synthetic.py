@@ -54,6 +54,7 @@ from tqdm import tqdm
 
 from converters.ros_types import encode_gridmap, make_header, ros1_typestore
 from lerobot_limo import se2
+from lerobot_limo.camera import FRONT_HEIGHT, FRONT_WIDTH, R_BODY_OPTICAL, FisheyeCamera
 from lerobot_limo.gridmap import GridMap, robot_centric_cell_centers, robot_centric_crop
 
 # --------------------------------------------------------------------------------------------------------
@@ -79,14 +80,6 @@ FOOTPRINT_FRAME = "footprint"
 BASE_HEIGHT_ABOVE_GROUND_M = 0.57
 ELEVATION_LAYER = "elevation"
 VARIANCE_LAYER = "variance"
-
-# Front HDR camera calibration (SPEC section 6), for 1920 x 1280 images.
-FRONT_WIDTH, FRONT_HEIGHT = 1920, 1280
-FRONT_K = (984.408, 983.810, 952.392, 638.639)  # fx, fy, cx, cy
-FRONT_D = (-0.061503, 0.0034559, -0.0012335, -1.7708e-7)
-
-# Optical frame axes in a body frame (x forward, y left, z up): z_opt = x, x_opt = -y, y_opt = -z.
-_R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -130,94 +123,17 @@ _CAMERA_MOUNTS = {
 def camera_mount(name: str) -> np.ndarray:
     """``T_box_camera`` of a camera's optical frame."""
     translation, yaw = _CAMERA_MOUNTS[name]
-    return make_transform(translation, yaw_rotation(yaw) @ _R_BODY_OPTICAL)
+    return make_transform(translation, yaw_rotation(yaw) @ R_BODY_OPTICAL)
 
 
 T_BASE_LIDAR = T_BASE_BOX @ T_BOX_LIDAR
 
 
-# --------------------------------------------------------------------------------------------------------
-# Camera model
-# --------------------------------------------------------------------------------------------------------
-@dataclass
-class FisheyeCamera:
-    """An equidistant (Kannala-Brandt, OpenCV ``fisheye``) camera.
-
-    Args:
-        name: frame and bag name, e.g. "hdr_front".
-        width, height: image size in pixels.
-        K: ``(fx, fy, cx, cy)`` in pixels.
-        D: ``(k1, k2, k3, k4)``: theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8).
-        T_base_camera: 4x4 pose of the optical frame in ``base``.
-    """
-
-    name: str
-    width: int
-    height: int
-    K: tuple[float, float, float, float]
-    D: tuple[float, float, float, float]
-    T_base_camera: np.ndarray
-
-    @classmethod
-    def grandtour(cls, name: str = "hdr_front", image_hw: tuple[int, int] | None = None) -> FisheyeCamera:
-        """The SPEC's HDR calibration (the same for all three cameras here), scaled to ``image_hw``."""
-        if name not in _CAMERA_MOUNTS:
-            raise ValueError(f"unknown camera {name!r}; expected one of {list(_CAMERA_MOUNTS)}")
-        height, width = image_hw if image_hw is not None else (FRONT_HEIGHT, FRONT_WIDTH)
-        if width <= 0 or height <= 0:
-            raise ValueError(f"image size must be positive, got height={height}, width={width}")
-        sx, sy = width / FRONT_WIDTH, height / FRONT_HEIGHT
-        fx, fy, cx, cy = FRONT_K
-        K = (fx * sx, fy * sy, cx * sx, cy * sy)
-        return cls(name, int(width), int(height), K, FRONT_D, T_BASE_BOX @ camera_mount(name))
-
-    @property
-    def K_matrix(self) -> np.ndarray:
-        fx, fy, cx, cy = self.K
-        return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-
-    def camera_info(self) -> dict:
-        """The ``sensor_msgs/CameraInfo`` fields (also the zarr ``camera_info`` attribute)."""
-        K = self.K_matrix
-        P = np.zeros((3, 4))
-        P[:3, :3] = K
-        return {
-            "width": self.width,
-            "height": self.height,
-            "distortion_model": "equidistant",
-            "D": [float(d) for d in self.D],
-            "K": [float(v) for v in K.reshape(-1)],
-            "R": [float(v) for v in np.eye(3).reshape(-1)],
-            "P": [float(v) for v in P.reshape(-1)],
-        }
-
-    def pixel_rays(self) -> np.ndarray:
-        """Unit viewing rays ``(height, width, 3)`` of every pixel centre in the optical frame."""
-        fx, fy, cx, cy = self.K
-        u, v = np.meshgrid(np.arange(self.width) + 0.0, np.arange(self.height) + 0.0)
-        a, b = (u - cx) / fx, (v - cy) / fy
-        theta_d = np.hypot(a, b)
-        theta = theta_d.copy()
-        k1, k2, k3, k4 = self.D
-        for _ in range(10):  # Newton on f(theta) = theta (1 + k1 t^2 + ...) - theta_d
-            t2 = theta * theta
-            f = theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - theta_d
-            df = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
-            theta = theta - f / df
-        scale = np.where(theta_d > 1e-12, np.sin(theta) / np.maximum(theta_d, 1e-12), 1.0)
-        return np.stack([a * scale, b * scale, np.cos(theta)], axis=-1)
-
-    def project(self, points_optical: np.ndarray) -> np.ndarray:
-        """Pixel coordinates ``[..., 2]`` of points ``[..., 3]`` in the optical frame (in front of it)."""
-        x, y, z = points_optical[..., 0], points_optical[..., 1], points_optical[..., 2]
-        r = np.hypot(x, y)
-        theta = np.arctan2(r, z)
-        k1, k2, k3, k4 = self.D
-        t2 = theta * theta
-        theta_d = theta * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
-        scale = np.where(r > 1e-12, theta_d / np.maximum(r, 1e-12), 0.0)
-        fx, fy, cx, cy = self.K
-        return np.stack([fx * x * scale + cx, fy * y * scale + cy], axis=-1)
+def grandtour_camera(name: str = "hdr_front", image_hw: tuple[int, int] | None = None) -> FisheyeCamera:
+    """A GrandTour HDR camera (the front calibration for all three here) on its synthetic mount."""
+    if name not in _CAMERA_MOUNTS:
+        raise ValueError(f"unknown camera {name!r}; expected one of {list(_CAMERA_MOUNTS)}")
+    return FisheyeCamera.grandtour_intrinsics(name, image_hw, T_BASE_BOX @ camera_mount(name))
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -1188,7 +1104,7 @@ def generate_mission(
     odom_offset = np.array([rng.uniform(-15, 15), rng.uniform(-15, 15), rng.uniform(-np.pi, np.pi)])
     T_map_odom = se2_to_transform(odom_offset)
     T_odom_map = np.linalg.inv(T_map_odom)
-    cameras = {c: FisheyeCamera.grandtour(c, cfg.image_hw) for c in cfg.cameras}
+    cameras = {c: grandtour_camera(c, cfg.image_hw) for c in cfg.cameras}
 
     # Topic times, relative to the mission start. Sensors start a little after the track and stop before
     # its end so every sensor time can be interpolated from the ground truth (and from DLIO).

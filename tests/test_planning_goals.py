@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from lerobot_limo.evaluation import metrics
+from lerobot_limo import metrics
 from lerobot_limo.planning import (
     SKIP_TOO_UNKNOWN,
     SKIP_UNKNOWN_NEAR_ROBOT,

@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from converters import synthetic as syn
 from converters.ros_types import decode_gridmap_layer, gridmap_header, ros1_typestore, stamp_to_ns
-from lerobot_limo import se2
+from lerobot_limo import camera, se2
 from lerobot_limo.gridmap import GridMap, robot_centric_crop
 
 IMAGE_HW = (320, 480)
@@ -117,8 +117,8 @@ def test_bags_have_grandtour_files_topics_types_and_frames(mission, bag_messages
     info = messages["/boxi/hdr/front/camera_info"][0][2]
     assert info.distortion_model == "equidistant"
     assert (info.height, info.width) == IMAGE_HW
-    np.testing.assert_allclose(info.K[[0, 4, 2, 5]], np.array(syn.FRONT_K) * 0.25)
-    np.testing.assert_allclose(info.D, syn.FRONT_D)
+    np.testing.assert_allclose(info.K[[0, 4, 2, 5]], np.array(camera.FRONT_K) * 0.25)
+    np.testing.assert_allclose(info.D, camera.FRONT_D)
 
 
 @pytest.mark.parametrize(
@@ -361,7 +361,7 @@ def test_images_are_jpegs_of_the_configured_size_that_change_with_the_view(missi
 
 
 def test_camera_model_round_trips_rays():
-    cam = syn.FisheyeCamera.grandtour("hdr_front")
+    cam = syn.grandtour_camera("hdr_front")
     rays = cam.pixel_rays()
     uv = cam.project(rays[::97, ::89])
     v, u = np.meshgrid(np.arange(0, 1280, 97), np.arange(0, 1920, 89), indexing="ij")

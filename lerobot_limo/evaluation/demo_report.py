@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from lerobot_limo import dataset_schema as schema
-from lerobot_limo.evaluation import metrics
+from lerobot_limo import metrics
 from lerobot_limo.planning import PlannerConfig, goal_distance_field, plan_paths, prepare_maps
 
 GOAL_SETS = {
@@ -175,7 +175,7 @@ def evaluate_policy_on_dataset(
 
     Returns ``{"goal_sets": {set: {"num_goals", "num_goals_before_filter", "methods": {method: metrics}}},
     "num_frames": F, "predictions": {name: (F, G, 50, 3)}, "oracle_paths": (F, G, 50, 3), "frames": ...}``;
-    metrics are percentages (`lerobot_limo.evaluation.metrics.summarize`).
+    metrics are percentages (`lerobot_limo.metrics.summarize`).
     """
     config = planner_config or PlannerConfig()
     if frames is None:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import torch
 
-from lerobot_limo.evaluation import metrics
+from lerobot_limo import metrics
 from lerobot_limo.planning.config import PlannerConfig
 from lerobot_limo.planning.costs import (
     PlanningMaps,
