@@ -7,7 +7,7 @@ Usage::
     flock /tmp/limo-bench.lock .venv/bin/python benchmarks/convert.py --durations 600 --repeats 3 \
         --configs elevation cli --skip_micro
 
-Missions are generated once with converters/synthetic.py (not timed) and cached under --work_dir. Each
+Missions are generated once with lerobot_limo/sim (not timed) and cached under --work_dir. Each
 conversion runs in a fresh subprocess (so its peak RSS is its own) through the same writer the CLI uses;
 the writer configurations time the conversion after the imports, ``cli`` times the whole ``limo-convert``
 command with its defaults (startup, imports, metadata and summary included).
@@ -143,7 +143,7 @@ def _micro(bag_dir: Path, n: int = 60) -> dict:
 
 def _mission(work_dir: Path, duration: float, zarr: bool = False) -> Path:
     """The cached synthetic mission of ``duration`` seconds: its bag folder, or its zarr folder."""
-    from converters.synthetic import generate_mission
+    from lerobot_limo.sim.mission import generate_mission
 
     cache = work_dir / (f"mission_{int(duration)}s" + ("_zarr" if zarr else ""))
     kind = "zarr" if zarr else "bags"

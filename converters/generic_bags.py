@@ -48,8 +48,8 @@ from converters.mission import (
     PoseTrack,
     Record,
 )
-from converters.transforms import TfTree, matrix_from_pose, matrix_from_se2, se2_from_matrix
 from lerobot_limo.dataset_schema import CAMERAS
+from lerobot_limo.transforms import TfTree, matrix_from_pose, matrix_from_se2, se2_from_matrix
 
 logger = logging.getLogger(__name__)
 

@@ -39,9 +39,9 @@ from converters.mission import (
     PoseTrack,
     Record,
 )
-from converters.transforms import invert, matrix_from_pose, matrix_from_se2, se2_from_matrix
 from lerobot_limo.dataset_schema import ELEVATION_SHAPE
 from lerobot_limo.gridmap import GridMap
+from lerobot_limo.transforms import invert, matrix_from_pose, matrix_from_se2, se2_from_matrix
 
 CAMERA_TOPICS = {"front": "hdr_front", "left": "hdr_left", "right": "hdr_right"}
 DLIO_CORRECTION = (0.0, 0.0, -math.pi / 2)

@@ -1,4 +1,4 @@
-"""Round trip on synthetic GrandTour missions (converters/synthetic.py): bags and zarr -> dataset -> reload.
+"""Round trip on synthetic GrandTour missions (lerobot_limo/sim): bags and zarr -> dataset -> reload.
 
 Checked against the saved ground truth: poses (1 cm / 0.01 rad), teleop labels (recomputed from the true
 trajectory), elevation maps (2 cm where known, correct orientation), and the zarr route against the bag route.
@@ -15,12 +15,13 @@ from scipy import ndimage
 from converters.grandtour_bags import GrandTourBagMission
 from converters.grandtour_zarr import GrandTourZarrMission
 from converters.mission import PoseTrack
-from converters.synthetic import generate_mission, load_ground_truth
 from converters.teleop import TeleopConfig, teleop_samples
 from converters.to_lerobot import LIMO_FRAMES_FILE, LimoDatasetWriter, WriterConfig
 from lerobot_limo import se2
 from lerobot_limo.dataset_schema import SOURCE_TELEOP
 from lerobot_limo.gridmap import robot_centric_crop
+from lerobot_limo.sim.ground_truth import load_ground_truth
+from lerobot_limo.sim.mission import generate_mission
 
 
 def _convert(mission, root):

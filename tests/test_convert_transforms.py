@@ -5,15 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from converters.transforms import (
+from lerobot_limo import se2
+from lerobot_limo.gridmap import GridMap, robot_centric_cell_centers, robot_centric_crop
+from lerobot_limo.transforms import (
     TfTree,
     invert,
     matrix_from_pose,
     matrix_from_se2,
     se2_from_matrix,
 )
-from lerobot_limo import se2
-from lerobot_limo.gridmap import GridMap, robot_centric_cell_centers, robot_centric_crop
 
 
 def _quat_z(yaw):

@@ -98,6 +98,10 @@ def test_existing_output_dir_is_refused(tmp_path, capsys):
     assert main([f"--output_dir={tmp_path / 'demo'}"]) == 1
     assert "--overwrite=true" in capsys.readouterr().err
     assert (tmp_path / "demo" / "keep.txt").read_text() == "mine"
+    # --overwrite=true only replaces a folder limo-demo wrote: this one is not.
+    assert main([f"--output_dir={tmp_path / 'demo'}", "--overwrite=true"]) == 1
+    assert "refusing to delete" in capsys.readouterr().err
+    assert (tmp_path / "demo" / "keep.txt").read_text() == "mine"
 
 
 # ---- END TO END (the slow one in this file: about a minute on the shared 2-core CPU; two lerobot-train

@@ -1,6 +1,6 @@
 """D_GEO labelling of datasets: limo-convert --geometric.goals_per_frame, limo-label, limo-plan-viz.
 
-One tiny synthetic GrandTour mission (converters/synthetic.py) is converted twice, without and with
+One tiny synthetic GrandTour mission (lerobot_limo/sim) is converted twice, without and with
 geometric slots; limo-label then labels the first one. Checked: teleop slot, images and every other column
 unchanged, geometric slots filled (and equal to the ones made during conversion), stats consistent with the
 data, LeRobotDataset loads the result, the input untouched, bad inputs refused with clear messages.
@@ -17,12 +17,12 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from converters.synthetic import generate_mission
 from lerobot_limo import dataset_schema as schema
 from lerobot_limo.cli import convert as convert_cli
 from lerobot_limo.cli import label as label_cli
 from lerobot_limo.cli import plan_viz
 from lerobot_limo.planning import PlannerConfig, labeller
+from lerobot_limo.sim.mission import generate_mission
 
 K = 2
 SMALL = {"population_size": 32, "num_iterations": 3, "num_headings": 8}

@@ -1,5 +1,5 @@
-"""Synthetic GrandTour missions (converters/synthetic.py): bags, zarr and ground truth agree with each other
-and with SPEC section 6."""
+"""Synthetic GrandTour missions (lerobot_limo/sim): bags, zarr and ground truth agree with each other and
+with GrandTour's formats (docs/DESIGN.md section 6)."""
 
 from __future__ import annotations
 
@@ -15,10 +15,15 @@ import zarr
 from rosbags.rosbag1 import Reader
 from scipy.spatial.transform import Rotation
 
-from converters import synthetic as syn
 from converters.ros_types import decode_gridmap_layer, gridmap_header, ros1_typestore, stamp_to_ns
 from lerobot_limo import camera, se2
 from lerobot_limo.gridmap import GridMap, robot_centric_crop
+from lerobot_limo.sim import mission as mission_module
+from lerobot_limo.sim.expert import ExpertTrajectory, drive_expert
+from lerobot_limo.sim.ground_truth import load_ground_truth
+from lerobot_limo.sim.mission import SyntheticMission, generate_mission, mission_name_for
+from lerobot_limo.sim.robot import grandtour_camera
+from lerobot_limo.sim.world import SyntheticWorld, WorldConfig, make_world
 
 IMAGE_HW = (320, 480)
 DURATION_S = 20.0
@@ -26,15 +31,15 @@ ELEVATION_HZ = 5.0
 
 
 @pytest.fixture(scope="module")
-def mission(tmp_path_factory) -> syn.SyntheticMission:
+def mission(tmp_path_factory) -> SyntheticMission:
     out = tmp_path_factory.mktemp("synthetic")
-    return syn.generate_mission(
+    return generate_mission(
         out,
         seed=3,
         duration_s=DURATION_S,
         image_hw=IMAGE_HW,
         elevation_rate_hz=ELEVATION_HZ,
-        world_size_m=30.0,
+        world=WorldConfig(size_m=30.0),
         zarr_packing="both",
         show_progress=False,
     )
@@ -161,14 +166,14 @@ def test_dlio_pose_through_lidar_transform_is_ground_truth_base_pose(mission, ba
             T[:3, 3] = [t.x, t.y, t.z]
             static[(tf.header.frame_id, tf.child_frame_id)] = T
     T_base_lidar = static[("base", "box_base")] @ static[("box_base", "hesai_lidar")]
-    np.testing.assert_allclose(T_base_lidar, mission.T_base_lidar, atol=1e-9)
+    np.testing.assert_allclose(T_base_lidar, mission.truth.T_base_lidar, atol=1e-9)
     assert math.degrees(math.atan2(T_base_lidar[1, 0], T_base_lidar[0, 0])) == pytest.approx(90.0)
     assert np.hypot(*T_base_lidar[:2, 3]) == pytest.approx(0.38, abs=0.01)
 
     dlio = messages["/boxi/dlio/lidar_map_odometry"]
     t = np.array([stamp_to_ns(m.header.stamp) for _, _, m in dlio]) * 1e-9
     base = np.stack([_se2_of(_pose_matrix(m.pose.pose) @ np.linalg.inv(T_base_lidar)) for _, _, m in dlio])
-    truth = mission.base_pose_at(t)
+    truth = mission.truth.base_pose_at(t)
     np.testing.assert_allclose(base[:, :2], truth[:, :2], atol=1e-6)
     np.testing.assert_allclose(se2.wrap_angle(base[:, 2] - truth[:, 2]), 0.0, atol=1e-6)
     # The released code's shortcut (yaw - pi/2, no lever arm) is right in yaw and off by the lever arm only.
@@ -178,16 +183,16 @@ def test_dlio_pose_through_lidar_transform_is_ground_truth_base_pose(mission, ba
     # The state estimator's odom differs from dlio_map by the constant T_map_odom.
     state = messages["/anymal/state_estimator/odometry"]
     t_s = np.array([stamp_to_ns(m.header.stamp) for _, _, m in state]) * 1e-9
-    base_s = np.stack([_se2_of(mission.T_map_odom @ _pose_matrix(m.pose.pose)) for _, _, m in state])
-    truth_s = mission.base_pose_at(t_s)
+    base_s = np.stack([_se2_of(mission.truth.T_map_odom @ _pose_matrix(m.pose.pose)) for _, _, m in state])
+    truth_s = mission.truth.base_pose_at(t_s)
     np.testing.assert_allclose(base_s[:, :2], truth_s[:, :2], atol=1e-6)
-    assert np.linalg.norm(mission.T_map_odom[:2, 3]) > 0.5  # the two frames really differ
+    assert np.linalg.norm(mission.truth.T_map_odom[:2, 3]) > 0.5  # the two frames really differ
 
 
 def test_gridmaps_match_world_at_the_same_cells(mission, bag_messages):
     messages, _ = bag_messages
-    world = mission.world.gridmap()
-    odom_in_map = _se2_of(mission.T_map_odom)
+    world = mission.truth.world.gridmap()
+    odom_in_map = _se2_of(mission.truth.T_map_odom)
     starts = set()
     checked = 0
     for _, _, msg in messages["/anymal/elevation_mapping/elevation_map_raw"][::4]:
@@ -226,7 +231,7 @@ def test_zarr_layout_and_contents_match_bags(mission, bag_messages):
     assert cam.attrs["camera_info"]["distortion_model"] == "equidistant"
     ts = np.asarray(cam["timestamp"])
     assert ts.dtype == np.float64
-    np.testing.assert_allclose(ts, mission.image_times["hdr_front"])
+    np.testing.assert_allclose(ts, mission.truth.image_times["hdr_front"])
     images = sorted((root / "images" / "hdr_front").glob("*.jpeg"))
     assert [p.name for p in images] == [f"{i:06d}.jpeg" for i in range(len(ts))]
     bag_images = messages["/boxi/hdr/front/image_raw/compressed"]
@@ -254,10 +259,10 @@ def test_zarr_elevation_maps_are_robot_centric_crops_of_the_world(mission):
     group = zarr.open_group(str(root / "data" / "elevation_map"), mode="r")
     elevation = np.asarray(group["elevation"])
     ts = np.asarray(group["timestamp"])
-    assert elevation.shape == (len(mission.image_times["hdr_front"]), 200, 200)
-    world = mission.world.gridmap()
+    assert elevation.shape == (len(mission.truth.image_times["hdr_front"]), 200, 200)
+    world = mission.truth.world.gridmap()
     for k in (0, len(ts) // 2, len(ts) - 1):
-        crop = robot_centric_crop(world, mission.base_pose_at(ts[k : k + 1])[0])
+        crop = robot_centric_crop(world, mission.truth.base_pose_at(ts[k : k + 1])[0])
         known = np.isfinite(elevation[k])
         assert known[95:105, 95:105].all()  # the robot's own cells are known
         assert known.mean() > 0.2
@@ -279,15 +284,15 @@ def test_obstacle_left_of_robot_appears_at_plus_y_in_every_output(tmp_path):
     height[box] = 0.6  # below the LiDAR (0.88 m), so its top is observed
     top = np.full((n, n, 3), 90, np.uint8)
     top[box] = (220, 40, 40)
-    world = syn.SyntheticWorld(height, res, origin, box, top, (top * 0.6).astype(np.uint8))
+    world = SyntheticWorld(height, res, origin, box, top, (top * 0.6).astype(np.uint8))
     t = np.arange(0, 6.0 + 1e-9, 0.005)
     pose = np.stack([np.zeros_like(t), 0.02 * t, np.full_like(t, math.pi / 2)], -1)  # creeping forward
-    traj = syn.ExpertTrajectory(t, pose, np.full_like(t, 0.57), np.full_like(t, 0.02), np.zeros_like(t))
-    m = syn.generate_mission(
+    traj = ExpertTrajectory(t, pose, np.full_like(t, 0.57), np.full_like(t, 0.02), np.zeros_like(t))
+    m = generate_mission(
         tmp_path,
         seed=1,
-        world=world,
-        trajectory=traj,
+        given_world=world,
+        given_trajectory=traj,
         image_hw=(160, 240),
         elevation_rate_hz=5.0,
         show_progress=False,
@@ -327,8 +332,8 @@ def test_obstacle_left_of_robot_appears_at_plus_y_in_every_output(tmp_path):
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_expert_drives_forward_around_obstacles_with_stops(seed):
-    world = syn.make_world(seed, size_m=30.0)
-    traj = syn.drive_expert(world, 45.0, seed)
+    world = make_world(seed, WorldConfig(size_m=30.0))
+    traj = drive_expert(world, 45.0, seed)
     # Footprint (0.55 x 0.26 m half sizes) never touches an obstacle cell.
     fx, fy = np.meshgrid(np.linspace(-0.55, 0.55, 12), np.linspace(-0.26, 0.26, 6), indexing="ij")
     footprint = np.stack([fx.ravel(), fy.ravel()], -1)
@@ -361,7 +366,7 @@ def test_images_are_jpegs_of_the_configured_size_that_change_with_the_view(missi
 
 
 def test_camera_model_round_trips_rays():
-    cam = syn.grandtour_camera("hdr_front")
+    cam = grandtour_camera("hdr_front")
     rays = cam.pixel_rays()
     uv = cam.project(rays[::97, ::89])
     v, u = np.meshgrid(np.arange(0, 1280, 97), np.arange(0, 1920, 89), indexing="ij")
@@ -385,7 +390,7 @@ TINY = dict(
     duration_s=6.0,
     image_hw=(64, 96),
     elevation_rate_hz=2.0,
-    world_size_m=16.0,
+    world=WorldConfig(size_m=16.0),
     cameras=("hdr_front", "hdr_left", "hdr_right"),
     show_progress=False,
 )
@@ -395,7 +400,7 @@ TINY = dict(
 def tiny_pair(tmp_path_factory):
     """The same tiny three-camera mission generated twice in two folders."""
     root = tmp_path_factory.mktemp("tiny")
-    return root, syn.generate_mission(root / "a", **TINY), syn.generate_mission(root / "b", **TINY)
+    return root, generate_mission(root / "a", **TINY), generate_mission(root / "b", **TINY)
 
 
 def test_generation_is_deterministic_and_refuses_to_overwrite(tiny_pair):
@@ -403,12 +408,12 @@ def test_generation_is_deterministic_and_refuses_to_overwrite(tiny_pair):
     assert a.name == b.name
     for sub in ("bags", "zarr"):
         assert _digest(root / "a" / sub) == _digest(root / "b" / sub)
-    gt_a, gt_b = syn.load_ground_truth(a.ground_truth_npz), syn.load_ground_truth(b.ground_truth_npz)
+    gt_a, gt_b = load_ground_truth(a.ground_truth_npz), load_ground_truth(b.ground_truth_npz)
     np.testing.assert_array_equal(gt_a.trajectory_pose, gt_b.trajectory_pose)
-    np.testing.assert_array_equal(gt_a.world.data, a.world.height)
+    np.testing.assert_array_equal(gt_a.world.data, a.truth.world.height)
     with pytest.raises(FileExistsError, match=a.name):
-        syn.generate_mission(root / "a", **TINY)
-    assert syn.mission_name_for(6) != a.name
+        generate_mission(root / "a", **TINY)
+    assert mission_name_for(6) != a.name
 
 
 def test_limo_synth_cli_writes_missions_and_reports_bad_flags(tmp_path, capsys):
@@ -436,6 +441,24 @@ def test_limo_synth_cli_writes_missions_and_reports_bad_flags(tmp_path, capsys):
     assert "already exists" in capsys.readouterr().err
     assert main([f"--output_dir={tmp_path}", "--cameras=[hdr_top]"]) == 1
     assert "hdr_top" in capsys.readouterr().err
+    # --overwrite=true replaces limo-synth's own missions, never a folder it did not write.
+    assert main([*args, "--missions=1", "--overwrite=true"]) == 0
+    foreign = tmp_path / "foreign"
+    (foreign / "bags").mkdir(parents=True)
+    (foreign / "notes.txt").write_text("mine")
+    assert main([f"--output_dir={foreign}", *args[1:], "--overwrite=true"]) == 1
+    assert "refusing" in capsys.readouterr().err
+    assert (foreign / "notes.txt").read_text() == "mine"
+
+
+def test_overwrite_refuses_a_mission_folder_limo_synth_did_not_write(tmp_path):
+    name = mission_name_for(TINY["seed"])
+    real = tmp_path / "bags" / name
+    real.mkdir(parents=True)
+    (real / "recorded.bag").write_bytes(b"not ours")
+    with pytest.raises(FileExistsError, match="does not mark them as a limo-synth mission"):
+        generate_mission(tmp_path, **TINY, overwrite=True)
+    assert (real / "recorded.bag").read_bytes() == b"not ours"
 
 
 def test_side_cameras_have_their_own_bags_topics_and_views(tiny_pair):
@@ -454,12 +477,12 @@ def test_side_cameras_have_their_own_bags_topics_and_views(tiny_pair):
     assert np.abs(first["front"] - first["left"]).mean() > 3
     assert np.abs(first["left"] - first["right"]).mean() > 3
     # Left camera looks along base +y.
-    np.testing.assert_allclose(m.cameras["hdr_left"].T_base_camera[:3, 2], [0, 1, 0], atol=1e-12)
+    np.testing.assert_allclose(m.truth.cameras["hdr_left"].T_base_camera[:3, 2], [0, 1, 0], atol=1e-12)
 
 
 def test_interrupted_generation_leaves_nothing_behind(tmp_path, monkeypatch):
     calls = {"n": 0}
-    real_encode = syn.encode_jpeg
+    real_encode = mission_module.encode_jpeg
 
     def failing_encode(image, quality=90):
         calls["n"] += 1
@@ -467,7 +490,7 @@ def test_interrupted_generation_leaves_nothing_behind(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real_encode(image, quality)
 
-    monkeypatch.setattr(syn, "encode_jpeg", failing_encode)
+    monkeypatch.setattr(mission_module, "encode_jpeg", failing_encode)
     with pytest.raises(KeyboardInterrupt):
-        syn.generate_mission(tmp_path, **{**TINY, "cameras": ("hdr_front",)})
+        generate_mission(tmp_path, **{**TINY, "cameras": ("hdr_front",)})
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # no partial mission, no staging folder

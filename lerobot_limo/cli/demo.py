@@ -43,8 +43,11 @@ import numpy as np
 import torch
 
 from lerobot_limo.cli.common import parse_config
+from lerobot_limo.io_utils import check_overwritable, write_json
 
 logger = logging.getLogger("limo-demo")
+
+DEMO_MARKER_FILE = "limo_demo.json"  # the demo's configuration, written first into --output_dir
 
 HONESTY_NOTE = (
     "This is a smoke-scale demonstration of the pipeline, not the paper's experiment: the DINOv2 backbone is "
@@ -103,7 +106,8 @@ class DemoConfig:
 
     Args:
         output_dir: where everything goes (refused if it exists, unless ``overwrite``).
-        overwrite: delete ``output_dir`` first.
+        overwrite: delete ``output_dir`` first (only a folder an earlier limo-demo wrote, marked by its
+            limo_demo.json).
         missions: synthetic missions in all; the last ``test_missions`` are held out.
         test_missions: held-out missions (at least 1, fewer than ``missions``).
         duration_s: length of each mission.
@@ -185,7 +189,7 @@ class _Stages:
 
 # ---- stage 1 ----------------------------------------------------------------------------------------------
 def synthesise(cfg: DemoConfig, out: Path):
-    from converters.synthetic import SyntheticMissionConfig, generate_mission
+    from lerobot_limo.sim.mission import SyntheticMissionConfig, generate_mission
 
     mission_cfg = SyntheticMissionConfig(
         duration_s=cfg.duration_s,
@@ -198,7 +202,7 @@ def synthesise(cfg: DemoConfig, out: Path):
     for i in range(cfg.missions):
         m = generate_mission(out / "synthetic", seed=cfg.seed + i, config=mission_cfg)
         role = "test" if i >= cfg.missions - cfg.test_missions else "train"
-        print(f"  mission {m.name} [{role}]: {len(m.image_times['hdr_front'])} frames")
+        print(f"  mission {m.name} [{role}]: {len(m.truth.image_times['hdr_front'])} frames")
         missions.append((m.name, role, m.ground_truth_npz))
     return missions
 
@@ -320,8 +324,8 @@ def _run_logged(command: list[str], env: dict, log_path: Path, steps: int, desc:
 # ---- stage 4 ----------------------------------------------------------------------------------------------
 def ground_truth_elevation_fn(meta: dict, gt_files: dict[str, Path]):
     """Evaluation maps from the synthetic world's true heightfield, cropped at each frame's pose."""
-    from converters.synthetic import load_ground_truth
     from lerobot_limo.gridmap import robot_centric_crop
+    from lerobot_limo.sim.ground_truth import load_ground_truth
 
     episode_mission = {e["episode_index"]: e["mission"] for e in meta["episodes"]}
     cache = {}
@@ -418,8 +422,11 @@ def run_demo(cfg: DemoConfig) -> dict:
     if out.exists():
         if not cfg.overwrite:
             raise FileExistsError(f"{out} exists; pass --overwrite=true to replace it")
+        check_overwritable(out, [DEMO_MARKER_FILE, "report.json"])
         shutil.rmtree(out)
     out.mkdir(parents=True)
+    # The marker that lets a later --overwrite=true replace this folder (even after a failed run).
+    write_json(out / DEMO_MARKER_FILE, asdict(cfg))
     stages = _Stages()
     missions = stages.run("synthesise missions", synthesise, cfg, out)
     gt_files = {name: path for name, _, path in missions}

@@ -14,7 +14,7 @@ Examples::
     limo-convert --source.type=grandtour_zarr --source.path=/tmp/limo_synth/zarr --repo_id=local/limo_synth_zarr
 
 Writes ``<output_dir>/bags/<mission>/``, ``<output_dir>/zarr/<mission>/`` and
-``<output_dir>/ground_truth/<mission>.{npz,json}`` (see :mod:`converters.synthetic`).
+``<output_dir>/ground_truth/<mission>.{npz,json}`` and a ``limo_synth.json`` manifest (see :mod:`lerobot_limo.sim.mission`).
 """
 
 from __future__ import annotations
@@ -24,8 +24,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from converters.synthetic import CAMERA_NAMES, SyntheticMissionConfig, generate_mission
 from lerobot_limo.cli.common import parse_config
+from lerobot_limo.io_utils import check_overwritable
+from lerobot_limo.sim.mission import SYNTH_MANIFEST_FILE, SyntheticMissionConfig, generate_mission
+from lerobot_limo.sim.robot import CAMERA_NAMES
+from lerobot_limo.sim.world import WorldConfig
 
 # The flags default to the library's mission defaults, so the two cannot drift apart.
 _MISSION = SyntheticMissionConfig()
@@ -50,7 +53,8 @@ class SynthConfig:
         zarr: write the Hugging Face zarr layout.
         zarr_packing: "folders" (extracted), "tars" (as on the hub) or "both".
         jpeg_quality: JPEG quality of the images.
-        overwrite: replace missions that already exist (otherwise refuse).
+        overwrite: replace missions that already exist (otherwise refuse); only in a folder limo-synth wrote
+            (one with its limo_synth.json manifest).
     """
 
     output_dir: Path = Path("synthetic_grandtour")
@@ -62,7 +66,7 @@ class SynthConfig:
     cameras: list[str] = field(default_factory=lambda: list(_MISSION.cameras))
     camera_rate_hz: float = _MISSION.camera_rate_hz
     elevation_rate_hz: float = _MISSION.elevation_rate_hz
-    world_size_m: float = _MISSION.world_size_m
+    world_size_m: float = _MISSION.world.size_m
     bags: bool = _MISSION.write_bags
     zarr: bool = _MISSION.write_zarr
     zarr_packing: str = _MISSION.zarr_packing
@@ -88,7 +92,7 @@ class SynthConfig:
             cameras=tuple(self.cameras),
             camera_rate_hz=self.camera_rate_hz,
             elevation_rate_hz=self.elevation_rate_hz,
-            world_size_m=self.world_size_m,
+            world=WorldConfig(size_m=self.world_size_m),
             write_bags=self.bags,
             write_zarr=self.zarr,
             zarr_packing=self.zarr_packing,
@@ -104,12 +108,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg.validate()
         mission_cfg = cfg.mission_config()
+        if cfg.overwrite:
+            check_overwritable(cfg.output_dir, [SYNTH_MANIFEST_FILE])
         cfg.output_dir.mkdir(parents=True, exist_ok=True)
         for i in range(cfg.missions):
             start = time.perf_counter()
             m = generate_mission(cfg.output_dir, seed=cfg.seed + i, config=mission_cfg)
             print(
-                f"mission {m.name} (seed {cfg.seed + i}): {len(m.image_times['hdr_front'])} frames in "
+                f"mission {m.name} (seed {cfg.seed + i}): {len(m.truth.image_times['hdr_front'])} frames in "
                 f"{time.perf_counter() - start:.1f} s"
                 + (f"\n  bags:         {m.bag_dir}" if m.bag_dir else "")
                 + (f"\n  zarr:         {m.zarr_dir}" if m.zarr_dir else "")

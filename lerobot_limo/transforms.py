@@ -1,4 +1,7 @@
-"""3-D rigid transforms for TF chains: quaternion matrices, chain lookup over /tf and /tf_static, SE(2) projection.
+"""3-D rigid transforms: homogeneous matrices from poses and quaternions, SE(2) <-> 3-D, TF chain lookup.
+
+The 3-D companion of :mod:`lerobot_limo.se2` (core layer): converters read TF chains with it and the
+simulator (:mod:`lerobot_limo.sim`) builds its sensor mounts with it.
 
 Poses from odometry are 3-D (a LiDAR mounted on a tilted payload, a base on a slope). The exact base pose
 is ``T_map_base = T_map_sensor @ T_sensor_base`` in 3-D; only then is it projected to SE(2) (x, y and the
@@ -7,11 +10,37 @@ heading of the base's x axis), which is what LiMo's robot-centric frame uses.
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict, deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
+
+
+def make_transform(translation: Sequence[float], rotation: np.ndarray | None = None) -> np.ndarray:
+    """A 4x4 homogeneous transform from a translation ``(3,)`` and an optional 3x3 rotation."""
+    out = np.eye(4)
+    if rotation is not None:
+        out[:3, :3] = rotation
+    out[:3, 3] = translation
+    return out
+
+
+def yaw_rotation(yaw: float) -> np.ndarray:
+    """The 3x3 rotation by ``yaw`` radians about z."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def pose_from_matrix(transform: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Translations ``(..., 3)`` and quaternions ``(..., 4)`` ``x y z w`` of transforms ``(..., 4, 4)``
+    (the inverse of :func:`matrix_from_pose`)."""
+    transform = np.asarray(transform, dtype=np.float64)
+    rot = transform[..., :3, :3]
+    quat = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat().reshape(rot.shape[:-2] + (4,))
+    return transform[..., :3, 3].copy(), quat
 
 
 def matrix_from_pose(translation: np.ndarray, quaternion_xyzw: np.ndarray) -> np.ndarray:
@@ -45,14 +74,14 @@ def se2_from_matrix(transform: np.ndarray) -> np.ndarray:
     return np.stack([transform[..., 0, 3], transform[..., 1, 3], yaw], axis=-1)
 
 
-def matrix_from_se2(pose: np.ndarray) -> np.ndarray:
-    """Planar poses ``(..., 3)`` as homogeneous 3-D transforms ``(..., 4, 4)``."""
+def matrix_from_se2(pose: np.ndarray, z: np.ndarray | float = 0.0) -> np.ndarray:
+    """Planar poses ``(..., 3)`` as homogeneous 3-D transforms ``(..., 4, 4)``, at height ``z``."""
     pose = np.asarray(pose, dtype=np.float64)
     c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
     out = np.zeros(pose.shape[:-1] + (4, 4))
     out[..., 0, 0], out[..., 0, 1], out[..., 1, 0], out[..., 1, 1] = c, -s, s, c
     out[..., 2, 2] = out[..., 3, 3] = 1.0
-    out[..., 0, 3], out[..., 1, 3] = pose[..., 0], pose[..., 1]
+    out[..., 0, 3], out[..., 1, 3], out[..., 2, 3] = pose[..., 0], pose[..., 1], z
     return out
 
 
