@@ -135,6 +135,9 @@ class LimoConfig(PreTrainedConfig):
         scheduler_div_factor: One-cycle start factor: the run starts at ``optimizer_lr / div_factor``.
         scheduler_final_div_factor: The run ends at ``optimizer_lr / (div_factor * final_div_factor)``.
         scheduler_pct_start: Fraction of the run spent warming up (0.3: the first 30 percent).
+        use_amp: (LeRobot's own field) reduced precision: at inference select_action runs under bfloat16
+            autocast on CPU (bf16, else fp16, on CUDA) and returns float32 paths; lerobot-train trains with
+            Accelerate's mixed precision. Paths stay within a few cm of fp32 (benchmarks/RESULTS.md).
     """
 
     normalization_mapping: dict[str, NormalizationMode] = field(

@@ -3,9 +3,17 @@
 A frame's images are encoded once; every goal slot of the frame is decoded against the same image tokens,
 whose cross-attention keys and values are also projected once per frame (see nn/decoder.py). Paths are
 (G, num_waypoints, 3) [x, y, yaw] in the robot frame at the image time, metres and radians, raw units.
+
+Output shapes of ``select_action`` / ``predict_action_chunk``: one goal per frame, whatever its layout
+((3,) or (1, 3) before the preprocessor, (B, 3) or (B, 1, 3) after it), gives (B, T, 3); a goal set of
+G > 1 goals gives (B, G, T, 3). ``predict_goal_set`` always returns (B, G, T, 3). With LeRobot's
+``--policy.use_amp=true`` inference runs under bfloat16 autocast on CPU (bf16, else fp16, on CUDA) and
+still returns float32 paths.
 """
 
 from __future__ import annotations
+
+import contextlib
 
 import torch
 from huggingface_hub import ModelCard, ModelCardData
@@ -37,7 +45,7 @@ robot.
 |---|---|---|
 {% for camera in cameras %}| `observation.images.{{ camera }}` | (3, H, W) | RGB in [0, 1] (uint8 accepted), resized to {{ image_size[0] }} x {{ image_size[1] }} by the preprocessor; normalisation: {{ image_normalization }} |
 {% endfor %}| `observation.goal` | (3,) or (G, 3) | goal(s) [x, y, yaw] in the robot frame at the image time: x forward, y left, yaw counter-clockwise; metres, radians |
-| output path | (50, 3) or (G, 50, 3) per frame | waypoints [x, y, yaw], same frame and units, 0.1 s apart (5 s) |
+| output path | (50, 3) for one goal, (G, 50, 3) for G > 1 goals, per frame | waypoints [x, y, yaw], same frame and units, 0.1 s apart (5 s) |
 
 Paths are in raw units (no action normalisation). A set of goals costs little more than one: the image is
 encoded once and every goal is decoded against the same tokens.
@@ -67,7 +75,7 @@ observation = {
 {% for camera in cameras %}    "observation.images.{{ camera }}": image_{{ camera }},  # (3, H, W) float in [0, 1] or uint8
 {% endfor %}    "observation.goal": torch.tensor([[3.0, 0.5, 0.0], [2.0, -1.0, -0.5]]),  # (G, 3) or (3,)
 }
-paths = postprocess(policy.select_action(preprocess(observation)))  # (1, G, 50, 3)
+paths = postprocess(policy.select_action(preprocess(observation)))  # (1, G, 50, 3); one goal: (1, 50, 3)
 ```
 
 Fine-tune it (with lerobot-limo installed, no extra flag needed) with
@@ -164,10 +172,14 @@ class LimoNet(nn.Module):
                 if isinstance(module, nn.LayerNorm):
                     module.requires_grad_(True)
 
-    def encode(self, images: Tensor) -> Tensor:
-        """Images (B, V, 3, H, W) -> decoder memory (B, V * N, D), N = patch tokens per view."""
+    def encode(self, images: Tensor, backbone_positions: Tensor | None = None) -> Tensor:
+        """Images (B, V, 3, H, W) -> decoder memory (B, V * N, D), N = patch tokens per view.
+
+        ``backbone_positions``: the DINOv2 position embeddings for this image size, precomputed (export).
+        """
         batch, views = images.shape[:2]
-        tokens = self.backbone(images.flatten(0, 1))  # all views through the shared encoder at once
+        # All views through the shared encoder at once.
+        tokens = self.backbone(images.flatten(0, 1), backbone_positions)
         position = (self.row_embed.weight[:, None, :] + self.col_embed.weight[None, :, :]).flatten(0, 1)
         if position.shape[0] != tokens.shape[1]:
             raise ValueError(
@@ -271,19 +283,46 @@ class LimoPolicy(PreTrainedPolicy):
             views.append(image)
         return torch.stack(views, dim=1)
 
+    def inference_autocast(self, device: torch.device | str):
+        """The reduced-precision context of ``--policy.use_amp=true`` at inference, a no-op without it.
+
+        CPU: bfloat16 (AMX / AVX-512 bf16 make DINOv2 about 2.5x faster than fp32). CUDA: bfloat16 where
+        the GPU has it, else float16. Training is unaffected: lerobot-train wraps ``forward`` in its own
+        autocast (Accelerate mixed precision) when use_amp is set.
+        """
+        device = torch.device(device)
+        if not self.config.use_amp or device.type not in ("cpu", "cuda"):
+            return contextlib.nullcontext()
+        dtype = torch.bfloat16
+        if device.type == "cuda" and not torch.cuda.is_bf16_supported():
+            dtype = torch.float16
+        return torch.autocast(device_type=device.type, dtype=dtype)
+
     @torch.no_grad()
-    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """Paths for the goals in the batch: goal (B, 3) -> (B, T, 3); goal set (B, G, 3) -> (B, G, T, 3)."""
+    def predict_goal_set(self, batch: dict[str, Tensor]) -> Tensor:
+        """Paths (B, G, T, 3) float32 for goals (B, 3) or (B, G, 3), whatever G is (G = 1 for (B, 3))."""
         goals = batch[GOAL_KEY]
         if goals.dim() not in (2, 3) or goals.shape[-1] != 3:
             raise ValueError(f"{GOAL_KEY} must be (B, 3) or (B, G, 3), got {tuple(goals.shape)}")
-        single_goal = goals.dim() == 2
-        paths = self.model(self._stack_images(batch), goals[:, None] if single_goal else goals)
-        return paths[:, 0] if single_goal else paths
+        images = self._stack_images(batch)
+        with self.inference_autocast(images.device):
+            paths = self.model(images, goals[:, None] if goals.dim() == 2 else goals)
+        return paths.float()
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """Paths for the goals in the batch, float32 (also under ``use_amp``).
+
+        One goal per frame, however laid out ((B, 3) or (B, 1, 3)) -> (B, T, 3); a goal set of G > 1 goals
+        per frame (B, G, 3) -> (B, G, T, 3). ``predict_goal_set`` always keeps the goal axis.
+        """
+        paths = self.predict_goal_set(batch)
+        return paths[:, 0] if paths.shape[1] == 1 else paths
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """The path(s) to follow now. A local planner replans every call: no action queue."""
+        """The path(s) to follow now, shaped as ``predict_action_chunk``. A local planner replans every
+        call: no action queue."""
         return self.predict_action_chunk(batch)
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:

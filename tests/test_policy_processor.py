@@ -30,19 +30,32 @@ def test_stock_step_names_are_kept():
     assert [type(s)._registry_name for s in post.steps] == ["unnormalizer_processor", "device_processor"]
 
 
-@pytest.mark.parametrize(("goal_shape", "path_shape"), [((3,), (1, 50, 3)), ((6, 3), (1, 6, 50, 3))])
-def test_unbatched_observation_single_goal_or_goal_set(goal_shape, path_shape):
+@pytest.mark.parametrize(
+    ("image_shape", "goal_shape", "path_shape"),
+    [
+        # One goal per frame gives (B, 50, 3) whatever its layout; a goal set of G > 1 (B, G, 50, 3).
+        ((3, 61, 90), (3,), (1, 50, 3)),
+        ((3, 61, 90), (1, 3), (1, 50, 3)),
+        ((3, 61, 90), (6, 3), (1, 6, 50, 3)),
+        ((4, 3, 61, 90), (4, 3), (4, 50, 3)),
+        ((4, 3, 61, 90), (4, 1, 3), (4, 50, 3)),
+        ((4, 3, 61, 90), (4, 6, 3), (4, 6, 50, 3)),
+    ],
+)
+def test_output_shape_depends_on_the_number_of_goals_only(image_shape, goal_shape, path_shape):
     config = tiny_config()
     policy = LimoPolicy(config).eval()
     pre, post = make_pre_post_processors(config)  # the factory finds make_limo_pre_post_processors
     observation = {
-        "observation.images.front": torch.randint(0, 256, (3, 61, 90), dtype=torch.uint8),
+        "observation.images.front": torch.randint(0, 256, image_shape, dtype=torch.uint8),
         "observation.goal": torch.randn(goal_shape),
     }
     batch = pre(observation)
-    assert batch["observation.images.front"].shape == (1, 3, *config.image_size)
+    assert batch["observation.images.front"].shape == (path_shape[0], 3, *config.image_size)
     paths = post(policy.select_action(batch))
     assert paths.shape == path_shape and paths.device.type == "cpu"
+    num_goals = path_shape[1] if len(path_shape) == 4 else 1
+    assert policy.predict_goal_set(batch).shape == (path_shape[0], num_goals, 50, 3)
 
 
 def test_batched_single_goals_stay_single():

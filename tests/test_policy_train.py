@@ -44,10 +44,8 @@ def _build_dataset(root: Path):
     dataset.finalize()
 
 
-@pytest.fixture(scope="module")
-def trained_checkpoint(tmp_path_factory) -> Path:
-    tmp = tmp_path_factory.mktemp("limo_train")
-    _build_dataset(tmp / "dataset")
+def _train(tmp: Path, *extra_flags: str, steps: int = 3) -> Path:
+    """lerobot-train on the tiny dataset in ``tmp / "dataset"``; returns the last checkpoint folder."""
     flags = {f"--policy.{k}": v for k, v in {**TINY_BACKBONE, **TINY_DECODER}.items()}
     command = [
         str(Path(sys.executable).with_name("lerobot-train")),
@@ -58,19 +56,47 @@ def trained_checkpoint(tmp_path_factory) -> Path:
         "--policy.image_size=[28, 42]",
         "--policy.device=cpu",
         "--policy.push_to_hub=false",
-        "--steps=3",
+        f"--steps={steps}",
         "--batch_size=2",
         "--num_workers=0",
-        "--save_freq=3",
+        f"--save_freq={steps}",
         "--log_freq=1",
         *(f"{k}={v}" for k, v in flags.items()),
+        *extra_flags,
     ]
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
     result = subprocess.run(command, capture_output=True, text=True, env=env, timeout=300)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-5000:]
     log = result.stdout + result.stderr
     assert "loss_teleop" in log and "loss_geometric" in log, log[-3000:]
-    return tmp / "run" / "checkpoints" / "000003"
+    return tmp / "run" / "checkpoints" / f"{steps:06d}"
+
+
+@pytest.fixture(scope="module")
+def trained_checkpoint(tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.mktemp("limo_train")
+    _build_dataset(tmp / "dataset")
+    return _train(tmp)
+
+
+def test_training_with_use_amp(trained_checkpoint):
+    # --policy.use_amp=true: lerobot-train trains under Accelerate's bf16 autocast (CPU); the checkpoint
+    # keeps the flag, so select_action of the loaded policy runs in bfloat16 and returns float32.
+    from lerobot_limo.modeling_limo import LimoPolicy
+
+    tmp = trained_checkpoint.parents[2]
+    amp_run = tmp / "amp"
+    amp_run.mkdir()
+    (amp_run / "dataset").symlink_to(tmp / "dataset")
+    checkpoint = _train(amp_run, "--policy.use_amp=true", steps=2)
+    policy = LimoPolicy.from_pretrained(checkpoint / "pretrained_model")
+    assert policy.config.use_amp
+    batch = {
+        "observation.images.front": torch.rand(1, 3, 28, 42),
+        "observation.goal": torch.tensor([[2.0, 0.5, 0.1]]),
+    }
+    paths = policy.eval().select_action(batch)
+    assert paths.dtype == torch.float32 and paths.shape == (1, 50, 3) and torch.isfinite(paths).all()
 
 
 def test_checkpoint_records_the_limo_recipe(trained_checkpoint):

@@ -84,18 +84,26 @@ class Dinov2PatchEncoder(nn.Module):
             self.dinov2 = Dinov2Model(dinov2_config_from_limo(config))
         self.patch_size = config.backbone_patch_size
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
-        height, width = images.shape[-2:]
+    def position_embeddings(self, image_hw: tuple[int, int]) -> torch.Tensor:
+        """The (1, 1 + h*w, D) position embeddings (CLS first) of an image of ``image_hw`` pixels."""
+        height, width = image_hw
         if height % self.patch_size or width % self.patch_size:
             raise ValueError(
                 f"image size {height}x{width} is not a multiple of the patch size {self.patch_size}"
             )
+        grid = (height // self.patch_size, width // self.patch_size)
+        return interpolate_position_embeddings(self.dinov2.embeddings.position_embeddings, grid)
+
+    def forward(self, images: torch.Tensor, position_embeddings: torch.Tensor | None = None) -> torch.Tensor:
+        """``position_embeddings``: precomputed ``position_embeddings(image_hw)`` (the ONNX export bakes
+        them in, since the bicubic resize with a scale factor has no static-shape ONNX form)."""
+        if position_embeddings is None:
+            position_embeddings = self.position_embeddings(tuple(images.shape[-2:]))
         embeddings = self.dinov2.embeddings
         tokens = embeddings.patch_embeddings(images.to(embeddings.patch_embeddings.projection.weight.dtype))
         cls_token = embeddings.cls_token.expand(tokens.shape[0], -1, -1)
         tokens = torch.cat([cls_token, tokens], dim=1)
-        grid = (height // self.patch_size, width // self.patch_size)
-        tokens = tokens + interpolate_position_embeddings(embeddings.position_embeddings, grid)
+        tokens = tokens + position_embeddings
         for layer in self.dinov2.encoder.layer:
             tokens = layer(tokens)
         return self.dinov2.layernorm(tokens)[:, 1:]
