@@ -26,9 +26,9 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
 import queue
 import shutil
+import signal
 import threading
 import time
 from collections import Counter, deque
@@ -54,11 +54,31 @@ from converters.mission import (
 from converters.teleop import TeleopConfig, teleop_samples
 from lerobot_limo import dataset_schema as schema
 from lerobot_limo.gridmap import robot_centric_crop
+from lerobot_limo.io_utils import (
+    LEROBOT_INFO_FILE,
+    LIMO_META_FILE,
+    check_overwritable,
+    json_default,
+    replace_folder,
+)
 
 logger = logging.getLogger(__name__)
 
-LIMO_META_FILE = "meta/limo.json"
 LIMO_FRAMES_FILE = "meta/limo_frames.parquet"
+
+#: Signals that end a conversion cleanly (the partial folder is removed, an old dataset stays in place).
+#: SIGINT already raises KeyboardInterrupt; SIGTERM (kill, systemd, a batch scheduler) and SIGHUP (a closed
+#: terminal or SSH session) would otherwise end the process without any cleanup.
+TERMINATION_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
+
+
+class ConversionInterrupted(KeyboardInterrupt):
+    """A termination signal arrived during a conversion; nothing was written at the target."""
+
+    def __init__(self, signum: int):
+        self.signum = signum
+        super().__init__(f"interrupted by {signal.Signals(signum).name}; nothing was written")
+
 
 #: ``label_frame(elevation (B, 200, 200) float32 NaN = unknown, rng) -> (goals (B, K, 3), paths (B, K, 50, 3))``
 #: in the robot frame. A goal row containing NaN marks a slot the labeller could not fill (left empty).
@@ -342,6 +362,9 @@ class LimoDatasetWriter:
             raise FileExistsError(
                 f"{target} already exists; pass overwrite=True (CLI: --overwrite=true) to replace it, or pick another --root"
             )
+        if config.overwrite:
+            # Only a dataset (or an empty folder) may be replaced: never a folder of someone's own files.
+            check_overwritable(target, (LEROBOT_INFO_FILE, LIMO_META_FILE))
         self.partial_root = target.parent / f".{target.name}.partial"
         if self.partial_root.exists():
             logger.warning("removing %s left by an interrupted conversion", self.partial_root)
@@ -356,13 +379,28 @@ class LimoDatasetWriter:
     # ---- context manager
 
     def __enter__(self) -> LimoDatasetWriter:
+        self._old_handlers = {}
+        if threading.current_thread() is threading.main_thread():  # handlers can only be set there
+            for signum in TERMINATION_SIGNALS:
+                self._old_handlers[signum] = signal.signal(signum, self._on_signal)
         return self
 
+    def _on_signal(self, signum, _frame) -> None:
+        raise ConversionInterrupted(signum)
+
     def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.finalize()
-        else:
-            self.abort()
+        try:
+            if exc_type is None:
+                self.finalize()
+            else:
+                # A second signal must not cut the clean-up short (it would leave the partial folder).
+                for signum in self._old_handlers:
+                    signal.signal(signum, signal.SIG_IGN)
+                self.abort()
+        finally:
+            for signum, handler in self._old_handlers.items():
+                signal.signal(signum, handler)
+            self._old_handlers = {}
 
     # ---- dataset creation
 
@@ -774,21 +812,15 @@ class LimoDatasetWriter:
         try:
             self._dataset.finalize()
             meta = self.limo_metadata()
-            (self.partial_root / LIMO_META_FILE).write_text(json.dumps(meta, indent=2, default=_json_default))
+            (self.partial_root / LIMO_META_FILE).write_text(json.dumps(meta, indent=2, default=json_default))
             self._write_frames_table()
         except BaseException:
             self._discard()
             raise
         target = self.config.root
-        if target.exists():  # overwrite was asked for (checked at construction)
-            old = target.parent / f".{target.name}.old"
-            if old.exists():
-                shutil.rmtree(old)
-            os.replace(target, old)
-            os.replace(self.partial_root, target)
-            shutil.rmtree(old)
-        else:
-            os.replace(self.partial_root, target)
+        if target.exists():  # overwrite was asked for and allowed (checked at construction)
+            check_overwritable(target, (LEROBOT_INFO_FILE, LIMO_META_FILE))  # it may have changed since
+        replace_folder(self.partial_root, target)
         return target
 
     def _write_frames_table(self) -> None:
@@ -821,16 +853,6 @@ class LimoDatasetWriter:
                 logger.debug("finalize during abort failed", exc_info=True)
         if self.partial_root.exists():
             shutil.rmtree(self.partial_root, ignore_errors=True)
-
-
-def _json_default(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
 def load_limo_metadata(root: str | Path) -> dict:

@@ -260,6 +260,12 @@ def _messages(ts, rec: Recording):
             )
     if rec.with_tf_static:
         out.append(("/tf_static", "tf2_msgs/msg/TFMessage", t0, _tf_static(ts, t0, rec.lever_arm)))
+    # Test hooks: extra["messages"](ts) adds messages; extra["edit"](ts, topic, t_rel, msg) changes or drops one.
+    if "messages" in rec.extra:
+        out.extend(rec.extra["messages"](ts))
+    if "edit" in rec.extra:
+        edited = [(topic, mt, t, rec.extra["edit"](ts, topic, t - t0, msg)) for topic, mt, t, msg in out]
+        out = [m for m in edited if m[3] is not None]
     return out
 
 

@@ -32,6 +32,7 @@ import draccus
 from converters.mission import AssemblyConfig, Mission, MissionError
 from converters.teleop import TeleopConfig
 from converters.to_lerobot import (
+    ConversionInterrupted,
     LabelFrameFn,
     LimoDatasetWriter,
     MissionReport,
@@ -293,6 +294,9 @@ def main(argv: list[str] | None = None) -> int:
     except (MissionError, FileExistsError, FileNotFoundError, ValueError, RuntimeError) as err:
         print(f"limo-convert: error: {err}", file=sys.stderr)
         return 1
+    except ConversionInterrupted as err:
+        print(f"limo-convert: {err}", file=sys.stderr)
+        return 128 + err.signum
     print(format_summary(reports))
     print(f"dataset written to {root}")
     if cfg.push_to_hub:

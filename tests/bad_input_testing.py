@@ -1,0 +1,83 @@
+"""Helpers of the bad-input tests: one small recording written as ROS 1, ROS 2 sqlite3 or ROS 2 mcap.
+
+The recording is :class:`convert_testing.Recording` (arc trajectory, JPEG front camera, state-estimator
+odometry ``odom -> base``, DLIO odometry of the LiDAR, GridMaps, /tf_static); ``mapping()`` is a topic YAML for
+it that uses the state estimator (child frame = base frame), so no transform is involved unless a test asks.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import yaml
+from convert_testing import Recording, write_ros1_mission, write_ros2_mission
+
+FORMATS = ("ros1", "sqlite3", "mcap")
+FRONT = "/boxi/hdr/front/image_raw/compressed"
+FRONT_INFO = "/boxi/hdr/front/camera_info"
+STATE = "/anymal/state_estimator/odometry"
+DLIO = "/boxi/dlio/lidar_map_odometry"
+MAPS = "/anymal/elevation_mapping/elevation_map_raw"
+
+MAPPING = {
+    "cameras": {"front": {"topic": FRONT, "camera_info": FRONT_INFO}},
+    "poses": {"odom": {"type": "odometry", "topic": STATE, "base_frame": "base"}},
+    "pose": "odom",
+    "elevation": {"topic": MAPS, "layer": "elevation", "pose": "odom"},
+}
+
+
+def mapping(**changes) -> dict:
+    """A deep copy of :data:`MAPPING` with top-level keys replaced (``None`` removes a key)."""
+    out = copy.deepcopy(MAPPING)
+    for key, value in changes.items():
+        if value is None:
+            out.pop(key, None)
+        else:
+            out[key] = value
+    return out
+
+
+def write_yaml(path: Path, raw: dict) -> Path:
+    path.write_text(yaml.safe_dump(raw))
+    return path
+
+
+def small_recording(**kw) -> Recording:
+    kw.setdefault("duration_s", 3.0)
+    kw.setdefault("map_hz", 2.0)
+    kw.setdefault("image_hw", (32, 48))
+    kw.setdefault("map_cells", 60)
+    return Recording(**kw)
+
+
+def write_bag(folder: Path, fmt: str, rec: Recording | None = None, extra=None) -> Path:
+    """The recording as one ROS 1 ``.bag`` file or one rosbag2 folder; returns what BagMission opens.
+
+    ``extra(typestore)`` may return more ``(topic, msgtype, t_abs, msg)`` messages to write.
+    """
+    rec = rec or small_recording()
+    if extra is not None:
+        rec.extra["messages"] = extra
+    folder.mkdir(parents=True, exist_ok=True)
+    if fmt == "ros1":
+        write_ros1_mission(folder / "run", rec, mission="run", split_bags=False)
+        return folder / "run" / "run_all.bag"
+    if fmt not in ("sqlite3", "mcap"):
+        raise ValueError(fmt)
+    return write_ros2_mission(folder / f"run_{fmt}", rec, storage=fmt)
+
+
+def convert_args(source: Path, topics: Path, root: Path, *more: str) -> list[str]:
+    return [
+        "--source.type=bags",
+        f"--source.path={source}",
+        f"--source.topics={topics}",
+        "--repo_id=test/bad",
+        f"--root={root}",
+        "--image_height=32",
+        "--image_width=48",
+        "--progress=false",
+        *more,
+    ]
