@@ -23,7 +23,8 @@ from lerobot_limo.planning import (
     risk_to_cost,
 )
 
-SHARED_WEIGHTS = Path(__file__).resolve().parents[2] / "shared" / "data" / "traversability_cnn_weights.npz"
+# The released elevation_mapping_cupy filter weights in the LiMo .npz layout (tests/data/README.md).
+CNN_WEIGHTS = Path(__file__).resolve().parent / "data" / "traversability_cnn_weights.npz"
 
 
 def _random_weights(seed=0):
@@ -57,10 +58,8 @@ def _loop_reference_cnn(z: np.ndarray, w: dict) -> np.ndarray:
     return out
 
 
-def test_cnn_matches_plain_loop_reference_with_shared_weights():
-    if not SHARED_WEIGHTS.exists():
-        pytest.skip(f"shared weights not present at {SHARED_WEIGHTS}")
-    weights = load_cnn_weights(SHARED_WEIGHTS)
+def test_cnn_matches_plain_loop_reference_with_released_weights():
+    weights = load_cnn_weights(CNN_WEIGHTS)
     rng = np.random.default_rng(1)
     z = np.cumsum(rng.normal(0, 0.03, (18, 16)), axis=0).astype(np.float32)
     z[5:7, 9] = np.nan

@@ -4,7 +4,7 @@ computes what the reference network computes.
 The reference network is re-implemented here independently, in the torch-hub DINOv2 layout the released
 weights use (fused qkv, ls1/ls2 layer scales, scale-factor position interpolation) and with torch's own
 nn.TransformerDecoder, and fed random weights with exactly the keys and shapes of the released file
-(shared/data/official_limo_state_dict.json).
+(tests/data/official_limo_state_dict.json).
 """
 
 from __future__ import annotations
@@ -30,14 +30,12 @@ from lerobot_limo.nn.reference_checkpoint import (
     policy_to_reference_state_dict,
 )
 
-SHAPES_FILE = Path(__file__).resolve().parents[2] / "shared" / "data" / "official_limo_state_dict.json"
+SHAPES_FILE = Path(__file__).resolve().parent / "data" / "official_limo_state_dict.json"
 DIM, HEADS, BLOCKS, GRID = 384, 6, 12, 37
 
 
 @pytest.fixture(scope="module")
 def reference_shapes() -> dict[str, tuple[int, ...]]:
-    if not SHAPES_FILE.is_file():
-        pytest.skip(f"{SHAPES_FILE} not available")
     return {k: tuple(v) for k, v in json.loads(SHAPES_FILE.read_text()).items()}
 
 
