@@ -8,11 +8,13 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from converters import lerobot_writing
 from converters.lerobot_writing import (
     BlockingVideoEncoder,
     ImageHistogramStats,
     LimoLeRobotDataset,
     nan_aware_feature_stats,
+    slotted_feature_stats,
 )
 from lerobot_limo import dataset_schema as schema
 
@@ -78,6 +80,35 @@ def test_nan_aware_stats_match_numpy_and_keep_lerobots_layout():
         np.testing.assert_allclose(stats[key][1:], np.nanquantile(known, q, axis=0), rtol=1e-5, err_msg=key)
 
 
+def test_slotted_stats_cover_valid_slots_only_in_lerobots_layout():
+    from lerobot.datasets.compute_stats import aggregate_stats, get_feature_stats
+
+    goals, sources = _slotted_goals()
+    valid = sources != schema.SOURCE_EMPTY
+    stats = slotted_feature_stats(goals, valid)
+    real = goals[valid].astype(np.float64)  # (M, 3)
+    lerobot = get_feature_stats(goals, axis=0, keepdims=False)  # what LeRobot computes: zeros included
+    assert {k: v.shape for k, v in stats.items()} == {k: v.shape for k, v in lerobot.items()}
+    np.testing.assert_allclose(stats["mean"], real.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(stats["std"], real.std(0), rtol=1e-4)
+    np.testing.assert_allclose(stats["min"], real.min(0), rtol=1e-6)
+    assert stats["count"].tolist() == [valid.sum()]
+    assert abs(lerobot["mean"][0] - real[:, 0].mean()) > 0.5  # the bias this removes
+    # All slots valid: exactly LeRobot's stats. Paths (N, G, 50, 3) reduce to (3,) like LeRobot's.
+    np.testing.assert_allclose(slotted_feature_stats(goals, np.ones_like(valid))["q50"], lerobot["q50"])
+    paths = goals[:, :, None, :] * np.linspace(0, 1, 50)[:, None].astype(np.float32)
+    assert slotted_feature_stats(paths, valid)["mean"].shape == (3,)
+
+    # Per-episode stats aggregate (LeRobot's aggregate_stats) to the stats of all valid slots, an episode
+    # without any valid slot included.
+    parts = [(goals[:6], valid[:6]), (goals[6:], valid[6:]), (goals[6:8], np.zeros_like(valid[6:8]))]
+    total = aggregate_stats([{"g": slotted_feature_stats(g, v)} for g, v in parts])["g"]
+    np.testing.assert_allclose(total["mean"], real.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(total["std"], real.std(0), rtol=1e-4)
+    np.testing.assert_allclose(total["min"], real.min(0), rtol=1e-6)
+    np.testing.assert_allclose(total["max"], real.max(0), rtol=1e-6)
+
+
 def test_blocking_encoder_keeps_every_frame(tmp_path):
     # A queue of one frame: LeRobot's live encoder would drop frames fed faster than it encodes.
     encoder = BlockingVideoEncoder(fps=10, queue_maxsize=1)
@@ -118,27 +149,35 @@ def test_encoder_errors_are_clear(tmp_path):
     assert not list(tmp_path.glob("*/*.mp4"))  # the failed episode's temporary video is removed
 
 
-def _write(dataset_cls, root, maps, images):
+def _write(dataset_cls, root, maps, images, goals=None, sources=None, repo_id="test/writer"):
+    """Two episodes (6 frames, then the rest); goals (N, G, 3) and sources (N, G) default to one teleop slot."""
     from lerobot.configs.video import RGBEncoderConfig
 
-    features = schema.limo_features(1, HW, ("front",), with_elevation=True)
+    n = len(images)
+    if goals is None:
+        goals = np.arange(n, dtype=np.float32)[:, None, None] * np.ones((1, 1, 3), np.float32)
+        sources = np.zeros((n, 1), np.int64)
+    slots = goals.shape[1]
+    features = schema.limo_features(slots, HW, ("front",), with_elevation=True)
     ds = dataset_cls.create(
-        repo_id="test/writer",
+        repo_id=repo_id,
         fps=10,
         features=features,
         root=root,
         use_videos=True,
         streaming_encoding=True,
         rgb_encoder=RGBEncoderConfig(),
+        video_backend="pyav",
     )
-    for episode in (range(0, 6), range(6, len(images))):
+    for episode in (range(0, 6), range(6, n)):
         for k in episode:
             ds.add_frame(
                 {
                     schema.STATE_KEY: np.array([k, -k, 0.1 * k], np.float32),
-                    schema.GOAL_KEY: np.full((1, 3), k, np.float32),
-                    schema.GOAL_SOURCE_KEY: np.zeros(1, np.int64),
-                    schema.ACTION_KEY: np.full((1, schema.NUM_WAYPOINTS, 3), 0.5 * k, np.float32),
+                    schema.GOAL_KEY: goals[k],
+                    schema.GOAL_SOURCE_KEY: sources[k],
+                    schema.ACTION_KEY: goals[k][:, None, :]
+                    * np.linspace(0, 1, schema.NUM_WAYPOINTS)[:, None].astype(np.float32),
                     schema.ELEVATION_KEY: maps[k],
                     schema.image_key("front"): images[k],
                     "task": schema.DEFAULT_TASK,
@@ -149,14 +188,30 @@ def _write(dataset_cls, root, maps, images):
     return json.loads((root / "meta" / "stats.json").read_text())
 
 
-def test_dataset_equals_lerobots_except_the_documented_stats(tmp_path):
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    rng = np.random.default_rng(3)
-    n = 14
+def _inputs(n: int = 14, seed: int = 3):
+    rng = np.random.default_rng(seed)
     maps = rng.normal(0.2, 0.05, size=(n, *schema.ELEVATION_SHAPE)).astype(np.float32)
     maps[:, :40] = np.nan  # unknown cells, as behind walls and beyond the map
     images = [rng.integers(0, 255, size=(*HW, 3), dtype=np.uint8) for _ in range(n)]
+    return maps, images
+
+
+def _slotted_goals(n: int = 14, slots: int = 3, seed: int = 4):
+    """Goals around 3 m ahead; about half of the slots empty (zeros, source -1) as in a converted dataset."""
+    rng = np.random.default_rng(seed)
+    goals = rng.normal([3.0, 0.5, 0.2], [1.0, 1.0, 0.5], size=(n, slots, 3)).astype(np.float32)
+    sources = np.where(rng.random((n, slots)) < 0.5, schema.SOURCE_GEOMETRIC, schema.SOURCE_EMPTY)
+    sources[:, 0] = schema.SOURCE_TELEOP
+    sources[6:, 0] = schema.SOURCE_EMPTY  # the second episode's teleop slot is empty everywhere
+    goals[sources == schema.SOURCE_EMPTY] = 0.0
+    return goals, sources.astype(np.int64)
+
+
+def test_dataset_equals_lerobots_except_the_documented_stats(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    n = 14
+    maps, images = _inputs(n)
     ours = _write(LimoLeRobotDataset, tmp_path / "ours", maps, images)
     theirs = _write(LeRobotDataset, tmp_path / "theirs", maps, images)
 
@@ -197,6 +252,99 @@ def test_dataset_equals_lerobots_except_the_documented_stats(tmp_path):
 
     reloaded = LeRobotDataset("test/writer", root=tmp_path / "ours")
     assert len(reloaded) == n and tuple(reloaded[n - 1]["observation.images.front"].shape) == (3, *HW)
+
+
+def test_dataset_goal_and_path_stats_count_only_filled_slots(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    maps, images = _inputs()
+    goals, sources = _slotted_goals()
+    ours = _write(LimoLeRobotDataset, tmp_path / "ours", maps, images, goals, sources)
+    theirs = _write(LeRobotDataset, tmp_path / "theirs", maps, images, goals, sources)
+    valid = sources != schema.SOURCE_EMPTY
+    real = goals[valid].astype(np.float64)
+    np.testing.assert_allclose(ours[schema.GOAL_KEY]["mean"], real.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(ours[schema.GOAL_KEY]["std"], real.std(0), rtol=1e-4)
+    np.testing.assert_allclose(ours[schema.GOAL_KEY]["min"], real.min(0), rtol=1e-6)
+    np.testing.assert_allclose(theirs[schema.GOAL_KEY]["mean"], goals.reshape(-1, 3).mean(0), rtol=1e-5)
+    paths = real[:, None, :] * np.linspace(0, 1, schema.NUM_WAYPOINTS)[:, None]
+    np.testing.assert_allclose(ours[schema.ACTION_KEY]["mean"], paths.reshape(-1, 3).mean(0), rtol=1e-5)
+    assert ours[schema.GOAL_KEY]["count"] == [valid.sum()]
+    # The goal sources and everything else keep LeRobot's stats.
+    for key in (schema.GOAL_SOURCE_KEY, schema.STATE_KEY):
+        for stat, value in theirs[key].items():
+            np.testing.assert_allclose(ours[key][stat], value, rtol=1e-6, err_msg=f"{key} {stat}")
+    episodes = pq.read_table(next((tmp_path / "ours" / "meta" / "episodes").rglob("*.parquet"))).to_pylist()
+    np.testing.assert_allclose(
+        episodes[1][f"stats/{schema.GOAL_KEY}/mean"], real[valid[:6].sum() :].mean(0), rtol=1e-5
+    )
+
+
+def test_an_ordinary_dataset_written_during_a_conversion_gets_lerobots_own_stats(tmp_path, monkeypatch):
+    """A LeRobotDataset written in another thread while a conversion saves an episode is untouched by the
+    converter's stats and shortcuts, and equals the same dataset written alone."""
+    import threading
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    maps, images = _inputs()
+    goals, sources = _slotted_goals()
+    inside_save, other_done = threading.Event(), threading.Event()
+    nan_aware = lerobot_writing.nan_aware_feature_stats
+
+    conversion = threading.current_thread()
+
+    def paused_nan_aware_stats(*args, **kwargs):  # the conversion, halfway through its first save_episode
+        if threading.current_thread() is conversion and not inside_save.is_set():
+            inside_save.set()
+            assert other_done.wait(timeout=120), "the ordinary dataset was not written"
+        return nan_aware(*args, **kwargs)
+
+    monkeypatch.setattr(lerobot_writing, "nan_aware_feature_stats", paused_nan_aware_stats)
+    results, errors = {}, []
+
+    def ordinary():
+        try:
+            assert inside_save.wait(timeout=120), "the conversion never saved an episode"
+            results["concurrent"] = _write(
+                LeRobotDataset, tmp_path / "concurrent", maps, images, goals, sources, "test/other"
+            )
+        except BaseException as err:  # reported by the main thread
+            errors.append(err)
+        finally:
+            other_done.set()
+
+    thread = threading.Thread(target=ordinary)
+    thread.start()
+    ours = _write(LimoLeRobotDataset, tmp_path / "ours", maps, images, goals, sources)
+    thread.join()
+    assert not errors, errors
+    monkeypatch.undo()
+    alone = _write(LeRobotDataset, tmp_path / "alone", maps, images, goals, sources, "test/other")
+
+    concurrent = results["concurrent"]
+    assert concurrent.keys() == alone.keys()
+    for key, stats in alone.items():
+        for stat, value in stats.items():
+            np.testing.assert_allclose(concurrent[key][stat], value, rtol=1e-6, err_msg=f"{key} {stat}")
+    # ... and they are LeRobot's, not the converter's: NaN elevation stats, empty slots counted.
+    assert np.isnan(concurrent[schema.ELEVATION_KEY]["mean"]).all()
+    assert not np.isnan(ours[schema.ELEVATION_KEY]["mean"]).any()
+    assert not np.allclose(concurrent[schema.GOAL_KEY]["mean"], ours[schema.GOAL_KEY]["mean"])
+    for name in ("concurrent", "alone"):  # the parquet was written by LeRobot's path (a hashed fingerprint)
+        table = pq.read_table(next((tmp_path / name / "data").rglob("*.parquet")))
+        assert json.loads(table.schema.metadata[b"huggingface"])["info"]["features"]
+
+
+def test_writer_overrides_fail_loudly_when_lerobot_changes():
+    from lerobot.datasets.dataset_writer import DatasetWriter
+
+    with pytest.raises(ImportError, match="no longer refers to"):
+        lerobot_writing._with_globals(DatasetWriter.save_episode, renamed_helper=len)
+    # The subclass runs LeRobot's own code objects.
+    writer = lerobot_writing.OfflineDatasetWriter
+    assert writer.save_episode.__code__ is DatasetWriter.save_episode.__code__
+    assert writer._save_episode_data.__code__ is DatasetWriter._save_episode_data.__code__
 
 
 def test_prefetch_keeps_order_raises_in_place_and_closes_its_iterator():
