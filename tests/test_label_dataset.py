@@ -184,29 +184,61 @@ def test_label_stats_match_the_data(datasets):
 
     ds, after = _slots(datasets["labelled"])
     stats = json.loads((datasets["labelled"] / "meta/stats.json").read_text())
+    filled = after["source"] != schema.SOURCE_EMPTY
+    assert not filled[:, 0].all()  # some teleop slots are empty: their zeros must not count
     for key, values in ((schema.GOAL_KEY, after["goal"]), (schema.ACTION_KEY, after["action"])):
-        flat = values.reshape(-1, 3)
-        np.testing.assert_allclose(stats[key]["mean"], flat.mean(0), rtol=1e-5, atol=1e-6)
-        np.testing.assert_allclose(stats[key]["min"], flat.min(0))
-        np.testing.assert_allclose(stats[key]["max"], flat.max(0))
-        np.testing.assert_allclose(stats[key]["std"], flat.std(0), rtol=1e-4, atol=1e-6)
-        assert stats[key]["count"] == [len(ds)]
+        real = values[filled].reshape(-1, 3).astype(np.float64)  # the filled slots only
+        np.testing.assert_allclose(stats[key]["mean"], real.mean(0), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(stats[key]["min"], real.min(0))
+        np.testing.assert_allclose(stats[key]["max"], real.max(0))
+        np.testing.assert_allclose(stats[key]["std"], real.std(0), rtol=1e-4, atol=1e-6)
+        assert stats[key]["count"] == [filled.sum()]
     np.testing.assert_allclose(stats[schema.GOAL_SOURCE_KEY]["mean"], after["source"].mean(0))
     # Unchanged features keep their stats.
     src_stats = json.loads((datasets["plain"] / "meta/stats.json").read_text())
     assert stats[schema.STATE_KEY] == src_stats[schema.STATE_KEY]
-    # Per-episode stats in meta/episodes equal LeRobot's own computation on the new data.
+    # Per-episode stats in meta/episodes: LeRobot's own computation on the new data's filled slots.
     episodes = pq.read_table(datasets["labelled"] / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
     features = {k: {**v, "shape": tuple(v["shape"])} for k, v in ds.meta.features.items()}
     episode_index = np.asarray(ds.hf_dataset.with_format("numpy")["episode_index"])
     for row in episodes:
         rows = episode_index == row["episode_index"]
-        expected = compute_episode_stats({schema.ACTION_KEY: after["action"][rows]}, features)
+        paths = after["action"][rows][filled[rows]]  # (M, 50, 3)
+        expected = compute_episode_stats({schema.ACTION_KEY: paths}, features)[schema.ACTION_KEY]
+        np.testing.assert_allclose(row[f"stats/{schema.ACTION_KEY}/mean"], expected["mean"], rtol=1e-6)
+        np.testing.assert_allclose(row[f"stats/{schema.ACTION_KEY}/q50"], expected["q50"], rtol=1e-6)
+        assert row[f"stats/{schema.ACTION_KEY}/count"] == [filled[rows].sum()]
+        sources = compute_episode_stats({schema.GOAL_SOURCE_KEY: after["source"][rows]}, features)
         np.testing.assert_allclose(
-            row[f"stats/{schema.ACTION_KEY}/mean"], expected[schema.ACTION_KEY]["mean"]
+            row[f"stats/{schema.GOAL_SOURCE_KEY}/mean"], sources[schema.GOAL_SOURCE_KEY]["mean"]
         )
-        np.testing.assert_allclose(row[f"stats/{schema.ACTION_KEY}/q50"], expected[schema.ACTION_KEY]["q50"])
     assert ds.meta.stats[schema.ACTION_KEY]["mean"].shape == (3,)
+
+
+def test_label_exits_non_zero_naming_skip_reasons_when_nothing_is_labelled(datasets, tmp_path, capsys):
+    from converters.lerobot_writing import replace_feature_values
+
+    # The plain dataset with every map unknown (written with the same dataset editor limo-label uses).
+    info = json.loads((datasets["plain"] / "meta/info.json").read_text())
+    unknown = tmp_path / "unknown_maps"
+
+    def all_nan(table, path):
+        return {schema.ELEVATION_KEY: np.full((len(table), *schema.ELEVATION_SHAPE), np.nan, np.float32)}
+
+    elevation = {schema.ELEVATION_KEY: info["features"][schema.ELEVATION_KEY]}
+    replace_feature_values(datasets["plain"], unknown, elevation, all_nan)
+    out = tmp_path / "geo"
+    code = label_cli.main(
+        [
+            f"--input_root={unknown}",
+            f"--output_root={out}",
+            "--progress=false",
+            f"--geometric.goals_per_frame={K}",
+        ]
+    )
+    err = capsys.readouterr().err
+    assert code == 1 and "could be labelled" in err and "too_unknown" in err, err
+    assert not out.exists() and not (tmp_path / ".geo.partial").exists()
 
 
 def test_label_refuses_bad_inputs_and_existing_output(datasets, tmp_path, capsys):
@@ -270,6 +302,18 @@ def test_label_overwrite_replaces_and_failure_leaves_target(datasets, tmp_path, 
         labeller.label_dataset(datasets["plain"], target, again, overwrite=True, show_progress=False)
     assert _tree_digest(target) == digest  # the old dataset is still there, untouched
     assert not (tmp_path / ".geo.partial").exists()
+
+    # --overwrite replaces a dataset or an empty folder, never anything else.
+    thesis = tmp_path / "thesis"
+    thesis.mkdir()
+    (thesis / "chapter1.tex").write_text("precious")
+    with pytest.raises(FileExistsError, match="refusing to delete"):
+        labeller.label_dataset(datasets["plain"], thesis, small, overwrite=True, show_progress=False)
+    assert (thesis / "chapter1.tex").read_text() == "precious" and len(list(thesis.iterdir())) == 1
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    labeller.label_dataset(datasets["plain"], empty, small, overwrite=True, show_progress=False)
+    assert (empty / "meta/info.json").is_file()
 
 
 def test_plan_viz_writes_a_png(datasets, tmp_path, capsys):

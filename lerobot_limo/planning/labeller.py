@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import shutil
 import time
 from collections import Counter
@@ -43,6 +42,7 @@ import numpy as np
 import torch
 
 from lerobot_limo import dataset_schema as schema
+from lerobot_limo.io_utils import LIMO_META_FILE, check_overwritable, replace_folder, write_json
 from lerobot_limo.planning.config import PlannerConfig
 from lerobot_limo.planning.costs import prepare_maps
 from lerobot_limo.planning.goals import SKIP_REASONS, GoalSamplingConfig, check_frames, sample_goals
@@ -51,7 +51,6 @@ from lerobot_limo.planning.traversability import make_traversability
 
 logger = logging.getLogger(__name__)
 
-LIMO_META_FILE = "meta/limo.json"
 _SEED_BOUND = 2**62  # planner seeds are drawn below this (torch.Generator.manual_seed takes 64-bit ints)
 
 
@@ -334,11 +333,14 @@ class GeometricLabelConfig:
 # --------------------------------------------------------------------------------------------------------
 
 _SLOT_KEYS = (schema.GOAL_KEY, schema.GOAL_SOURCE_KEY, schema.ACTION_KEY)
-_REWRITTEN_META = ("meta/info.json", "meta/stats.json", LIMO_META_FILE)
 
 
 class DatasetSchemaError(ValueError):
     """The input folder is not a LiMo dataset limo-label can label (the message says what is wrong)."""
+
+
+class NothingLabelledError(ValueError):
+    """Every frame was skipped: no geometric label to write (the message gives the skip reasons)."""
 
 
 @dataclass
@@ -409,71 +411,6 @@ def check_labelable_dataset(root: str | Path) -> LimoDatasetInfo:
     return LimoDatasetInfo(root, info, limo, g, data_files, episode_files)
 
 
-def _column_numpy(table, key: str, shape: tuple[int, ...], where: Path) -> np.ndarray:
-    """A fixed-shape column ``(N, *shape)`` of a parquet table as numpy (nested lists flattened)."""
-    import pyarrow as pa
-
-    column = table.column(key).combine_chunks()
-    if isinstance(column, pa.ExtensionArray):
-        column = column.storage
-    if column.null_count:
-        raise DatasetSchemaError(f"{where}: column {key} has {column.null_count} null rows")
-    values = column
-    while (
-        pa.types.is_list(values.type)
-        or pa.types.is_fixed_size_list(values.type)
-        or pa.types.is_large_list(values.type)
-    ):
-        values = values.flatten()
-    flat = values.to_numpy(zero_copy_only=False)
-    n = len(table)
-    if flat.size != n * int(np.prod(shape)):
-        raise DatasetSchemaError(
-            f"{where}: column {key} holds {flat.size} values for {n} rows; expected shape {list(shape)} per row"
-        )
-    return flat.reshape(n, *shape)
-
-
-def _link_or_copy(src: Path, dst: Path, link: bool) -> None:
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    if link:
-        try:
-            os.link(src, dst)
-            return
-        except OSError:  # another filesystem, or links not supported: copy instead
-            pass
-    shutil.copy2(src, dst)
-
-
-def _replace_table_columns(table, new_columns: dict, hf_metadata: dict[bytes, bytes]):
-    """``table`` with the named columns replaced (same order), and the HF features metadata updated."""
-    import pyarrow as pa
-
-    arrays, fields = [], []
-    for name in table.column_names:
-        if name in new_columns:
-            column = new_columns[name]
-            arrays.append(column)
-            fields.append(pa.field(name, column.type))
-        else:
-            arrays.append(table.column(name))
-            fields.append(table.schema.field(name))
-    metadata = dict(table.schema.metadata or {})
-    metadata.update(hf_metadata)
-    return pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=metadata))
-
-
-def _slot_columns(values: dict[str, np.ndarray], features: dict) -> dict:
-    """Arrow columns typed exactly as LeRobot types them (``get_hf_features_from_features``)."""
-    import datasets
-    from lerobot.datasets.feature_utils import get_hf_features_from_features
-
-    hf = get_hf_features_from_features({k: features[k] for k in values})
-    ds = datasets.Dataset.from_dict(values, features=datasets.Features({k: hf[k] for k in values}))
-    table = ds.with_format("arrow")[:]
-    return {k: table.column(k) for k in values}
-
-
 @dataclass
 class LabelDatasetReport:
     """What `label_dataset` wrote."""
@@ -505,19 +442,20 @@ def label_dataset(
 
     Slot 0 (teleop) and every other column are kept exactly; existing geometric slots are replaced, so the
     result has ``G' = 1 + K`` slots. Videos are hard-linked (``link_videos``; copied across filesystems or
-    when False), never re-encoded. ``meta/info.json`` (feature shapes), ``meta/stats.json`` and the
-    per-episode stats in ``meta/episodes`` are recomputed for the goal, source and action features with
-    LeRobot's own statistics code; ``meta/limo.json`` records the labelling parameters and counts.
+    when False), never re-encoded. The dataset itself is written by
+    `converters.lerobot_writing.replace_feature_values` (new feature shapes in ``meta/info.json``; stats of
+    the goal, source and path features recomputed per episode and for the dataset with LeRobot's code, over
+    the filled slots only); ``meta/limo.json`` records the labelling parameters and counts.
 
-    Everything is written to ``.<name>.partial`` beside ``output_root`` and renamed at the end; the input is
-    only read. Frames are labelled in batches of ``batch_size``; frame ids are the dataset's ``index``.
+    Everything is written to ``.<name>.partial`` beside ``output_root`` and moved into place at the end
+    (`lerobot_limo.io_utils.replace_folder`); the input is only read. ``overwrite`` replaces only an empty
+    folder or a dataset (`lerobot_limo.io_utils.check_overwritable`). Frames are labelled in batches of
+    ``batch_size``; frame ids are the dataset's ``index``. Raises `NothingLabelledError`, writing nothing,
+    when every frame is skipped.
     """
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-    from lerobot.datasets.compute_stats import aggregate_stats, compute_episode_stats
-    from lerobot.datasets.feature_utils import get_hf_features_from_features
-    from lerobot.datasets.io_utils import load_stats, write_stats, write_table_one_row_group_per_episode
     from tqdm import tqdm
+
+    from converters.lerobot_writing import feature_column, replace_feature_values  # imports LeRobot's writer
 
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
@@ -535,24 +473,51 @@ def label_dataset(
         )
     if output_root.exists() and not overwrite:
         raise FileExistsError(
-            f"{output_root} already exists; pass --overwrite=true to replace it, or pick another --output_root"
+            f"{output_root} already exists; pass --overwrite=true to replace it, or pick another output folder"
         )
+    check_overwritable(output_root)
     k = labeller.goals_per_frame
     slots = 1 + k
     repo_id = output_repo_id or f"{source.limo.get('repo_id', 'local/' + input_root.name)}_geo{k}"
-
-    features = json.loads(json.dumps(source.info["features"]))
-    new_shapes = {
-        schema.GOAL_KEY: [slots, 3],
-        schema.GOAL_SOURCE_KEY: [slots],
-        schema.ACTION_KEY: [slots, schema.NUM_WAYPOINTS, 3],
+    new_features = {
+        key: {**source.info["features"][key], "shape": list(shape)}
+        for key, shape in (
+            (schema.GOAL_KEY, (slots, 3)),
+            (schema.GOAL_SOURCE_KEY, (slots,)),
+            (schema.ACTION_KEY, (slots, schema.NUM_WAYPOINTS, 3)),
+        )
     }
-    for key, shape in new_shapes.items():
-        features[key]["shape"] = shape
-    features_tuple = {key: {**ft, "shape": tuple(ft["shape"])} for key, ft in features.items()}
-    hf_metadata = get_hf_features_from_features(
-        {key: ft for key, ft in features_tuple.items() if ft["dtype"] != "video"}
-    ).arrow_schema.metadata
+    g = source.num_goal_slots
+
+    total_frames = int(source.info.get("total_frames", 0))
+    progress = tqdm(total=total_frames, desc="limo-label", unit="frame", disable=not show_progress)
+
+    def labelled_slots(table, data_file: Path) -> dict[str, np.ndarray]:
+        """The 1 + K slots of one data file's rows: its teleop slot, then the labeller's K paths."""
+        elevation = feature_column(table, schema.ELEVATION_KEY, schema.ELEVATION_SHAPE, data_file)
+        frame_ids = table.column("index").to_numpy()
+        n = len(table)
+        goal = np.zeros((n, slots, 3), dtype=np.float32)
+        goal_source = np.full((n, slots), schema.SOURCE_EMPTY, dtype=np.int64)
+        action = np.zeros((n, slots, schema.NUM_WAYPOINTS, 3), dtype=np.float32)
+        t = schema.TELEOP_SLOT
+        goal[:, t] = feature_column(table, schema.GOAL_KEY, (g, 3), data_file)[:, t]
+        goal_source[:, t] = feature_column(table, schema.GOAL_SOURCE_KEY, (g,), data_file)[:, t]
+        action[:, t] = feature_column(table, schema.ACTION_KEY, (g, schema.NUM_WAYPOINTS, 3), data_file)[:, t]
+        for a in range(0, n, batch_size):
+            batch = labeller.label(elevation[a : a + batch_size], frame_ids[a : a + batch_size])
+            filled = batch.filled
+            goal[a : a + batch_size, 1:] = np.where(filled[..., None], batch.goals, 0.0)
+            action[a : a + batch_size, 1:] = np.where(filled[..., None, None], batch.paths, 0.0)
+            goal_source[a : a + batch_size, 1:] = np.where(
+                filled, schema.SOURCE_GEOMETRIC, schema.SOURCE_EMPTY
+            )
+            progress.update(len(filled))
+            s = labeller.summary
+            progress.set_postfix(
+                plans_per_s=f"{s.plans_per_s:.1f}", skipped=sum(s.skipped.values()), refresh=False
+            )
+        return {schema.GOAL_KEY: goal, schema.GOAL_SOURCE_KEY: goal_source, schema.ACTION_KEY: action}
 
     partial = output_root.parent / f".{output_root.name}.partial"
     if partial.exists():
@@ -560,102 +525,17 @@ def label_dataset(
         shutil.rmtree(partial)
     output_root.parent.mkdir(parents=True, exist_ok=True)
     partial.mkdir()
-    total_frames = int(source.info.get("total_frames", 0))
-    progress = tqdm(total=total_frames, desc="limo-label", unit="frame", disable=not show_progress)
     try:
-        # 1. Everything that does not change: videos linked, small files copied.
-        rewritten = (
-            {input_root / p for p in _REWRITTEN_META} | set(source.data_files) | set(source.episode_files)
-        )
-        for src in sorted(p for p in input_root.rglob("*") if p.is_file()):
-            if src in rewritten:
-                continue
-            rel = src.relative_to(input_root)
-            _link_or_copy(src, partial / rel, link=link_videos and rel.parts[0] == "videos")
-
-        # 2. Data files: label every frame, rewrite the three slot columns.
-        episode_stats: dict[int, dict] = {}
-        for data_file in source.data_files:
-            table = pq.read_table(data_file)
-            elevation = _column_numpy(table, schema.ELEVATION_KEY, schema.ELEVATION_SHAPE, data_file)
-            goal = _column_numpy(table, schema.GOAL_KEY, (source.num_goal_slots, 3), data_file)
-            goal_source = _column_numpy(table, schema.GOAL_SOURCE_KEY, (source.num_goal_slots,), data_file)
-            action = _column_numpy(
-                table, schema.ACTION_KEY, (source.num_goal_slots, schema.NUM_WAYPOINTS, 3), data_file
-            )
-            frame_ids = table.column("index").to_numpy()
-            episode_index = table.column("episode_index").to_numpy()
-            n = len(table)
-            new_goal = np.zeros((n, slots, 3), dtype=np.float32)
-            new_source = np.full((n, slots), schema.SOURCE_EMPTY, dtype=np.int64)
-            new_action = np.zeros((n, slots, schema.NUM_WAYPOINTS, 3), dtype=np.float32)
-            t = schema.TELEOP_SLOT
-            new_goal[:, t], new_source[:, t], new_action[:, t] = goal[:, t], goal_source[:, t], action[:, t]
-            for a in range(0, n, batch_size):
-                batch = labeller.label(elevation[a : a + batch_size], frame_ids[a : a + batch_size])
-                filled = batch.filled
-                new_goal[a : a + batch_size, 1:] = np.where(filled[..., None], batch.goals, 0.0)
-                new_action[a : a + batch_size, 1:] = np.where(filled[..., None, None], batch.paths, 0.0)
-                new_source[a : a + batch_size, 1:] = np.where(
-                    filled, schema.SOURCE_GEOMETRIC, schema.SOURCE_EMPTY
-                )
-                progress.update(len(filled))
-                s = labeller.summary
-                progress.set_postfix(
-                    plans_per_s=f"{s.plans_per_s:.1f}", skipped=sum(s.skipped.values()), refresh=False
-                )
-            values = {
-                schema.GOAL_KEY: new_goal,
-                schema.GOAL_SOURCE_KEY: new_source,
-                schema.ACTION_KEY: new_action,
-            }
-            columns = _slot_columns(values, features_tuple)
-            out_file = partial / data_file.relative_to(input_root)
-            out_file.parent.mkdir(parents=True, exist_ok=True)
-            write_table_one_row_group_per_episode(
-                _replace_table_columns(table, columns, hf_metadata), out_file
-            )
-            for ep in np.unique(episode_index).tolist():
-                rows = episode_index == ep
-                if ep in episode_stats:
-                    raise DatasetSchemaError(
-                        f"{data_file}: episode {ep} also appears in an earlier data file"
-                    )
-                episode_stats[ep] = compute_episode_stats(
-                    {key: v[rows] for key, v in values.items()}, features_tuple
-                )
+        replace_feature_values(input_root, partial, new_features, labelled_slots, link_videos=link_videos)
         progress.close()
-
-        # 3. Per-episode stats (meta/episodes) and dataset stats.
-        for episode_file in source.episode_files:
-            table = pq.read_table(episode_file)
-            eps = table.column("episode_index").to_pylist()
-            absent = [e for e in eps if e not in episode_stats]
-            if absent:
-                raise DatasetSchemaError(
-                    f"{episode_file}: episode(s) {absent[:5]} have no rows in {input_root}/data"
-                )
-            new_columns = {}
-            for key in _SLOT_KEYS:
-                for stat in episode_stats[eps[0]][key]:
-                    name = f"stats/{key}/{stat}"
-                    if name not in table.column_names:
-                        continue
-                    rows = [np.asarray(episode_stats[e][key][stat]).tolist() for e in eps]
-                    new_columns[name] = pa.array(rows, type=table.schema.field(name).type)
-            out_file = partial / episode_file.relative_to(input_root)
-            out_file.parent.mkdir(parents=True, exist_ok=True)
-            pq.write_table(_replace_table_columns(table, new_columns, {}), out_file)
-        stats = load_stats(input_root) or {}
-        ordered = [episode_stats[e] for e in sorted(episode_stats)]
-        aggregated = aggregate_stats(ordered)
-        for key in _SLOT_KEYS:
-            stats[key] = aggregated[key]
-        write_stats(stats, partial)
-
-        # 4. info.json and limo.json.
-        info = dict(source.info, features=features)
-        (partial / "meta" / "info.json").write_text(json.dumps(info, indent=4, ensure_ascii=False))
+        summary = labeller.summary
+        if summary.frames_labelled == 0:
+            reasons = ", ".join(f"{n} {r}" for r, n in summary.skipped.most_common()) or "no frames"
+            raise NothingLabelledError(
+                f"no frame of {input_root} could be labelled ({summary.frames} frames skipped: {reasons}); "
+                "nothing written. The frame-validity rules are --geometric.max_unknown_fraction and "
+                "--geometric.min_unknown_distance_cells"
+            )
         limo = dict(source.limo)
         limo.update(
             repo_id=repo_id,
@@ -667,30 +547,13 @@ def label_dataset(
                 "tool": "limo-label",
                 "created_at": datetime.now(UTC).isoformat(timespec="seconds"),
                 "source_dataset": {"root": str(input_root), "repo_id": source.limo.get("repo_id")},
-                "replaced_geometric_slots": source.num_goal_slots - 1,
+                "replaced_geometric_slots": g - 1,
             },
         )
-        (partial / LIMO_META_FILE).write_text(json.dumps(limo, indent=2, default=_json_default))
+        write_json(partial / LIMO_META_FILE, limo)
     except BaseException:
         progress.close()
         shutil.rmtree(partial, ignore_errors=True)
         raise
-
-    if output_root.exists():  # --overwrite (checked above)
-        old = output_root.parent / f".{output_root.name}.old"
-        if old.exists():
-            shutil.rmtree(old)
-        os.replace(output_root, old)
-        os.replace(partial, output_root)
-        shutil.rmtree(old)
-    else:
-        os.replace(partial, output_root)
+    replace_folder(partial, output_root)
     return LabelDatasetReport(output_root, repo_id, slots, total_frames, labeller.summary)
-
-
-def _json_default(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray | Path):
-        return value.tolist() if isinstance(value, np.ndarray) else str(value)
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
