@@ -57,3 +57,19 @@ def random_batch(
     batch["observation.goal_source"] = sources
     batch["action"] = torch.randn(batch_size, num_slots, 50, 3, generator=gen)
     return batch
+
+
+def save_tiny_checkpoint(folder, seed: int = 0, **overrides):
+    """A tiny random LiMo pretrained_model folder (config, weights, processors), as lerobot-train writes it."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_limo.modeling_limo import LimoPolicy
+
+    torch.manual_seed(seed)
+    config = tiny_config(**overrides)
+    policy = LimoPolicy(config)
+    policy.save_pretrained(folder)
+    pre, post = make_pre_post_processors(config)
+    pre.save_pretrained(folder)
+    post.save_pretrained(folder)
+    return folder
