@@ -245,3 +245,24 @@ def test_bad_goals_and_flags_are_one_line(tmp_path, checkpoint, capsys):
     assert _run([*base, "--goals=[[1,2]]"], capsys)[1].err.count("goals must be [x, y, yaw]") == 1
     assert "give the goals" in _run(base, capsys)[1].err
     assert "--backend='tensorrt'" in _run([*base, "--goals=[1,0,0]", "--backend=tensorrt"], capsys)[1].err
+
+
+def test_onnx_backend_gives_the_torch_paths(tmp_path, checkpoint, capsys):
+    images = _image_folder(tmp_path / "frames", count=2)
+    base = [
+        f"--policy.path={checkpoint}",
+        f"--images={images}",
+        f"--goals={json.dumps(GOALS)}",
+        "--pictures=false",
+    ]
+    assert _run([*base, f"--output_dir={tmp_path / 'torch'}"], capsys)[0] == 0
+    code, io = _run([*base, f"--output_dir={tmp_path / 'onnx'}", "--backend=onnx"], capsys)
+    assert code == 0, io.err
+    assert (tmp_path / "onnx" / "model.onnx").is_file()  # exported from the checkpoint on the way
+    by_backend = {b: json.loads((tmp_path / b / "paths.json").read_text()) for b in ("torch", "onnx")}
+    assert by_backend["onnx"]["backend"] == "onnx"
+    for torch_frame, onnx_frame in zip(
+        by_backend["torch"]["frames"], by_backend["onnx"]["frames"], strict=True
+    ):
+        np.testing.assert_allclose(onnx_frame["paths"], torch_frame["paths"], atol=1e-4)
+    assert not (tmp_path / "torch" / "pictures").exists()
