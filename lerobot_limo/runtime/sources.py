@@ -224,7 +224,7 @@ class BagImages:
     ) -> np.ndarray | None:
         """``T_parent_child`` from the bag's static TF, or None."""
         from converters import ros_types
-        from converters.transforms import TfTree, matrix_from_pose
+        from lerobot_limo.transforms import TfTree, matrix_from_pose
 
         if tf_static_topic not in self._topics:
             return None
