@@ -115,6 +115,13 @@ class LimoConfig(PreTrainedConfig):
         num_waypoints: Waypoints per path (50 = 5 s at 0.1 s); must match the dataset's action shape.
         train_goal_sources: Goal-slot sources that contribute to the training loss: ("teleop",) trains on
             D_TEL, ("teleop", "geometric") on D_AUG, ("geometric",) on D_GEO only.
+        train_geometric_goals_per_frame: Train on at most the first K geometric slots of each frame (None:
+            all of them); the paper's ablation of SPL against geometric paths per frame (figure 6).
+        path_velocity_loss_weight: Weight of a second L2 term on the waypoint-to-waypoint steps (first
+            differences of the path) beside the paper's L2 on the waypoints. It vanishes where the paths
+            match, so it does not move the optimum, but it penalises waypoint jitter that the plain L2 barely
+            sees: with short training, jitter made predicted paths 2-3x longer than needed and cost SPL
+            (benchmarks/RESULTS.md, "path length"). 0 gives the paper's loss exactly.
         pretrained_backbone: Hugging Face hub id or local directory of the DINOv2 weights (transformers
             format), loaded when the policy is built from scratch. Empty string: same architecture with
             random weights, nothing downloaded (tests, demos, or when weights come from a LiMo checkpoint).
@@ -154,6 +161,8 @@ class LimoConfig(PreTrainedConfig):
     image_normalization: str = "none"
     num_waypoints: int = NUM_WAYPOINTS
     train_goal_sources: tuple[str, ...] = ("teleop", "geometric")
+    train_geometric_goals_per_frame: int | None = None
+    path_velocity_loss_weight: float = 10.0
 
     # Backbone (DINOv2 through transformers).
     pretrained_backbone: str = "facebook/dinov2-small"
@@ -207,6 +216,13 @@ class LimoConfig(PreTrainedConfig):
                 f"train_goal_sources={self.train_goal_sources!r}; expected a non-empty subset of {GOAL_SOURCES} "
                 "(('teleop',) trains on D_TEL, ('teleop', 'geometric') on D_AUG)"
             )
+        if self.train_geometric_goals_per_frame is not None and self.train_geometric_goals_per_frame < 0:
+            raise ValueError(
+                f"train_geometric_goals_per_frame must be >= 0 or None (all), got "
+                f"{self.train_geometric_goals_per_frame}"
+            )
+        if self.path_velocity_loss_weight < 0:
+            raise ValueError(f"path_velocity_loss_weight must be >= 0, got {self.path_velocity_loss_weight}")
         if self.num_waypoints < 1:
             raise ValueError(f"num_waypoints must be >= 1, got {self.num_waypoints}")
         if self.backbone_hidden_size % self.backbone_num_heads:

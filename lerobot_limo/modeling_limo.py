@@ -21,7 +21,13 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
 from lerobot_limo.configuration_limo import LimoConfig
-from lerobot_limo.dataset_schema import ACTION_KEY, GOAL_KEY, GOAL_SOURCE_KEY, SOURCE_NAMES
+from lerobot_limo.dataset_schema import (
+    ACTION_KEY,
+    GOAL_KEY,
+    GOAL_SOURCE_KEY,
+    SOURCE_GEOMETRIC,
+    SOURCE_NAMES,
+)
 from lerobot_limo.nn.backbone import Dinov2PatchEncoder
 from lerobot_limo.nn.decoder import WaypointDecoder
 
@@ -139,6 +145,25 @@ def limo_model_card(
     )
 
 
+def smooth_time_embedding_(weight: Tensor) -> Tensor:
+    """Initialise the learned waypoint-time embedding ``(T, D)`` with sinusoids of time, in place.
+
+    The embedding stays learned (paper III-D; a checkpoint overwrites it). With nn.Embedding's independent
+    N(0, 1) rows, neighbouring waypoints start with unrelated queries and a briefly trained decoder keeps
+    part of that noise as waypoint jitter; sinusoids (0 to D/4 cycles over the horizon, so every waypoint
+    is still told apart) make neighbouring queries similar from the first step. Measured in
+    benchmarks/RESULTS.md ("path length").
+    """
+    steps, dim = weight.shape
+    t = torch.arange(steps, dtype=torch.float32)[:, None] / max(steps - 1, 1)
+    half_cycles = torch.arange((dim + 1) // 2, dtype=torch.float32)[None] * 0.5
+    angle = torch.pi * t * half_cycles
+    table = torch.cat([torch.sin(angle), torch.cos(angle)], dim=1)[:, :dim]
+    with torch.no_grad():
+        weight.copy_(table.to(weight.dtype))
+    return weight
+
+
 class LimoNet(nn.Module):
     """Images (B, V, 3, H, W) + goals (B, G, 3) -> paths (B, G, T, 3).
 
@@ -158,6 +183,7 @@ class LimoNet(nn.Module):
         self.view_embed = nn.Embedding(len(config.cameras), dim) if len(config.cameras) > 1 else None
         self.goal_proj = nn.Linear(3, dim)
         self.time_embed = nn.Embedding(config.num_waypoints, dim)
+        smooth_time_embedding_(self.time_embed.weight)
         self.decoder = WaypointDecoder(
             config.n_decoder_layers, dim, config.n_heads, config.dim_feedforward, config.dropout
         )
@@ -328,8 +354,13 @@ class LimoPolicy(PreTrainedPolicy):
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """L2 loss over the goal slots whose source is in ``train_goal_sources``; empty slots never count.
 
-        Returns the loss (scalar, or per frame (B,) with reduction="none") and logged floats: the loss of
-        each selected source present in the batch, the mean final-waypoint xy error in metres and the mean
+        Per slot: the mean squared waypoint error (paper III-D) plus ``path_velocity_loss_weight`` times the
+        mean squared error of the waypoint-to-waypoint steps (see `LimoConfig`). With
+        ``train_geometric_goals_per_frame`` only the first K geometric slots of a frame count.
+
+        Returns the loss (scalar, or per frame (B,) with reduction="none") and logged floats: the waypoint
+        L2 of each selected source present in the batch (``loss_<source>``), the step term
+        (``loss_velocity``), the mean final-waypoint xy error in metres and the mean
         number of supervised slots per frame.
         """
         goals, sources, targets = batch[GOAL_KEY], batch[GOAL_SOURCE_KEY], batch[ACTION_KEY]
@@ -338,6 +369,10 @@ class LimoPolicy(PreTrainedPolicy):
         # LeRobot stores a (1,) feature as a scalar, so one-slot (teleop-only) datasets give sources (B,).
         sources = sources.reshape(goals.shape[:-1])
         selected = torch.isin(sources, torch.tensor(self.config.train_source_ids, device=sources.device))
+        if self.config.train_geometric_goals_per_frame is not None:
+            geometric = sources == SOURCE_GEOMETRIC
+            rank = geometric.long().cumsum(dim=1)  # 1 for a frame's first geometric slot, 2 for the next...
+            selected = selected & (~geometric | (rank <= self.config.train_geometric_goals_per_frame))
 
         # Decode only as many slots per frame as the fullest frame supervises: selected slots first.
         num_kept = max(int(selected.sum(dim=1).max()), 1)
@@ -349,7 +384,14 @@ class LimoPolicy(PreTrainedPolicy):
         targets = torch.where(selected[..., None, None], targets, 0.0)
 
         paths = self.model(self._stack_images(batch), goals)
-        slot_loss = torch.where(selected, (paths - targets).square().mean(dim=(-1, -2)), 0.0)
+        waypoint_loss = (paths - targets).square().mean(dim=(-1, -2))
+        slot_loss = waypoint_loss
+        weight = self.config.path_velocity_loss_weight
+        if weight > 0 and paths.shape[-2] > 1:
+            step_error = torch.diff(paths, dim=-2) - torch.diff(targets, dim=-2)
+            velocity_loss = step_error.square().mean(dim=(-1, -2))
+            slot_loss = waypoint_loss + weight * velocity_loss
+        slot_loss = torch.where(selected, slot_loss, 0.0)
         slot_count = selected.sum(dim=1)
         if reduction == "none":
             loss = slot_loss.sum(dim=1) / slot_count.clamp(min=1)
@@ -363,7 +405,9 @@ class LimoPolicy(PreTrainedPolicy):
             for source_id in self.config.train_source_ids:
                 in_source = selected & (sources == source_id)
                 if in_source.any():
-                    logs[f"loss_{SOURCE_NAMES[source_id]}"] = slot_loss[in_source].mean().item()
+                    logs[f"loss_{SOURCE_NAMES[source_id]}"] = waypoint_loss[in_source].mean().item()
+            if weight > 0 and paths.shape[-2] > 1 and selected.any():
+                logs["loss_velocity"] = velocity_loss[selected].mean().item()
             if selected.any():
                 final_error = (paths[..., -1, :2] - targets[..., -1, :2]).norm(dim=-1)
                 logs["final_waypoint_error_m"] = final_error[selected].mean().item()

@@ -92,7 +92,7 @@ def _loss_and_grads(policy, batch):
 
 def test_empty_slots_do_not_contribute():
     torch.manual_seed(0)
-    policy = LimoPolicy(tiny_config(num_slots=4, dropout=0.0)).train()
+    policy = LimoPolicy(tiny_config(num_slots=4, dropout=0.0, path_velocity_loss_weight=0.0)).train()
     batch = random_batch(policy.config, batch_size=3, num_slots=4)
     batch["observation.goal_source"][:, 2:] = -1
     loss, grads, _ = _loss_and_grads(policy, batch)
@@ -103,7 +103,7 @@ def test_empty_slots_do_not_contribute():
     torch.testing.assert_close(loss, loss2)
     for name, grad in grads.items():
         torch.testing.assert_close(grad, grads2[name], msg=name)
-    # The loss is the plain MSE of the two valid slots.
+    # Without the step term the loss is the paper's plain MSE of the two valid slots.
     with torch.no_grad():
         paths = policy.model(batch["observation.images.front"][:, None], batch["observation.goal"][:, :2])
     torch.testing.assert_close(loss, (paths - batch["action"][:, :2]).square().mean(), atol=1e-6, rtol=1e-5)
@@ -111,7 +111,9 @@ def test_empty_slots_do_not_contribute():
 
 def test_unselected_sources_do_not_contribute():
     torch.manual_seed(0)
-    teleop_only = LimoPolicy(tiny_config(num_slots=4, dropout=0.0, train_goal_sources=("teleop",))).train()
+    teleop_only = LimoPolicy(
+        tiny_config(num_slots=4, dropout=0.0, train_goal_sources=("teleop",), path_velocity_loss_weight=0.0)
+    ).train()
     batch = random_batch(teleop_only.config, batch_size=3, num_slots=4)
     batch["observation.goal_source"][:] = 1
     batch["observation.goal_source"][:, 0] = 0
