@@ -5,11 +5,12 @@ Two ways in, one labeller:
 - `make_label_frame` builds the ``label_frame`` hook that `converters.to_lerobot.LimoDatasetWriter` calls
   during conversion (``limo-convert ... --geometric.goals_per_frame=10``);
 - `label_dataset` adds (or replaces) geometric slots in an existing LiMo dataset that stores
-  ``observation.elevation``, writing a new dataset (``limo-label``): videos are linked or copied as they
-  are, the data parquet files are rewritten with ``G' = 1 + K`` slots, and the feature shapes, the dataset
-  stats and the per-episode stats are updated so that `LeRobotDataset` and ``lerobot-train`` read it.
+  ``observation.elevation``, writing a new dataset (``limo-label``) through
+  `converters.lerobot_writing.replace_feature_values`: videos are linked or copied as they are, the goal,
+  source and path columns get ``G' = 1 + K`` slots, and their shapes and stats are updated so that
+  `LeRobotDataset` and ``lerobot-train`` read it.
 
-Per frame (SPEC section 4): skip it by the map-validity rules (`check_frames`), draw K goals from the D_GEO
+Per frame (docs/DESIGN.md section 4): skip it by the map-validity rules (`check_frames`), draw K goals from the D_GEO
 Gaussian, prepare its maps once, and plan all goals of a batch of frames in one batched `plan_paths` call.
 
 Randomness. Frame ``f`` draws its goals and its K planner seeds from ``numpy.random.default_rng([seed, f])``,
@@ -141,7 +142,7 @@ def frame_rng(seed: int, frame_id: int) -> np.random.Generator:
 
 
 class GeometricLabeller:
-    """Labels frames with K MPPI paths to goals drawn from the D_GEO Gaussian (SPEC section 4).
+    """Labels frames with K MPPI paths to goals drawn from the D_GEO Gaussian (docs/DESIGN.md section 4).
 
     Calling it is the `converters.to_lerobot.LabelFrameFn` hook: ``labeller(elevation (B, 200, 200), rng)
     -> (goals (B, K, 3), paths (B, K, 50, 3))`` with NaN goal rows for empty slots. Frames are numbered in
@@ -280,7 +281,7 @@ _GOALS = GoalSamplingConfig()
 
 @dataclass
 class GeometricLabelConfig:
-    """Geometric goals per frame (SPEC section 4).
+    """Geometric goals per frame (docs/DESIGN.md section 4).
 
     Args:
         goals_per_frame: K, geometric slots per frame after the teleop slot (paper: 10).
