@@ -61,6 +61,7 @@ from lerobot_limo.io_utils import (
     json_default,
     replace_folder,
 )
+from lerobot_limo.video_backend import video_backend
 
 logger = logging.getLogger(__name__)
 
@@ -423,9 +424,7 @@ class LimoDatasetWriter:
             streaming_encoding=True,
             rgb_encoder=RGBEncoderConfig(vcodec=cfg.vcodec),
             encoder_threads=cfg.encoder_threads,
-            # The writer never decodes video; naming the backend skips LeRobot's torchcodec probe, which on a
-            # machine without a matching FFmpeg prints a long (harmless) traceback.
-            video_backend="pyav",
+            video_backend=video_backend(),  # chosen without LeRobot's noisy torchcodec probe
         )
         return self._dataset
 
@@ -902,7 +901,7 @@ def push_limo_dataset(root: str | Path, repo_id: str | None = None, private: boo
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     meta = load_limo_metadata(root)
-    dataset = LeRobotDataset(repo_id or meta["repo_id"], root=root)
+    dataset = LeRobotDataset(repo_id or meta["repo_id"], root=root, video_backend=video_backend())
     dataset.push_to_hub(
         tags=["LiMo", "navigation", "GrandTour", "lerobot-limo"],
         private=private,

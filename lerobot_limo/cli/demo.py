@@ -44,6 +44,7 @@ import torch
 
 from lerobot_limo.cli.common import parse_config
 from lerobot_limo.io_utils import check_overwritable, write_json
+from lerobot_limo.video_backend import video_backend
 
 logger = logging.getLogger("limo-demo")
 
@@ -260,6 +261,7 @@ def train_policies(cfg: DemoConfig, out: Path, dataset_root: Path, train_episode
             "--policy.type=limo",
             "--dataset.repo_id=local/limo_demo",
             f"--dataset.root={dataset_root}",
+            f"--dataset.video_backend={video_backend()}",  # decode as this process does
             f"--dataset.episodes=[{', '.join(str(e) for e in train_episodes)}]",
             f"--output_dir={run_dir}",
             f"--job_name=limo_demo_{tag}",
@@ -346,7 +348,7 @@ def evaluate(cfg: DemoConfig, dataset_root: Path, meta: dict, checkpoints: dict,
     from lerobot_limo.evaluation.demo_report import PolicyUnderTest, evaluate_policy_on_dataset
     from lerobot_limo.modeling_limo import LimoPolicy
 
-    dataset = LeRobotDataset("local/limo_demo", root=dataset_root)
+    dataset = LeRobotDataset("local/limo_demo", root=dataset_root, video_backend=video_backend())
     candidates = []
     for name, path in checkpoints.items():
         policy = LimoPolicy.from_pretrained(path)

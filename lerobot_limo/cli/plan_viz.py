@@ -23,6 +23,7 @@ import numpy as np
 from lerobot_limo import dataset_schema as schema
 from lerobot_limo.cli.common import parse_config
 from lerobot_limo.planning.config import PlannerConfig
+from lerobot_limo.video_backend import video_backend
 
 logger = logging.getLogger("limo-plan-viz")
 
@@ -91,7 +92,7 @@ def load_frame(cfg: PlanVizConfig) -> FrameLabels:
     repo_id = cfg.repo_id or f"local/{Path(cfg.root).name}"
     if cfg.root is not None and not (Path(cfg.root) / "meta" / "info.json").is_file():
         raise FileNotFoundError(f"{cfg.root} is not a LeRobot dataset (no meta/info.json)")
-    dataset = LeRobotDataset(repo_id, root=cfg.root)
+    dataset = LeRobotDataset(repo_id, root=cfg.root, video_backend=video_backend())
     missing = [
         k
         for k in (schema.ELEVATION_KEY, schema.GOAL_KEY, schema.GOAL_SOURCE_KEY, schema.ACTION_KEY)
