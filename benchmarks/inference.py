@@ -1,23 +1,45 @@
-"""LiMo inference latency: one goal versus a set of goals on the same image, and the naive alternative.
+"""LiMo inference on a CPU: fp32, bf16 (``--policy.use_amp``) and ONNX Runtime side by side, and how close
+the reduced-precision paths stay to fp32 on a trained model.
 
-Default architecture (DINOv2 ViT-S/14 + 4-layer decoder), random weights (no download), fp32, 308 x 476.
-"goal set" decodes all goals against one encoding of the image (what LimoPolicy does); "re-encode" runs
-the whole network once per goal, as the reference implementation's inference loop does.
+Speed: the default architecture (DINOv2 ViT-S/14 + 4-layer decoder, 31.6 M parameters), random weights (no
+download), image to paths through the same backends as ``limo-infer`` (a uint8 camera image of
+``--source_hw`` pixels, resized and normalised by the preprocessor, then the network, then the paths as
+numpy), 1 goal and a set of ``--goals`` goals, all cases timed round-robin so that load from other
+processes hits them alike; medians. ``--reference_loop`` adds the reference implementation's loop (the
+whole network once per goal).
 
-    flock /tmp/limo-bench.lock .venv/bin/python benchmarks/inference.py --threads 2 --goals 10
+Quality (``--checkpoint`` and ``--dataset_root``): on the held-out (test split) frames of a LiMo dataset,
+every backend's paths for the frame's goal slots against fp32 PyTorch: per frame the largest xy distance
+over goals and waypoints, then the median (and worst) over frames. With ``--spl=true`` also the open-loop
+success / SPL of fp32, bf16 and ONNX paths (lerobot_limo.evaluation.demo_report, MPPI oracle filter).
+
+    flock /tmp/limo-bench.lock .venv/bin/python benchmarks/inference.py --threads 2 --goals 10 --int8
+    flock /tmp/limo-bench.lock .venv/bin/python benchmarks/inference.py --skip_speed --int8 --spl \\
+        --checkpoint /work/artifacts/demo/train_d_aug/checkpoints/last/pretrained_model \\
+        --dataset_root /work/artifacts/demo/dataset
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
+import json
+import os
 import platform
 import statistics
+import tempfile
 import time
+from pathlib import Path
 
+import numpy as np
 import torch
+from lerobot.configs import FeatureType, PolicyFeature
 
 from lerobot_limo.configuration_limo import LimoConfig
-from lerobot_limo.modeling_limo import LimoNet
+from lerobot_limo.dataset_schema import GOAL_KEY, GOAL_SOURCE_KEY
+from lerobot_limo.modeling_limo import LimoPolicy
+from lerobot_limo.runtime.backends import OnnxPaths, TorchPaths
+from lerobot_limo.runtime.export import export_onnx, quantize_dynamic_int8
 
 
 def interleaved_medians_ms(cases: dict, repeats: int, warmup: int) -> dict[str, float]:
@@ -34,54 +56,187 @@ def interleaved_medians_ms(cases: dict, repeats: int, warmup: int) -> dict[str, 
     return {name: statistics.median(t) for name, t in times.items()}
 
 
+def make_backends(policy: LimoPolicy, work: Path, threads: int, int8: bool) -> dict:
+    """fp32 / bf16 torch backends on the same weights, ONNX Runtime fp32 (and int8) of the same model."""
+    fp32 = copy.deepcopy(policy)
+    fp32.config.use_amp = False
+    amp = copy.deepcopy(policy)
+    amp.config.use_amp = True
+    onnx_path = work / "model.onnx"
+    export_onnx(fp32, onnx_path, verify_goal_counts=(1, 10))
+    backends = {
+        "torch fp32": TorchPaths(fp32),
+        "torch bf16 (use_amp)": TorchPaths(amp),
+        "onnx runtime fp32": OnnxPaths(onnx_path, tuple(policy.config.image_size), threads=threads),
+    }
+    if int8:
+        int8_path = quantize_dynamic_int8(onnx_path)
+        backends["onnx runtime int8"] = OnnxPaths(int8_path, tuple(policy.config.image_size), threads=threads)
+    return backends
+
+
+def speed(args) -> None:
+    torch.manual_seed(0)
+    features = {
+        "observation.images.front": PolicyFeature(FeatureType.VISUAL, (3, 308, 476)),
+        GOAL_KEY: PolicyFeature(FeatureType.STATE, (args.goals, 3)),
+        GOAL_SOURCE_KEY: PolicyFeature(FeatureType.STATE, (args.goals,)),
+    }
+    config = LimoConfig(pretrained_backbone="", device="cpu", input_features=features)
+    policy = LimoPolicy(config).eval()
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (*args.source_hw, 3), dtype=np.uint8)
+    goals = (rng.normal(size=(args.goals, 3)) * [3.0, 3.0, 1.0]).astype(np.float32)
+    with tempfile.TemporaryDirectory() as work:
+        backends = make_backends(policy, Path(work), args.threads, args.int8)
+        cases = {}
+        for name, backend in backends.items():
+            cases[(name, 1)] = lambda b=backend: b([image], goals[:1])
+            cases[(name, args.goals)] = lambda b=backend: b([image], goals)
+        if args.reference_loop:
+            fp32 = backends["torch fp32"]
+            cases[("torch fp32, re-encode per goal (reference loop)", args.goals)] = lambda: [
+                fp32([image], goals[g : g + 1]) for g in range(args.goals)
+            ]
+        medians = interleaved_medians_ms(cases, args.repeats, args.warmup)
+        reference = backends["torch fp32"]([image], goals)
+        one_by_one = np.concatenate(
+            [backends["torch fp32"]([image], goals[g : g + 1]) for g in range(args.goals)]
+        )
+        deviation = {n: float(np.abs(b([image], goals) - reference).max()) for n, b in backends.items()}
+
+    load = os.getloadavg()[0]
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+        f"{args.threads} threads, 1-min load average {load:.1f} at the end; default LiMo architecture, random "
+        f"weights; uint8 image {args.source_hw[0]}x{args.source_hw[1]} -> {config.image_size[0]}x{config.image_size[1]}; "
+        f"{args.repeats} rounds, medians"
+    )
+    g = args.goals
+    one_fp32 = medians[("torch fp32", 1)]
+    print(
+        f"| backend | 1 goal ms | {g} goals ms | {g} goals / 1 goal | 1 goal vs torch fp32 | max abs diff to fp32 (random weights) |"
+    )
+    print("|---|---|---|---|---|---|")
+    for name in backends:
+        one, many = medians[(name, 1)], medians[(name, g)]
+        print(
+            f"| {name} | {one:.1f} | {many:.1f} | {many / one:.2f} | {one_fp32 / one:.2f}x | {deviation[name]:.2e} |"
+        )
+    for (name, _count), ms in medians.items():
+        if name not in backends:
+            print(f"| {name} | | {ms:.1f} | {ms / one_fp32:.2f} (to fp32 1 goal) | | |")
+    print(f"goal set = one by one (torch fp32): max diff {np.abs(reference - one_by_one).max():.2e} m")
+
+
+class _OnnxAsPolicy(torch.nn.Module):
+    """An ONNX Runtime backend behind LimoPolicy's select_action, for demo_report's evaluation loop (images
+    arrive at the policy's image size, RGB in [0, 1]; the graph normalises them itself)."""
+
+    def __init__(self, backend: OnnxPaths):
+        super().__init__()
+        self.backend = backend
+
+    def select_action(self, batch):
+        images = batch["observation.images.front"][:, None].numpy().astype(np.float32)
+        goals = batch[GOAL_KEY].numpy().astype(np.float32)
+        return torch.from_numpy(self.backend.session.run(None, {"images": images, "goals": goals})[0])
+
+
+def quality(args) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    policy = LimoPolicy.from_pretrained(args.checkpoint).eval()
+    meta = json.loads((Path(args.dataset_root) / "meta" / "limo.json").read_text())
+    test_episodes = [e["episode_index"] for e in meta["episodes"] if e["split"] == "test"]
+    dataset = LeRobotDataset(
+        meta.get("repo_id") or "local/limo", root=args.dataset_root, video_backend="pyav"
+    )
+    episode_col = np.asarray(dataset.hf_dataset["episode_index"])
+    rows = np.flatnonzero(np.isin(episode_col, test_episodes))[:: args.frame_stride]
+    with tempfile.TemporaryDirectory() as work:
+        backends = make_backends(policy, Path(work), args.threads, args.int8)
+        errors = {name: [] for name in backends if name != "torch fp32"}
+        num_goals = 0
+        for row in rows:
+            item = dataset[int(row)]
+            used = item[GOAL_SOURCE_KEY].reshape(-1) >= 0
+            if not used.any():
+                continue
+            goals = item[GOAL_KEY].reshape(-1, 3)[used].numpy()
+            num_goals += len(goals)
+            image = (item["observation.images.front"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+            reference = backends["torch fp32"]([image], goals)
+            for name in errors:
+                paths = backends[name]([image], goals)
+                errors[name].append(float(np.linalg.norm(paths[..., :2] - reference[..., :2], axis=-1).max()))
+        print(
+            f"quality: {args.checkpoint} on {len(errors[next(iter(errors))])} held-out frames ({num_goals} goals) "
+            f"of {args.dataset_root} (test episodes {test_episodes}, every {args.frame_stride}. frame)"
+        )
+        print(
+            "| backend | median over frames of max xy deviation from fp32 (cm) | 95th percentile (cm) | worst frame (cm) |"
+        )
+        print("|---|---|---|---|")
+        for name, values in errors.items():
+            v = np.array(values) * 100
+            print(f"| {name} | {np.median(v):.2f} | {np.percentile(v, 95):.2f} | {v.max():.2f} |")
+        if args.spl:
+            spl(args, policy, backends, dataset, test_episodes)
+
+
+def spl(args, policy, backends, dataset, test_episodes) -> None:
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_limo.evaluation.demo_report import PolicyUnderTest, evaluate_policy_on_dataset
+
+    candidates = []
+    for name in ("torch fp32", "torch bf16 (use_amp)"):
+        candidate = backends[name].policy
+        pre, post = make_pre_post_processors(candidate.config, pretrained_path=args.checkpoint)
+        candidates.append(PolicyUnderTest(name, candidate, pre, post))
+    for name in [n for n in backends if n.startswith("onnx")]:
+        candidates.append(PolicyUnderTest(name, _OnnxAsPolicy(backends[name]), lambda obs: obs, lambda p: p))
+    result = evaluate_policy_on_dataset(candidates, dataset, test_episodes, frame_stride=args.frame_stride)
+    print("| goal set | backend | goals | collision % | success % | SPL % | SPL change vs fp32 (points) |")
+    print("|---|---|---|---|---|---|---|")
+    for set_name, entry in result["goal_sets"].items():
+        methods = entry["methods"]
+        if not methods:
+            continue
+        base = methods["torch fp32"]["spl_pct"]
+        for c in candidates:
+            m = methods[c.name]
+            print(
+                f"| {set_name} | {c.name} | {entry['num_goals']} | {m['collision_pct']:.1f} | {m['success_pct']:.1f} | "
+                f"{m['spl_pct']:.2f} | {m['spl_pct'] - base:+.2f} |"
+            )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
+    parser.add_argument("--threads", type=int, default=2, help="torch and ONNX Runtime intra-op threads")
     parser.add_argument("--goals", type=int, default=10, help="size of the goal set")
-    parser.add_argument("--repeats", type=int, default=9, help="timed runs per case (median reported)")
-    parser.add_argument("--warmup", type=int, default=1)
-    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--repeats", type=int, default=9, help="timed rounds (medians reported)")
+    parser.add_argument("--warmup", type=int, default=2)
+    parser.add_argument("--source_hw", type=int, nargs=2, default=(308, 476), help="camera image size fed in")
+    parser.add_argument(
+        "--int8", action="store_true", help="also ONNX Runtime with int8 dynamic quantisation"
+    )
+    parser.add_argument("--reference_loop", action="store_true", help="also the re-encode-per-goal loop")
+    parser.add_argument("--skip_speed", action="store_true")
+    parser.add_argument("--checkpoint", help="trained pretrained_model folder for the quality check")
+    parser.add_argument("--dataset_root", help="its LiMo dataset (held-out = test split in meta/limo.json)")
+    parser.add_argument("--frame_stride", type=int, default=1, help="every n-th held-out frame")
+    parser.add_argument("--spl", action="store_true", help="also open-loop success/SPL per backend")
     args = parser.parse_args()
-
     torch.set_num_threads(args.threads)
-    torch.manual_seed(0)
-    config = LimoConfig(pretrained_backbone="", device=args.device)
-    net = LimoNet(config).eval().to(args.device)
-    image = torch.rand(1, 1, 3, *config.image_size, device=args.device)
-    goals = torch.randn(1, args.goals, 3, device=args.device)
-
-    with torch.inference_mode():
-        memory = net.encode(image)
-        medians = interleaved_medians_ms(
-            {
-                "one": lambda: net(image, goals[:, :1]),
-                "set": lambda: net(image, goals),
-                "naive": lambda: [net(image, goals[:, g : g + 1]) for g in range(args.goals)],
-                "decode": lambda: net.decode(memory, goals),
-            },
-            args.repeats,
-            args.warmup,
-        )
-        one_ms, set_ms, naive_ms, decode_ms = (medians[k] for k in ("one", "set", "naive", "decode"))
-        # The goal set must give the paths of the goals decoded one at a time.
-        batched = net(image, goals)
-        single = torch.cat([net(image, goals[:, g : g + 1]) for g in range(args.goals)], dim=1)
-        max_diff = (batched - single).abs().max().item()
-
-    g = args.goals
-    print(
-        f"machine: {platform.processor() or platform.machine()}, torch {torch.__version__}, "
-        f"{args.threads} threads, device {args.device}, fp32, image {config.image_size[0]}x{config.image_size[1]}"
-    )
-    print(f"| case | median ms | ratio to 1 goal |\n|---|---|---|\n| 1 goal | {one_ms:.1f} | 1.00 |")
-    print(f"| {g} goals, one encoding (LimoPolicy) | {set_ms:.1f} | {set_ms / one_ms:.2f} |")
-    print(f"| {g} goals, re-encode per goal (reference loop) | {naive_ms:.1f} | {naive_ms / one_ms:.2f} |")
-    print(f"| decode only, {g} goals (memory cached) | {decode_ms:.1f} | {decode_ms / one_ms:.2f} |")
-    print(
-        f"re-encode / goal set speed-up: {naive_ms / set_ms:.1f}x; max |goal set - one by one| = {max_diff:.2e} m"
-    )
+    if not args.skip_speed:
+        speed(args)
+    if args.checkpoint:
+        quality(args)
 
 
 if __name__ == "__main__":
