@@ -150,15 +150,18 @@ def smooth_time_embedding_(weight: Tensor) -> Tensor:
 
     The embedding stays learned (paper III-D; a checkpoint overwrites it). With nn.Embedding's independent
     N(0, 1) rows, neighbouring waypoints start with unrelated queries and a briefly trained decoder keeps
-    part of that noise as waypoint jitter; sinusoids (0 to D/4 cycles over the horizon, so every waypoint
-    is still told apart) make neighbouring queries similar from the first step. Measured in
+    part of that noise as waypoint jitter. Sinusoids with geometrically spaced frequencies, from 1/8 cycle
+    to T/4 cycles over the horizon (half the Nyquist rate, so every waypoint is still told apart), make
+    neighbouring queries similar from the first step; their RMS is 1, as N(0, 1)'s. Measured in
     benchmarks/RESULTS.md ("path length").
     """
     steps, dim = weight.shape
-    t = torch.arange(steps, dtype=torch.float32)[:, None] / max(steps - 1, 1)
-    half_cycles = torch.arange((dim + 1) // 2, dtype=torch.float32)[None] * 0.5
-    angle = torch.pi * t * half_cycles
-    table = torch.cat([torch.sin(angle), torch.cos(angle)], dim=1)[:, :dim]
+    pairs = (dim + 1) // 2
+    t = torch.arange(steps, dtype=torch.float64)[:, None] / max(steps - 1, 1)
+    low, high = 0.125, max(steps / 4, 0.25)
+    cycles = low * (high / low) ** (torch.arange(pairs, dtype=torch.float64)[None] / max(pairs - 1, 1))
+    angle = 2 * torch.pi * t * cycles
+    table = (2**0.5) * torch.cat([torch.sin(angle), torch.cos(angle)], dim=1)[:, :dim]
     with torch.no_grad():
         weight.copy_(table.to(weight.dtype))
     return weight
