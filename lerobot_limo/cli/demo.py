@@ -4,8 +4,9 @@ A little teleoperation data, multiplied by planner labels. The demo
 
 1. synthesises ``--missions`` missions (ROS1 bags in the GrandTour layout, with their ground truth); the
    last ``--test_missions`` of them are held out;
-2. converts them with ``limo-convert``'s code: the teleop slot plus ``--goals_per_frame`` geometric (MPPI)
-   slots per frame, elevation maps stored, a split file marking the held-out missions as ``test``;
+2. converts them with the library behind ``limo-convert`` (``lerobot_limo.pipeline.convert``): the teleop
+   slot plus ``--goals_per_frame`` geometric (MPPI) slots per frame, elevation maps stored, a split file
+   marking the held-out missions as ``test``;
 3. trains two LiMo policies with the real ``lerobot-train --policy.type=limo`` (subprocesses, a small
    randomly initialised DINOv2, nothing downloaded): one on teleop goals only (D_TEL), one on teleop and
    geometric goals (D_AUG), same steps, same seed;
@@ -216,7 +217,7 @@ def planner_config(cfg: DemoConfig):
 
 def convert_missions(cfg: DemoConfig, out: Path, missions):
     from converters.to_lerobot import format_summary
-    from lerobot_limo.cli.convert import ConvertConfig, GeometricConfig, GrandTourBagsSource, convert
+    from lerobot_limo.pipeline.convert import ConvertConfig, GeometricConfig, GrandTourBagsSource, convert
 
     split_file = out / "split.yaml"
     split_file.write_text(

@@ -1,0 +1,266 @@
+"""The conversion pipeline: mission sources -> a LiMo LeRobotDataset, with geometric labels if asked.
+
+The library behind ``limo-convert`` (and the demo's conversion stage): :class:`ConvertConfig` holds every
+option (the command's flags are its fields), :func:`convert` runs it. It sits above both the converters
+(readers and the dataset writer, layer 2) and planning (the MPPI labeller, layer 3), and joins them: the
+writer gets the labeller's ``label_frame`` hook, so ``converters/`` never imports planning
+(docs/ARCHITECTURE.md).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import draccus
+
+from converters.mission import AssemblyConfig, Mission, MissionError
+from converters.teleop import TeleopConfig
+from converters.to_lerobot import (
+    LabelFrameFn,
+    LimoDatasetWriter,
+    MissionReport,
+    MissionSplit,
+    WriterConfig,
+)
+from lerobot_limo.dataset_schema import DEFAULT_IMAGE_HW
+from lerobot_limo.planning.config import PlannerConfig
+from lerobot_limo.planning.labeller import GeometricLabelConfig, GeometricLabeller, check_device
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class SourceConfig(draccus.ChoiceRegistry):
+    """Where the missions are. ``path``: one mission or a folder of missions."""
+
+    path: Path | None = None
+
+    def missions(self) -> list[tuple[str, Callable[[], Mission]]]:
+        """``(mission name, opener)`` for each mission under ``path``; missions are opened one at a time."""
+        raise NotImplementedError
+
+
+@SourceConfig.register_subclass("grandtour_bags")
+@dataclass
+class GrandTourBagsSource(SourceConfig):
+    """GrandTour ROS1 bags: mission folders of ``<mission>_<name>.bag`` files.
+
+    Args:
+        pose_source: "dlio" (DLIO LiDAR odometry, base pose via /tf_static or the yaw correction) or
+            "state_estimator" (ANYmal state estimator, odom frame).
+        elevation_layer: GridMap layer holding heights ("elevation", "elevation_inpainted", ...).
+    """
+
+    pose_source: str = "dlio"
+    elevation_layer: str = "elevation"
+
+    def missions(self) -> list[tuple[str, Callable[[], Mission]]]:
+        from converters.grandtour_bags import GrandTourBagMission, find_grandtour_missions, mission_name_of
+
+        return [
+            (
+                mission_name_of(sorted(p.glob("*.bag"))[0]),
+                functools.partial(GrandTourBagMission, p, self.pose_source, self.elevation_layer),
+            )
+            for p in find_grandtour_missions(self.path)
+        ]
+
+
+@SourceConfig.register_subclass("grandtour_zarr")
+@dataclass
+class GrandTourZarrSource(SourceConfig):
+    """The GrandTour Hugging Face zarr layout: ``<mission>/{data,images,metadata}`` (tars extracted or not).
+
+    Args:
+        pose_topic: odometry group under data/ ("dlio_map_odometry" or a state-estimator group).
+        elevation_topic: group under data/ with robot-centric maps (``<group>/elevation``), one per front
+            image; missing groups give unknown maps.
+    """
+
+    pose_topic: str = "dlio_map_odometry"
+    elevation_topic: str = "elevation_map"
+
+    def missions(self) -> list[tuple[str, Callable[[], Mission]]]:
+        from converters.grandtour_zarr import GrandTourZarrMission, find_zarr_missions
+
+        return [
+            (p.name, functools.partial(GrandTourZarrMission, p, self.pose_topic, self.elevation_topic))
+            for p in find_zarr_missions(self.path)
+        ]
+
+
+@SourceConfig.register_subclass("bags")
+@dataclass
+class BagsSource(SourceConfig):
+    """Generic ROS1 bags or rosbag2 folders (sqlite3 / mcap). ``topics``: the topic-mapping YAML."""
+
+    topics: Path | None = None
+
+    def missions(self) -> list[tuple[str, Callable[[], Mission]]]:
+        from converters.generic_bags import BagMission, TopicConfig, find_bag_missions, mission_name_for
+
+        if self.topics is None:
+            raise ValueError(
+                "--source.type=bags needs --source.topics=<topic mapping YAML> (see configs/grandtour_topics.yaml)"
+            )
+        topics = TopicConfig.from_yaml(self.topics)
+        return [
+            (mission_name_for(paths), functools.partial(BagMission, paths, topics))
+            for paths in find_bag_missions(self.path)
+        ]
+
+
+@dataclass
+class GeometricConfig(GeometricLabelConfig):
+    """Geometric (MPPI) goal slots filled during conversion (the options of limo-label's --geometric.*).
+
+    ``goals_per_frame`` defaults to 0 here: no planner runs and slot 0 (teleop) is the only slot; add
+    geometric slots now (paper: 10) or later with limo-label, which gives the same labels for a seed.
+    """
+
+    goals_per_frame: int = 0
+
+
+@dataclass
+class ConvertConfig:
+    """``limo-convert`` options.
+
+    Args:
+        source: reader and path (``--source.type``, ``--source.path``, reader options).
+        repo_id: dataset id, ``user/name``.
+        root: output folder; default ``$HF_LEROBOT_HOME/<repo_id>``.
+        push_to_hub: upload when done (with a dataset card describing schema, frames and units).
+        private: create the hub repository private.
+        overwrite: replace an existing dataset at ``root``.
+        image_height / image_width: stored image size (the LiMo model uses 308 x 476).
+        cameras: cameras to store; front is required, left/right add the side views.
+        with_elevation: store the robot-centric elevation maps (needed by limo-label and limo-eval).
+        fps: dataset frame rate (GrandTour cameras: 10 Hz).
+        elevation_tolerance_s: the nearest map within this time of an image is used, else the map is unknown.
+        reorder_window_s: messages whose header stamps run up to this far behind the recording order are
+            put back in order; later ones are dropped and counted (raise it for maps published with a lag).
+        split_file: YAML of mission splits (configs/grandtour_split.yaml); missions not listed get its default.
+        split: one split for every mission (overrides split_file).
+        missions: convert only these mission names.
+        skip_failed_missions: record a failing mission's error and go on (default: stop, write nothing).
+        teleop: teleop sampling (``--teleop.variant=paper|released``).
+        geometric: geometric goal slots (``--geometric.goals_per_frame``, ``--geometric.seed``, ...), filled by
+            the MPPI labeller during conversion.
+        planner: MPPI and traversability parameters of the labeller (as limo-label's ``--planner.*``).
+        device: where the labeller plans: "cpu" or "cuda" (or "cuda:N").
+        max_episode_frames: longer contiguous segments are split into several episodes (bounds memory).
+        decode_workers: JPEG decoding threads.
+        vcodec: video codec.
+        progress: show progress bars.
+    """
+
+    source: SourceConfig = field(default_factory=GrandTourBagsSource)
+    repo_id: str = "local/limo_dataset"
+    root: Path | None = None
+    push_to_hub: bool = False
+    private: bool = False
+    overwrite: bool = False
+    image_height: int = DEFAULT_IMAGE_HW[0]
+    image_width: int = DEFAULT_IMAGE_HW[1]
+    cameras: list[str] = field(default_factory=lambda: ["front"])
+    with_elevation: bool = True
+    fps: int = 10
+    elevation_tolerance_s: float = 0.25
+    reorder_window_s: float = 1.0
+    split_file: Path | None = None
+    split: str | None = None
+    missions: list[str] | None = None
+    skip_failed_missions: bool = False
+    teleop: TeleopConfig = field(default_factory=TeleopConfig)
+    geometric: GeometricConfig = field(default_factory=GeometricConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    device: str = "cpu"
+    max_episode_frames: int = 500
+    decode_workers: int = 2
+    vcodec: str = "libsvtav1"
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.source.path is None:
+            raise ValueError("--source.path is required (a mission, or a folder of missions)")
+        if self.geometric.goals_per_frame < 0:
+            raise ValueError(
+                f"--geometric.goals_per_frame must be >= 0, got {self.geometric.goals_per_frame}"
+            )
+
+    def output_root(self) -> Path:
+        if self.root is not None:
+            return Path(self.root)
+        from lerobot.utils.constants import HF_LEROBOT_HOME
+
+        return Path(HF_LEROBOT_HOME) / self.repo_id
+
+
+def make_labeller(cfg: ConvertConfig) -> GeometricLabeller | None:
+    """The geometric labeller's ``label_frame`` hook, or None when no geometric slots are requested."""
+    if cfg.geometric.goals_per_frame == 0:
+        return None
+    return cfg.geometric.make_labeller(cfg.planner, check_device(cfg.device))
+
+
+def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tuple[Path, list[MissionReport]]:
+    """Run a conversion; returns the dataset folder and the per-mission reports."""
+    if label_frame is None:
+        label_frame = make_labeller(cfg)
+    splits = MissionSplit.from_yaml(cfg.split_file) if cfg.split_file else MissionSplit()
+    if cfg.split:
+        splits = MissionSplit(default=cfg.split)
+    missions = cfg.source.missions()
+    if cfg.missions:
+        wanted = set(cfg.missions)
+        unknown = wanted - {name for name, _ in missions}
+        if unknown:
+            raise MissionError(
+                f"--missions {sorted(unknown)} not found under {cfg.source.path}; "
+                f"found {[name for name, _ in missions]}"
+            )
+        missions = [(name, opener) for name, opener in missions if name in wanted]
+    writer_cfg = WriterConfig(
+        repo_id=cfg.repo_id,
+        root=cfg.output_root(),
+        image_hw=(cfg.image_height, cfg.image_width),
+        cameras=tuple(cfg.cameras),
+        with_elevation=cfg.with_elevation,
+        geometric_goals_per_frame=cfg.geometric.goals_per_frame,
+        fps=cfg.fps,
+        overwrite=cfg.overwrite,
+        teleop=cfg.teleop,
+        assembly=AssemblyConfig(
+            elevation_tolerance_s=cfg.elevation_tolerance_s, reorder_window_s=cfg.reorder_window_s
+        ),
+        max_episode_frames=cfg.max_episode_frames,
+        decode_workers=cfg.decode_workers,
+        vcodec=cfg.vcodec,
+        show_progress=cfg.progress,
+        skip_failed_missions=cfg.skip_failed_missions,
+    )
+    from tqdm import tqdm
+
+    with LimoDatasetWriter(writer_cfg, label_frame=label_frame) as writer:
+        for name, open_mission in tqdm(
+            missions, desc="missions", unit="mission", disable=not cfg.progress or len(missions) < 2
+        ):
+            split = splits.split_of(name)
+            if split is None:
+                logger.info("mission %s is excluded by %s", name, cfg.split_file)
+                continue
+            try:
+                mission = open_mission()
+            except MissionError as err:
+                if not cfg.skip_failed_missions:
+                    raise
+                writer.record_failed_mission(name, split, str(err))
+                continue
+            writer.add_mission(mission, split)
+    if isinstance(label_frame, GeometricLabeller):
+        logger.info("geometric labelling:\n%s", label_frame.summary.format())
+    return writer_cfg.root, writer.reports
