@@ -80,9 +80,10 @@ class ConversionInterrupted(KeyboardInterrupt):
         super().__init__(f"interrupted by {signal.Signals(signum).name}; nothing was written")
 
 
-#: ``label_frame(elevation (B, 200, 200) float32 NaN = unknown, rng) -> (goals (B, K, 3), paths (B, K, 50, 3))``
+#: ``label_frame(elevation (B, 200, 200) float32 NaN = unknown) -> (goals (B, K, 3), paths (B, K, 50, 3))``
 #: in the robot frame. A goal row containing NaN marks a slot the labeller could not fill (left empty).
-LabelFrameFn = Callable[[np.ndarray, np.random.Generator], tuple[np.ndarray, np.ndarray]]
+#: The labeller owns its randomness (its own seed), so the writer passes none.
+LabelFrameFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass
@@ -109,7 +110,6 @@ class WriterConfig:
         prefetch_frames: decoded frames the reader thread may hold ahead of the writer.
         vcodec: video codec for LeRobot's encoder ("libsvtav1", "h264", ...).
         encoder_threads: threads of each video encoder (SVT-AV1's ``lp``); None lets the codec decide.
-        seed: seed of the geometric labeller's generator.
         show_progress: tqdm progress bars.
         skip_failed_missions: on a read error (corrupt bag, missing topic) record it in the mission's report
             and go on with the next mission; episodes it completed before the error are kept. Default: raise,
@@ -135,7 +135,6 @@ class WriterConfig:
     prefetch_frames: int = 256
     vcodec: str = "libsvtav1"
     encoder_threads: int | None = None
-    seed: int = 0
     show_progress: bool = True
     skip_failed_missions: bool = False
 
@@ -354,7 +353,6 @@ class LimoDatasetWriter:
             for k in ("episode_index", "frame_index", "source_time_s", "source_image_index", "teleop_valid")
         }
         self._missions: dict[str, dict] = {}
-        self._rng = np.random.default_rng(config.seed)
         self._dataset = None
         self._finalized = False
         target = config.root
@@ -672,7 +670,7 @@ class LimoDatasetWriter:
     def _label(self, elevation, goals, sources, paths, report) -> None:
         k_geo = self.config.geometric_goals_per_frame
         t = time.perf_counter()
-        geo_goals, geo_paths = self.label_frame(elevation, self._rng)
+        geo_goals, geo_paths = self.label_frame(elevation)
         self.timings["label_frame_s"] += time.perf_counter() - t
         geo_goals, geo_paths = np.asarray(geo_goals, np.float32), np.asarray(geo_paths, np.float32)
         n = len(elevation)

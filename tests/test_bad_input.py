@@ -70,16 +70,17 @@ _SIGNAL_SCRIPT = textwrap.dedent(
     import sys, time
     import numpy as np
     from lerobot_limo.cli import convert as cli
+    from lerobot_limo.pipeline import convert as pipeline
 
     def blocking_labeller(cfg):
-        def label_frame(elevation, rng):
+        def label_frame(elevation):
             print("LABELLING", flush=True)  # the partial dataset exists now
             time.sleep(120)
             n = len(elevation)
             return np.zeros((n, 1, 3), np.float32), np.zeros((n, 1, 50, 3), np.float32)
         return label_frame
 
-    cli.make_labeller = blocking_labeller
+    pipeline.make_labeller = blocking_labeller
     sys.exit(cli.main(sys.argv[1:]))
     """
 )

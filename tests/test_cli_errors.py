@@ -16,7 +16,7 @@ from lerobot_limo.cli import convert, demo, import_official, label, plan_viz, sy
             "goals_per_frame must be >= 0",
         ),
         (synth.main, ["--duration_s=not_a_number"], "duration_s"),
-        (label.main, ["--input_root=x", "--geometric.goals_per_frame=0"], "goals_per_frame must be >= 1"),
+        (label.main, ["--root=x", "--geometric.goals_per_frame=0"], "goals_per_frame must be >= 1"),
         (plan_viz.main, [], "give the dataset: --root=<folder> or --repo_id=<user/name>"),
         (demo.main, ["--train_steps=1"], "--train_steps must be >= 2"),
         (

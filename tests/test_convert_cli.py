@@ -68,7 +68,7 @@ def test_geometric_flags_are_checked_before_anything_is_written(missions_dir, tm
 def test_label_frame_hook_fills_geometric_slots(missions_dir, tmp_path):
     calls = []
 
-    def label_frame(elevation, rng):
+    def label_frame(elevation):
         b = len(elevation)
         calls.append(elevation.shape)
         goals = np.tile(np.array([[2.0, 0.5, 0.1], [np.nan, np.nan, np.nan]], np.float32), (b, 1, 1))

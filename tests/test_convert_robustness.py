@@ -142,7 +142,7 @@ def test_interrupted_conversion_leaves_no_dataset(tmp_path):
     out = tmp_path / "ds"
     calls = []
 
-    def label_frame(elevation, rng):
+    def label_frame(elevation):
         calls.append(1)
         if len(calls) == 2:
             raise KeyboardInterrupt  # Ctrl-C in the middle of the mission

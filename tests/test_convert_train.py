@@ -17,7 +17,7 @@ from converters.to_lerobot import LimoDatasetWriter, WriterConfig
 from lerobot_limo.dataset_schema import NUM_WAYPOINTS
 
 
-def _straight_ahead_labeller(elevation, rng):
+def _straight_ahead_labeller(elevation):
     """A stand-in for the MPPI labeller: one geometric goal 2 m ahead with its straight path."""
     n = len(elevation)
     goals = np.tile(np.array([[2.0, 0.0, 0.0]], np.float32), (n, 1, 1))

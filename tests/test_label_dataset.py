@@ -74,9 +74,9 @@ def datasets(tmp_path_factory):
     before = _tree_digest(plain)
     labelled = out / "labelled"
     args = [
-        f"--input_root={plain}",
-        f"--output_root={labelled}",
-        "--output_repo_id=test/label_geo",
+        f"--root={plain}",
+        f"--new_root={labelled}",
+        "--new_repo_id=test/label_geo",
         f"--geometric.goals_per_frame={K}",
         "--geometric.seed=5",
         "--batch_size=3",
@@ -216,19 +216,17 @@ def test_label_refuses_bad_inputs_and_existing_output(datasets, tmp_path, capsys
         code = label_cli.main([*args, "--progress=false", *SMALL_FLAGS])
         return code, capsys.readouterr().err
 
-    code, err = run(f"--input_root={plain}", f"--output_root={labelled}")
+    code, err = run(f"--root={plain}", f"--new_root={labelled}")
     assert code == 1 and "already exists" in err and "--overwrite=true" in err
-    code, err = run(f"--input_root={plain}", f"--output_root={plain}", "--overwrite=true")
+    code, err = run(f"--root={plain}", f"--new_root={plain}", "--overwrite=true")
     assert code == 1 and "overlap" in err
-    code, err = run(f"--input_root={tmp_path / 'nothing'}", f"--output_root={tmp_path / 'o'}")
+    code, err = run(f"--root={tmp_path / 'nothing'}", f"--new_root={tmp_path / 'o'}")
     assert code == 1 and "does not exist" in err
-    code, err = run(f"--input_root={datasets['out'] / 'syn'}", f"--output_root={tmp_path / 'o'}")
+    code, err = run(f"--root={datasets['out'] / 'syn'}", f"--new_root={tmp_path / 'o'}")
     assert code == 1 and "is not a LeRobot dataset" in err and "meta/info.json" in err
-    code, err = run(
-        f"--input_root={plain}", f"--output_root={tmp_path / 'o'}", "--geometric.goals_per_frame=0"
-    )
+    code, err = run(f"--root={plain}", f"--new_root={tmp_path / 'o'}", "--geometric.goals_per_frame=0")
     assert code == 1 and "goals_per_frame must be >= 1" in err
-    code, err = run(f"--input_root={plain}", f"--output_root={tmp_path / 'o'}", "--planner.mode=slow")
+    code, err = run(f"--root={plain}", f"--new_root={tmp_path / 'o'}", "--planner.mode=slow")
     assert code == 1 and "mode must be 'fast' or 'exact'" in err
 
     # Only the metadata matters for these checks: copy meta/, then break it.
@@ -242,13 +240,13 @@ def test_label_refuses_bad_inputs_and_existing_output(datasets, tmp_path, capsys
         return root
 
     no_elevation = broken("no_elev", lambda info: info["features"].pop(schema.ELEVATION_KEY))
-    code, err = run(f"--input_root={no_elevation}", f"--output_root={tmp_path / 'o'}")
+    code, err = run(f"--root={no_elevation}", f"--new_root={tmp_path / 'o'}")
     assert code == 1 and "has no observation.elevation" in err and "--with_elevation=true" in err
     not_limo = broken("not_limo", lambda info: info["features"].pop(schema.GOAL_KEY))
-    code, err = run(f"--input_root={not_limo}", f"--output_root={tmp_path / 'o'}")
+    code, err = run(f"--root={not_limo}", f"--new_root={tmp_path / 'o'}")
     assert code == 1 and "is not a LiMo dataset" in err and "observation.goal" in err
     bad_shape = broken("bad_shape", lambda info: info["features"][schema.ACTION_KEY].update(shape=[1, 20, 3]))
-    code, err = run(f"--input_root={bad_shape}", f"--output_root={tmp_path / 'o'}")
+    code, err = run(f"--root={bad_shape}", f"--new_root={tmp_path / 'o'}")
     assert code == 1 and "feature action has shape [1, 20, 3], expected [1, 50, 3]" in err
     assert not (tmp_path / "o").exists() and not (tmp_path / ".o.partial").exists()
 

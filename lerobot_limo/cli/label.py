@@ -1,15 +1,19 @@
 """``limo-label``: add geometric (MPPI) goal slots to an existing LiMo dataset, writing a new dataset.
 
+A dataset edit, named as LeRobot's ``lerobot-edit-dataset`` names one: ``--repo_id``/``--root`` the dataset
+read, ``--new_repo_id``/``--new_root`` the dataset written.
+
 Examples::
 
     # a dataset converted with limo-convert (it must store observation.elevation, the default)
-    limo-label --input_root=data/limo_demo --output_root=data/limo_demo_geo --geometric.goals_per_frame=10
+    limo-label --repo_id=local/limo_demo --root=data/limo_demo \\
+        --new_repo_id=local/limo_demo_geo --new_root=data/limo_demo_geo --geometric.goals_per_frame=10
 
     # from the hub (or $HF_LEROBOT_HOME/<repo_id>), on a GPU, pushing the result
-    limo-label --repo_id=me/limo_gt --output_repo_id=me/limo_gt_geo --device=cuda --push_to_hub=true
+    limo-label --repo_id=me/limo_gt --new_repo_id=me/limo_gt_geo --device=cuda --push_to_hub=true
 
     # the elevation_mapping_cupy CNN instead of the geometric traversability, exact footprint costs
-    limo-label --input_root=... --output_root=... --planner.traversability_method=cnn \\
+    limo-label --root=... --new_root=... --planner.traversability_method=cnn \\
         --planner.traversability_weights=/path/weights.dat --planner.mode=exact
 
 Slot 0 (teleop), images and every other column are kept exactly (videos are hard-linked or copied, never
@@ -36,10 +40,12 @@ class LabelConfig:
     """``limo-label`` options.
 
     Args:
-        input_root: folder of the LiMo dataset to label.
-        repo_id: or its id: read from ``$HF_LEROBOT_HOME/<repo_id>``, downloaded from the hub if absent.
-        output_root: folder of the new dataset; default ``$HF_LEROBOT_HOME/<output_repo_id>``.
-        output_repo_id: id of the new dataset; default ``<input repo id>_geo<K>``.
+        repo_id: id of the LiMo dataset to label (``user/name``); without ``root`` it is read from
+            ``$HF_LEROBOT_HOME/<repo_id>``, downloaded from the hub if absent.
+        root: local folder of the dataset to label (then ``repo_id`` is optional: the id recorded in the
+            dataset is used).
+        new_repo_id: id of the new dataset; default ``<repo_id>_geo<K>``.
+        new_root: folder of the new dataset; default ``$HF_LEROBOT_HOME/<new_repo_id>``.
         geometric: goals per frame, seed, goal distribution and frame-validity rules.
         planner: MPPI and traversability parameters (``--planner.mode=fast|exact``,
             ``--planner.traversability_method=geometric|cnn``, ``--planner.traversability_weights=PATH_OR_URL``,
@@ -49,15 +55,15 @@ class LabelConfig:
         link_videos: hard-link the video files instead of copying them (falls back to a copy across
             filesystems); both keep them byte-identical.
         overwrite: replace an existing dataset at the output.
-        push_to_hub: upload the result to ``output_repo_id`` with a dataset card.
+        push_to_hub: upload the result to ``new_repo_id`` with a dataset card.
         private: create the hub repository private.
         progress: show the progress bar.
     """
 
-    input_root: Path | None = None
     repo_id: str | None = None
-    output_root: Path | None = None
-    output_repo_id: str | None = None
+    root: Path | None = None
+    new_repo_id: str | None = None
+    new_root: Path | None = None
     geometric: GeometricLabelConfig = field(default_factory=GeometricLabelConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     device: str = "cpu"
@@ -69,8 +75,8 @@ class LabelConfig:
     progress: bool = True
 
     def __post_init__(self):
-        if self.input_root is None and self.repo_id is None:
-            raise ValueError("give the dataset to label: --input_root=<folder> or --repo_id=<user/name>")
+        if self.root is None and self.repo_id is None:
+            raise ValueError("give the dataset to label: --repo_id=<user/name> and/or --root=<folder>")
         if self.geometric.goals_per_frame < 1:
             raise ValueError(
                 f"--geometric.goals_per_frame must be >= 1, got {self.geometric.goals_per_frame}"
@@ -80,9 +86,9 @@ class LabelConfig:
 
 
 def resolve_input_root(cfg: LabelConfig) -> Path:
-    """The input dataset folder: --input_root, else $HF_LEROBOT_HOME/<repo_id>, else downloaded."""
-    if cfg.input_root is not None:
-        return Path(cfg.input_root)
+    """The input dataset folder: --root, else $HF_LEROBOT_HOME/<repo_id>, else downloaded."""
+    if cfg.root is not None:
+        return Path(cfg.root)
     from lerobot.utils.constants import HF_LEROBOT_HOME
 
     local = Path(HF_LEROBOT_HOME) / cfg.repo_id
@@ -95,15 +101,15 @@ def resolve_input_root(cfg: LabelConfig) -> Path:
     except Exception as err:  # offline, missing repo, no access: say which dataset could not be had
         raise FileNotFoundError(
             f"dataset {cfg.repo_id} is neither at {local} nor downloadable from the hub ({type(err).__name__}: "
-            f"{err}); pass --input_root=<folder>"
+            f"{err}); pass --root=<folder>"
         ) from None
     return local
 
 
 def resolve_output(cfg: LabelConfig, input_repo_id: str) -> tuple[Path, str]:
-    repo_id = cfg.output_repo_id or f"{input_repo_id}_geo{cfg.geometric.goals_per_frame}"
-    if cfg.output_root is not None:
-        return Path(cfg.output_root), repo_id
+    repo_id = cfg.new_repo_id or f"{input_repo_id}_geo{cfg.geometric.goals_per_frame}"
+    if cfg.new_root is not None:
+        return Path(cfg.new_root), repo_id
     from lerobot.utils.constants import HF_LEROBOT_HOME
 
     return Path(HF_LEROBOT_HOME) / repo_id, repo_id

@@ -535,7 +535,7 @@ def label_dataset(
         )
     if output_root.exists() and not overwrite:
         raise FileExistsError(
-            f"{output_root} already exists; pass --overwrite=true to replace it, or pick another --output_root"
+            f"{output_root} already exists; pass --overwrite=true to replace it, or pick another --new_root"
         )
     k = labeller.goals_per_frame
     slots = 1 + k
