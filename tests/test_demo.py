@@ -6,12 +6,13 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import fields
 
 import numpy as np
 import pytest
 import torch
 
-from lerobot_limo.cli.demo import DemoConfig, main, run_demo
+from lerobot_limo.cli.demo import DemoConfig, DemoGeometricConfig, DemoPlannerConfig, main, run_demo
 from lerobot_limo.evaluation.demo_report import (
     GOAL_SETS,
     LABELS,
@@ -81,7 +82,7 @@ def test_format_table_lists_every_method_and_goal_set():
     [
         (["--missions=1"], "--test_missions"),
         (["--missions=3", "--test_missions=3"], "--test_missions"),
-        (["--goals_per_frame=0"], "--goals_per_frame"),
+        (["--geometric.goals_per_frame=0"], "--geometric.goals_per_frame"),
         (["--train_steps=1"], "--train_steps"),
         (["--device=tpu"], "--device"),
     ],
@@ -90,6 +91,17 @@ def test_bad_flags_are_clear_errors(tmp_path, capsys, flags, message):
     assert main([f"--output_dir={tmp_path / 'demo'}", *flags]) == 1
     assert message in capsys.readouterr().err
     assert not (tmp_path / "demo").exists()
+
+
+def test_policy_flags_are_limo_config_fields_under_their_own_names():
+    from lerobot_limo.cli.demo import DemoPolicyConfig
+    from lerobot_limo.configuration_limo import LimoConfig
+
+    limo_fields = {f.name for f in fields(LimoConfig)}
+    flags = DemoPolicyConfig(image_size=(28, 42), freeze_backbone=True).policy_flags()
+    names = [flag.removeprefix("--policy.").split("=")[0] for flag in flags]
+    assert set(names) <= limo_fields
+    assert "--policy.image_size=[28, 42]" in flags and "--policy.freeze_backbone=true" in flags
 
 
 def test_existing_output_dir_is_refused(tmp_path, capsys):
@@ -113,9 +125,8 @@ TINY = dict(
     image_width=90,
     camera_rate_hz=2,
     elevation_rate_hz=2.0,
-    goals_per_frame=2,
-    planner_population=64,
-    planner_iterations=4,
+    geometric=DemoGeometricConfig(goals_per_frame=2),
+    planner=DemoPlannerConfig(population_size=64, num_iterations=4),
     train_steps=4,
     batch_size=4,
     eval_frame_stride=1,
@@ -124,18 +135,18 @@ TINY = dict(
 
 
 def test_demo_end_to_end_tiny(tmp_path):
-    from lerobot_limo.cli.demo import DemoBackboneConfig
+    from lerobot_limo.cli.demo import DemoPolicyConfig
 
     cfg = DemoConfig(
         output_dir=tmp_path / "demo",
-        backbone=DemoBackboneConfig(
-            hidden_size=32,
-            num_layers=1,
-            num_heads=2,
-            image_height=28,
-            image_width=42,
-            decoder_layers=1,
-            decoder_heads=2,
+        policy=DemoPolicyConfig(
+            backbone_hidden_size=32,
+            backbone_num_layers=1,
+            backbone_num_heads=2,
+            backbone_image_size=28,
+            image_size=(28, 42),
+            n_decoder_layers=1,
+            n_heads=2,
             dim_feedforward=64,
         ),
         **TINY,

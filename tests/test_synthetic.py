@@ -442,7 +442,8 @@ def test_limo_synth_cli_writes_missions_and_reports_bad_flags(tmp_path, capsys):
     assert main([f"--output_dir={tmp_path}", "--cameras=[hdr_top]"]) == 1
     assert "hdr_top" in capsys.readouterr().err
     # --overwrite=true replaces limo-synth's own missions, never a folder it did not write.
-    assert main([*args, "--missions=1", "--overwrite=true"]) == 0
+    assert main([*args, "--missions=1", "--overwrite=true", "--cameras=[front,left]"]) == 0
+    assert len(list((tmp_path / "bags" / mission_name_for(11)).glob("*_hdr_left.bag"))) == 1
     foreign = tmp_path / "foreign"
     (foreign / "bags").mkdir(parents=True)
     (foreign / "notes.txt").write_text("mine")

@@ -5,7 +5,7 @@ A little teleoperation data, multiplied by planner labels. The demo
 1. synthesises ``--missions`` missions (ROS1 bags in the GrandTour layout, with their ground truth); the
    last ``--test_missions`` of them are held out;
 2. converts them with the library behind ``limo-convert`` (``lerobot_limo.pipeline.convert``): the teleop
-   slot plus ``--goals_per_frame`` geometric (MPPI) slots per frame, elevation maps stored, a split file
+   slot plus ``--geometric.goals_per_frame`` geometric (MPPI) slots per frame, elevation maps stored, a split file
    marking the held-out missions as ``test``;
 3. trains two LiMo policies with the real ``lerobot-train --policy.type=limo`` (subprocesses, a small
    randomly initialised DINOv2, nothing downloaded): one on teleop goals only (D_TEL), one on teleop and
@@ -37,14 +37,16 @@ import shutil
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from lerobot_limo.cli.common import parse_config
-from lerobot_limo.io_utils import check_overwritable, write_json
+from lerobot_limo.io_utils import check_overwritable
+from lerobot_limo.planning.config import PlannerConfig
+from lerobot_limo.planning.labeller import GeometricLabelConfig
 
 logger = logging.getLogger("limo-demo")
 
@@ -59,46 +61,63 @@ HONESTY_NOTE = (
 
 
 @dataclass
-class DemoBackboneConfig:
-    """The small, randomly initialised LiMo network of the demo (``--policy.*`` flags of lerobot-train).
+class DemoPolicyConfig:
+    """The small, randomly initialised LiMo network of the demo: overrides of `LimoConfig` fields, passed to
+    lerobot-train as ``--policy.<field>=<value>`` under the same names (see `LimoConfig` for each one).
 
     Args:
-        hidden_size / num_layers / num_heads / mlp_ratio / patch_size: DINOv2 architecture.
-        freeze: freeze the backbone as the paper does; a random backbone is better trained (default false).
-        image_height / image_width: policy input size (multiples of patch_size).
-        decoder_layers / decoder_heads / dim_feedforward / dropout: waypoint decoder.
+        pretrained_backbone: empty: DINOv2's architecture with random weights, nothing downloaded.
+        backbone_hidden_size / backbone_num_layers / backbone_num_heads / backbone_mlp_ratio /
+            backbone_patch_size / backbone_image_size: the DINOv2 architecture.
+        freeze_backbone: freeze the backbone as the paper does; a random backbone is better trained.
+        image_size: policy input (height, width), multiples of the patch size; also the dataset's image size.
+        n_decoder_layers / n_heads / dim_feedforward / dropout: the waypoint decoder.
+        optimizer_lr: peak learning rate of the one-cycle schedule.
     """
 
-    hidden_size: int = 96
-    num_layers: int = 4
-    num_heads: int = 4
-    mlp_ratio: int = 2
-    patch_size: int = 14
-    freeze: bool = False
-    image_height: int = 112
-    image_width: int = 168
-    decoder_layers: int = 2
-    decoder_heads: int = 4
+    pretrained_backbone: str = ""
+    backbone_hidden_size: int = 96
+    backbone_num_layers: int = 4
+    backbone_num_heads: int = 4
+    backbone_mlp_ratio: int = 2
+    backbone_patch_size: int = 14
+    backbone_image_size: int = 112
+    freeze_backbone: bool = False
+    image_size: tuple[int, int] = (112, 168)
+    n_decoder_layers: int = 2
+    n_heads: int = 4
     dim_feedforward: int = 384
     dropout: float = 0.0
+    optimizer_lr: float = 1e-3
 
     def policy_flags(self) -> list[str]:
-        flags = {
-            "pretrained_backbone": "",
-            "backbone_hidden_size": self.hidden_size,
-            "backbone_num_layers": self.num_layers,
-            "backbone_num_heads": self.num_heads,
-            "backbone_mlp_ratio": self.mlp_ratio,
-            "backbone_patch_size": self.patch_size,
-            "backbone_image_size": self.image_height,
-            "freeze_backbone": str(self.freeze).lower(),
-            "image_size": f"[{self.image_height}, {self.image_width}]",
-            "n_decoder_layers": self.decoder_layers,
-            "n_heads": self.decoder_heads,
-            "dim_feedforward": self.dim_feedforward,
-            "dropout": self.dropout,
-        }
-        return [f"--policy.{k}={v}" for k, v in flags.items()]
+        """``--policy.<field>=<value>`` for lerobot-train, one per field."""
+        return [f"--policy.{f.name}={_flag_value(getattr(self, f.name))}" for f in fields(self)]
+
+
+def _flag_value(value) -> str:
+    """A value as draccus reads it on the command line."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_flag_value(v) for v in value) + "]"
+    return str(value)
+
+
+@dataclass
+class DemoGeometricConfig(GeometricLabelConfig):
+    """`GeometricLabelConfig` with the demo's K: 4 geometric goal slots per frame (paper: 10)."""
+
+    goals_per_frame: int = 4
+
+
+@dataclass
+class DemoPlannerConfig(PlannerConfig):
+    """`PlannerConfig` lowered so that labelling fits a CPU budget (released planner: 512 samples, 15
+    iterations)."""
+
+    population_size: int = 128
+    num_iterations: int = 8
 
 
 @dataclass
@@ -112,17 +131,20 @@ class DemoConfig:
         missions: synthetic missions in all; the last ``test_missions`` are held out.
         test_missions: held-out missions (at least 1, fewer than ``missions``).
         duration_s: length of each mission.
-        seed: first mission seed (mission i uses seed + i); also the training and labelling seed.
+        seed: first mission seed (mission i uses seed + i); also the training seed (labels: --geometric.seed).
         image_height / image_width: rendered camera size (the dataset stores the policy's input size).
         camera_rate_hz: camera rate of the synthetic missions (Hz, also the dataset fps): fewer frames,
             fewer planner labels (GrandTour: 10).
         elevation_rate_hz: GridMap rate of the synthetic missions.
-        goals_per_frame: K geometric goal slots per frame (paper: 10).
-        planner_population / planner_iterations: MPPI samples and iterations for the labels and the
-            oracle (released planner: 512 and 15; lowered so that labelling fits a CPU budget).
-        train_steps / batch_size / learning_rate: lerobot-train settings (one-cycle schedule to this peak).
+        geometric: the geometric goal slots, as limo-convert's and limo-label's ``--geometric.*``
+            (``goals_per_frame`` K, default 4 here, paper: 10; ``seed``).
+        planner: MPPI of the labels and of the evaluation's oracle, as limo-label's ``--planner.*``
+            (``population_size`` 128 and ``num_iterations`` 8 here, released planner: 512 and 15, lowered so
+            that labelling fits a CPU budget).
+        train_steps / batch_size: lerobot-train settings.
         device: "cpu" or "cuda" for training, labelling and evaluation.
-        backbone: the small network (see `DemoBackboneConfig`).
+        policy: the small network and its learning rate, as lerobot-train's ``--policy.*`` (see
+            `DemoPolicyConfig`).
         eval_frame_stride: evaluate every n-th held-out frame.
         figure_frames: frames drawn in demo_frames.png.
     """
@@ -137,14 +159,12 @@ class DemoConfig:
     image_width: int = 360
     camera_rate_hz: int = 3
     elevation_rate_hz: float = 5.0
-    goals_per_frame: int = 4
-    planner_population: int = 128
-    planner_iterations: int = 8
+    geometric: DemoGeometricConfig = field(default_factory=DemoGeometricConfig)
+    planner: DemoPlannerConfig = field(default_factory=DemoPlannerConfig)
     train_steps: int = 400
     batch_size: int = 8
-    learning_rate: float = 1e-3
     device: str = "cpu"
-    backbone: DemoBackboneConfig = field(default_factory=DemoBackboneConfig)
+    policy: DemoPolicyConfig = field(default_factory=DemoPolicyConfig)
     eval_frame_stride: int = 2
     figure_frames: int = 4
 
@@ -154,9 +174,10 @@ class DemoConfig:
                 f"--test_missions={self.test_missions} must be >= 1 and below --missions={self.missions} "
                 "(at least one mission trains, at least one is held out)"
             )
-        if self.goals_per_frame < 1:
+        if self.geometric.goals_per_frame < 1:
             raise ValueError(
-                f"--goals_per_frame must be >= 1 (D_AUG needs planner goals), got {self.goals_per_frame}"
+                "--geometric.goals_per_frame must be >= 1 (D_AUG needs planner goals), "
+                f"got {self.geometric.goals_per_frame}"
             )
         if self.camera_rate_hz < 1:
             raise ValueError(f"--camera_rate_hz must be >= 1, got {self.camera_rate_hz}")
@@ -209,10 +230,8 @@ def synthesise(cfg: DemoConfig, out: Path):
 
 
 # ---- stage 2 ----------------------------------------------------------------------------------------------
-def planner_config(cfg: DemoConfig):
-    from lerobot_limo.planning import PlannerConfig
-
-    return PlannerConfig(population_size=cfg.planner_population, num_iterations=cfg.planner_iterations)
+def planner_config(cfg: DemoConfig) -> PlannerConfig:
+    return cfg.planner
 
 
 def convert_missions(cfg: DemoConfig, out: Path, missions):
@@ -227,13 +246,13 @@ def convert_missions(cfg: DemoConfig, out: Path, missions):
         source=GrandTourBagsSource(path=out / "synthetic" / "bags"),
         repo_id="local/limo_demo",
         root=out / "dataset",
-        image_height=cfg.backbone.image_height,
-        image_width=cfg.backbone.image_width,
+        image_height=cfg.policy.image_size[0],
+        image_width=cfg.policy.image_size[1],
         with_elevation=True,
         fps=cfg.camera_rate_hz,
         split_file=split_file,
-        geometric=GeometricConfig(goals_per_frame=cfg.goals_per_frame, seed=cfg.seed),
-        planner=planner_config(cfg),
+        geometric=GeometricConfig(**asdict(cfg.geometric)),
+        planner=cfg.planner,
         device="cuda" if cfg.device.startswith("cuda") else "cpu",
     )
     root, reports = convert(convert_cfg)
@@ -267,8 +286,7 @@ def train_policies(cfg: DemoConfig, out: Path, dataset_root: Path, train_episode
             f"--policy.device={cfg.device}",
             "--policy.push_to_hub=false",
             f"--policy.train_goal_sources=[{', '.join(sources)}]",
-            f"--policy.optimizer_lr={cfg.learning_rate}",
-            *cfg.backbone.policy_flags(),
+            *cfg.policy.policy_flags(),
             f"--steps={cfg.train_steps}",
             f"--batch_size={cfg.batch_size}",
             "--num_workers=0",
@@ -400,8 +418,8 @@ def write_report(cfg: DemoConfig, out: Path, report: dict, table: str) -> None:
 
 ## Setup
 - {cfg.missions} synthetic GrandTour-format missions of {cfg.duration_s:.0f} s ({cfg.missions - cfg.test_missions} train, {cfg.test_missions} held out), cameras at {cfg.camera_rate_hz} Hz.
-- Dataset: {d["frames"]} frames, {d["teleop_slots"]["train"]} teleop and {d["geometric_slots"]["train"]} geometric goal slots in the train split ({cfg.goals_per_frame} planner goals per frame: D_AUG has {d["augmentation_factor"]:.1f}x the supervised paths of D_TEL).
-- Training: `lerobot-train --policy.type=limo`, {cfg.train_steps} steps, batch {cfg.batch_size}, peak lr {cfg.learning_rate}, random DINOv2 ({cfg.backbone.num_layers} layers, width {cfg.backbone.hidden_size}), device {cfg.device}.
+- Dataset: {d["frames"]} frames, {d["teleop_slots"]["train"]} teleop and {d["geometric_slots"]["train"]} geometric goal slots in the train split ({cfg.geometric.goals_per_frame} planner goals per frame: D_AUG has {d["augmentation_factor"]:.1f}x the supervised paths of D_TEL).
+- Training: `lerobot-train --policy.type=limo`, {cfg.train_steps} steps, batch {cfg.batch_size}, peak lr {cfg.policy.optimizer_lr}, random DINOv2 ({cfg.policy.backbone_num_layers} layers, width {cfg.policy.backbone_hidden_size}), device {cfg.device}.
 - Evaluation: {report["evaluation"]["num_frames"]} held-out frames; collisions and geodesic distances on the ground-truth heightfield; goals limited to those the oracle planner reaches (paper IV-C).
 
 ## Results (collision % / success % / SPL %)
@@ -427,7 +445,7 @@ def run_demo(cfg: DemoConfig) -> dict:
         shutil.rmtree(out)
     out.mkdir(parents=True)
     # The marker that lets a later --overwrite=true replace this folder (even after a failed run).
-    write_json(out / DEMO_MARKER_FILE, asdict(cfg))
+    (out / DEMO_MARKER_FILE).write_text(json.dumps(asdict(cfg), indent=2, default=str))
     stages = _Stages()
     missions = stages.run("synthesise missions", synthesise, cfg, out)
     gt_files = {name: path for name, _, path in missions}

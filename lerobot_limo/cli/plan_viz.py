@@ -7,7 +7,8 @@ Examples::
 
 The stored goals and paths of every non-empty slot are drawn (slot 0 teleop, slots 1..K geometric).
 ``--replan=true`` also plans the same goals again with ``--planner.*`` (or, for a frame without goals,
-``--goals_per_frame`` fresh D_GEO goals) and stacks that picture below the stored one.
+``--geometric.goals_per_frame`` fresh D_GEO goals, as limo-label draws them) and stacks that picture below
+the stored one.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 from lerobot_limo import dataset_schema as schema
 from lerobot_limo.cli.common import parse_config
 from lerobot_limo.planning.config import PlannerConfig
+from lerobot_limo.planning.labeller import GeometricLabelConfig
 
 logger = logging.getLogger("limo-plan-viz")
 
@@ -38,8 +40,8 @@ class PlanVizConfig:
         index: ...or by its global dataset index.
         output: PNG path to write.
         replan: also plan the frame's goals again and draw the result below the stored paths.
-        goals_per_frame: fresh goals drawn for a frame with no stored goal when replanning.
-        seed: seed of the replanning (and of the fresh goals: the labeller's per-frame stream).
+        geometric: the goals drawn for a frame with no stored goal when replanning, as limo-label's
+            ``--geometric.*``; ``--geometric.seed`` also seeds the replanning (the labeller's per-frame stream).
         field_goal: which drawn goal's geodesic field is shown (0 = the first).
         planner: planner parameters for the risk, field and replanning (match the labelling run's).
         device: "cpu" or "cuda".
@@ -52,8 +54,7 @@ class PlanVizConfig:
     index: int | None = None
     output: Path = Path("plan.png")
     replan: bool = False
-    goals_per_frame: int = 10
-    seed: int = 0
+    geometric: GeometricLabelConfig = field(default_factory=GeometricLabelConfig)
     field_goal: int = 0
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     device: str = "cpu"
@@ -157,7 +158,6 @@ def render_frame(cfg: PlanVizConfig) -> Path:
     import torch
 
     from lerobot_limo.planning import plan_paths, prepare_maps, render_plan
-    from lerobot_limo.planning.labeller import GeometricLabeller
 
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise RuntimeError(f"--device={cfg.device} but CUDA is not available here; use --device=cpu")
@@ -183,7 +183,7 @@ def render_frame(cfg: PlanVizConfig) -> Path:
     if cfg.replan:
         goals = frame.goals
         if not len(goals):
-            labeller = GeometricLabeller(cfg.goals_per_frame, cfg.seed, cfg.planner, device=cfg.device)
+            labeller = cfg.geometric.make_labeller(cfg.planner, cfg.device)
             goals = labeller.label(frame.elevation[None], [frame.index]).goals[0]
             goals = goals[np.isfinite(goals).all(-1)]
         if len(goals):
@@ -192,7 +192,7 @@ def render_frame(cfg: PlanVizConfig) -> Path:
                 prepare_maps(torch.from_numpy(frame.elevation).to(device), cfg.planner),
                 torch.from_numpy(np.ascontiguousarray(goals)).to(device),
                 cfg.planner,
-                seed=cfg.seed,
+                seed=cfg.geometric.seed,
             )
             images.append(
                 render_plan(
@@ -203,7 +203,7 @@ def render_frame(cfg: PlanVizConfig) -> Path:
                     maps=maps,
                     reached=result.reached_mask.cpu().numpy(),
                     field_goal=min(field_goal, len(goals) - 1),
-                    title=f"{where}: re-planned ({cfg.planner.mode} mode, seed {cfg.seed}; dashed = not reached)",
+                    title=f"{where}: re-planned ({cfg.planner.mode} mode, seed {cfg.geometric.seed}; dashed = not reached)",
                 )
             )
         else:

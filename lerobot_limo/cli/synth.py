@@ -25,9 +25,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_limo.cli.common import parse_config
+from lerobot_limo.dataset_schema import CAMERAS
 from lerobot_limo.io_utils import check_overwritable
 from lerobot_limo.sim.mission import SYNTH_MANIFEST_FILE, SyntheticMissionConfig, generate_mission
-from lerobot_limo.sim.robot import CAMERA_NAMES
+from lerobot_limo.sim.robot import grandtour_camera_name
 from lerobot_limo.sim.world import WorldConfig
 
 # The flags default to the library's mission defaults, so the two cannot drift apart.
@@ -44,7 +45,8 @@ class SynthConfig:
         seed: first seed.
         duration_s: length of each mission.
         image_height, image_width: camera image size; the 1920 x 1280 calibration is scaled to it.
-        cameras: HDR cameras to render, among hdr_front, hdr_left, hdr_right (hdr_front required).
+        cameras: cameras to render, among front, left, right (front required): the names limo-convert's
+            --cameras and the policy's cameras use; recorded as GrandTour's hdr_front, hdr_left, hdr_right.
         camera_rate_hz: image rate (GrandTour: 10 Hz).
         elevation_rate_hz: GridMap rate (GrandTour: about 15 Hz); the elevation bag is by far the largest,
             about 3.7 MB per second of mission at 15 Hz, so lower it for small demos.
@@ -63,7 +65,7 @@ class SynthConfig:
     duration_s: float = _MISSION.duration_s
     image_height: int = _MISSION.image_hw[0]
     image_width: int = _MISSION.image_hw[1]
-    cameras: list[str] = field(default_factory=lambda: list(_MISSION.cameras))
+    cameras: list[str] = field(default_factory=lambda: [c.removeprefix("hdr_") for c in _MISSION.cameras])
     camera_rate_hz: float = _MISSION.camera_rate_hz
     elevation_rate_hz: float = _MISSION.elevation_rate_hz
     world_size_m: float = _MISSION.world.size_m
@@ -79,9 +81,11 @@ class SynthConfig:
             raise ValueError(f"--missions must be at least 1, got {self.missions}")
         if not (self.bags or self.zarr):
             raise ValueError("nothing to write: --bags=false and --zarr=false")
-        unknown = [c for c in self.cameras if c not in CAMERA_NAMES]
+        unknown = [c for c in self.cameras if c not in CAMERAS]
         if unknown:
-            raise ValueError(f"--cameras: unknown {unknown}; choose among {list(CAMERA_NAMES)}")
+            raise ValueError(f"--cameras: unknown {unknown}; choose among {list(CAMERAS)}")
+        if "front" not in self.cameras:
+            raise ValueError(f"--cameras must include front, got {self.cameras}")
         if not 1 <= self.jpeg_quality <= 100:
             raise ValueError(f"--jpeg_quality must be in [1, 100], got {self.jpeg_quality}")
 
@@ -89,7 +93,7 @@ class SynthConfig:
         return SyntheticMissionConfig(
             duration_s=self.duration_s,
             image_hw=(self.image_height, self.image_width),
-            cameras=tuple(self.cameras),
+            cameras=tuple(grandtour_camera_name(c) for c in self.cameras),
             camera_rate_hz=self.camera_rate_hz,
             elevation_rate_hz=self.elevation_rate_hz,
             world=WorldConfig(size_m=self.world_size_m),

@@ -140,9 +140,11 @@ class ConvertConfig:
         cameras: cameras to store; front is required, left/right add the side views.
         with_elevation: store the robot-centric elevation maps (needed by limo-label and limo-eval).
         fps: dataset frame rate (GrandTour cameras: 10 Hz).
-        elevation_tolerance_s: the nearest map within this time of an image is used, else the map is unknown.
-        reorder_window_s: messages whose header stamps run up to this far behind the recording order are
-            put back in order; later ones are dropped and counted (raise it for maps published with a lag).
+        assembly: how records become frames (``--assembly.elevation_tolerance_s``: the nearest map within
+            this time of an image is used, else the map is unknown; ``--assembly.reorder_window_s``:
+            messages whose header stamps run up to this far behind the recording order are put back in
+            order, later ones are dropped and counted: raise it for maps published with a lag;
+            ``--assembly.camera_tolerance_s``: side-camera pairing).
         split_file: YAML of mission splits (configs/grandtour_split.yaml); missions not listed get its default.
         split: one split for every mission (overrides split_file).
         missions: convert only these mission names.
@@ -169,8 +171,7 @@ class ConvertConfig:
     cameras: list[str] = field(default_factory=lambda: ["front"])
     with_elevation: bool = True
     fps: int = 10
-    elevation_tolerance_s: float = 0.25
-    reorder_window_s: float = 1.0
+    assembly: AssemblyConfig = field(default_factory=AssemblyConfig)
     split_file: Path | None = None
     split: str | None = None
     missions: list[str] | None = None
@@ -234,9 +235,7 @@ def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tupl
         fps=cfg.fps,
         overwrite=cfg.overwrite,
         teleop=cfg.teleop,
-        assembly=AssemblyConfig(
-            elevation_tolerance_s=cfg.elevation_tolerance_s, reorder_window_s=cfg.reorder_window_s
-        ),
+        assembly=cfg.assembly,
         max_episode_frames=cfg.max_episode_frames,
         decode_workers=cfg.decode_workers,
         vcodec=cfg.vcodec,

@@ -54,6 +54,12 @@ _CAMERA_MOUNTS = {
 }
 
 
+def grandtour_camera_name(camera: str) -> str:
+    """GrandTour's name of a dataset camera (``front`` -> ``hdr_front``; the dataset and the policy say
+    ``front``, ``left``, ``right``)."""
+    return f"hdr_{camera}"
+
+
 def image_topic(camera: str) -> str:
     """The compressed-image topic of an HDR camera (``hdr_left`` -> ``/boxi/hdr/left/...``)."""
     return IMAGE_TOPIC.format(side=camera.removeprefix("hdr_"))
