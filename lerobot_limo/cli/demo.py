@@ -44,9 +44,14 @@ import numpy as np
 import torch
 
 from lerobot_limo.cli.common import parse_config
+<<<<<<< HEAD
 from lerobot_limo.io_utils import check_overwritable
 from lerobot_limo.planning.config import PlannerConfig
 from lerobot_limo.planning.labeller import GeometricLabelConfig
+=======
+from lerobot_limo.io_utils import check_overwritable, write_json
+from lerobot_limo.video_backend import video_backend
+>>>>>>> main
 
 logger = logging.getLogger("limo-demo")
 
@@ -280,6 +285,7 @@ def train_policies(cfg: DemoConfig, out: Path, dataset_root: Path, train_episode
             "--policy.type=limo",
             "--dataset.repo_id=local/limo_demo",
             f"--dataset.root={dataset_root}",
+            f"--dataset.video_backend={video_backend()}",  # decode as this process does
             f"--dataset.episodes=[{', '.join(str(e) for e in train_episodes)}]",
             f"--output_dir={run_dir}",
             f"--job_name=limo_demo_{tag}",
@@ -365,7 +371,7 @@ def evaluate(cfg: DemoConfig, dataset_root: Path, meta: dict, checkpoints: dict,
     from lerobot_limo.evaluation.demo_report import PolicyUnderTest, evaluate_policy_on_dataset
     from lerobot_limo.modeling_limo import LimoPolicy
 
-    dataset = LeRobotDataset("local/limo_demo", root=dataset_root)
+    dataset = LeRobotDataset("local/limo_demo", root=dataset_root, video_backend=video_backend())
     candidates = []
     for name, path in checkpoints.items():
         policy = LimoPolicy.from_pretrained(path)
