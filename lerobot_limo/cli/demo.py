@@ -44,14 +44,10 @@ import numpy as np
 import torch
 
 from lerobot_limo.cli.common import parse_config
-<<<<<<< HEAD
 from lerobot_limo.io_utils import check_overwritable
 from lerobot_limo.planning.config import PlannerConfig
 from lerobot_limo.planning.labeller import GeometricLabelConfig
-=======
-from lerobot_limo.io_utils import check_overwritable, write_json
 from lerobot_limo.video_backend import video_backend
->>>>>>> main
 
 logger = logging.getLogger("limo-demo")
 
