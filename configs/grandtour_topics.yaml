@@ -23,5 +23,6 @@ elevation:
   topic: /anymal/elevation_mapping/elevation_map_raw
   layer: elevation
   pose: state_estimator
-tf_topic: /tf
-tf_static_topic: /tf_static
+# /tf and /tf_static are read when present (the defaults); naming them here would make them required:
+# tf_topic: /tf
+# tf_static_topic: /tf_static

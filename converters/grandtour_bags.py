@@ -40,8 +40,6 @@ GRANDTOUR_TOPICS: dict = {
         "layer": "elevation",
         "pose": "state_estimator",
     },
-    "tf_topic": "/tf",
-    "tf_static_topic": "/tf_static",
 }
 
 POSE_SOURCES = ("dlio", "state_estimator")
@@ -66,7 +64,13 @@ class GrandTourBagMission(BagMission):
 
     source = "grandtour_bags"
 
-    def __init__(self, folder: Path, pose_source: str = "dlio", elevation_layer: str = "elevation"):
+    def __init__(
+        self,
+        folder: Path,
+        pose_source: str = "dlio",
+        elevation_layer: str = "elevation",
+        keep_readable: bool = False,
+    ):
         folder = Path(folder)
         topics = grandtour_topics(pose_source, elevation_layer)
         bags = sorted(folder.glob("*.bag"))
@@ -75,7 +79,15 @@ class GrandTourBagMission(BagMission):
         names = {mission_name_of(b) for b in bags}
         if len(names) > 1:
             raise MissionError(f"{folder} mixes bags of several missions: {sorted(names)}")
-        super().__init__(self._needed_bags(bags, topics), topics, name=names.pop())
+        # The preset names all three cameras; a conversion checks the topics it uses (cameras asked for,
+        # their camera_info, the pose source, the maps unless --with_elevation=false).
+        super().__init__(
+            self._needed_bags(bags, topics),
+            topics,
+            name=names.pop(),
+            require_named_topics=False,
+            keep_readable=keep_readable,
+        )
 
     @staticmethod
     def _needed_bags(bags: list[Path], topics: TopicConfig) -> list[Path]:

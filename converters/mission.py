@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import threading
 from abc import ABC, abstractmethod
 from collections import Counter, deque
 from collections.abc import Callable, Iterator
@@ -34,6 +35,10 @@ from lerobot_limo.gridmap import GridMap
 
 class MissionError(RuntimeError):
     """A mission cannot be read: missing topic, corrupt file, no usable data. The message says which."""
+
+
+class UndecodableMessage(ValueError):
+    """One message (a map, an image) cannot be decoded: it is dropped and counted, the mission goes on."""
 
 
 @dataclass
@@ -148,6 +153,30 @@ class MapRecord:
 
 Record = ImageRecord | MapRecord
 
+#: times listed per reason in a report (the count is always complete)
+MAX_LISTED_TIMES = 20
+
+
+class ReadLog:
+    """What a reader dropped or noticed while reading, by human-readable reason, with the times involved.
+
+    Thread-safe: a mission's pose tracks are read in the writer's thread while its records stream in the
+    reader thread. The writer copies the counts into the mission's report (notes) and summary.
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self.counts: Counter = Counter()
+        self.times: dict[str, list[float]] = {}
+
+    def add(self, reason: str, n: int = 1, times=()) -> None:
+        with self._lock:
+            self.counts[reason] += int(n)
+            listed = self.times.setdefault(reason, []) if len(times) else None
+            if listed is not None:
+                room = MAX_LISTED_TIMES - len(listed)
+                listed.extend(round(float(t), 3) for t in list(times)[: max(room, 0)])
+
 
 class Mission(ABC):
     """A recorded mission as the converter needs it. Subclasses: the readers in ``converters/``."""
@@ -178,6 +207,10 @@ class Mission(ABC):
     def has_elevation(self) -> bool:
         return True
 
+    def elevation_problem(self) -> str:
+        """Why :meth:`has_elevation` is False (names what is missing), for the error message."""
+        return "the mission has no elevation maps"
+
     def expected_frames(self, camera: str = "front") -> int | None:
         """Number of images of ``camera`` if cheaply known (for progress bars), else None."""
         return None
@@ -188,6 +221,14 @@ class Mission(ABC):
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release open files."""
+
+    @property
+    def read_log(self) -> ReadLog:
+        """Messages and samples the reader dropped (undecodable, invalid poses, lost to a damaged file)."""
+        log = self.__dict__.get("_read_log")
+        if log is None:
+            log = self.__dict__["_read_log"] = ReadLog()
+        return log
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -209,6 +250,7 @@ class Frame:
     index: int
     images: dict[str, bytes | np.ndarray]
     elevation: MapRecord | None
+    elevation_undecodable: bool = False  # the nearest map could not be decoded (counted by the writer)
 
 
 @dataclass

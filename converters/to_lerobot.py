@@ -46,6 +46,7 @@ from converters.mission import (
     Frame,
     Mission,
     MissionError,
+    UndecodableMessage,
     assemble_frames,
     decode_image,
     image_size,
@@ -180,6 +181,8 @@ class MissionReport:
     episodes: int = 0
     dropped: Counter = field(default_factory=Counter)
     notes: Counter = field(default_factory=Counter)
+    #: source times (s) of what a note counts, where the reader knows them (the first few per reason)
+    times: dict[str, list[float]] = field(default_factory=dict)
     error: str | None = None
 
     def to_dict(self) -> dict:
@@ -191,6 +194,7 @@ class MissionReport:
             "episodes": self.episodes,
             "dropped": dict(self.dropped),
             "notes": dict(self.notes),
+            "times": {k: list(v) for k, v in self.times.items()},
             "error": self.error,
         }
 
@@ -247,6 +251,10 @@ def format_summary(reports: list[MissionReport]) -> str:
             lines.append(f"    dropped {n:6d}: {reason}")
         for reason, n in sorted(r.notes.items(), key=lambda kv: -kv[1]):
             lines.append(f"    note    {n:6d}: {reason}")
+            if r.times.get(reason):
+                shown = ", ".join(f"{t:.3f}" for t in r.times[reason])
+                more = " ..." if n > len(r.times[reason]) else ""
+                lines.append(f"                  at source time {shown}{more} s")
     lines.append(f"total: read {total_read} frames, kept {total_kept}, dropped {total_read - total_kept}")
     return "\n".join(lines)
 
@@ -442,10 +450,9 @@ class LimoDatasetWriter:
             raise ValueError(f"mission {mission.name} was already added to this dataset")
         need_map = cfg.with_elevation or self.label_frame is not None
         read_maps = need_map and mission.has_elevation()
-        if need_map and not read_maps:
-            report.notes["mission has no elevation maps: maps stored as unknown (NaN)"] = 1
         drops = DropCounter()
         read_drops = DropCounter()  # counted by the reader thread (a Counter is not safe to share)
+        read_notes = Counter()  # likewise
         progress = tqdm(
             desc=f"{mission.name}",
             total=mission.expected_frames(cfg.assembly.key_camera),
@@ -460,6 +467,11 @@ class LimoDatasetWriter:
 
         track = None
         try:
+            if need_map and not read_maps:  # all-NaN maps would pass for data and label nothing
+                raise MissionError(
+                    f"mission {mission.name}: {mission.elevation_problem()}\n(convert with "
+                    "--with_elevation=false and no geometric slots to store no maps)"
+                )
             missing = [c for c in cfg.cameras if c not in mission.cameras]
             if missing:
                 raise MissionError(
@@ -474,7 +486,7 @@ class LimoDatasetWriter:
                     frames = assemble_frames(
                         records, cfg.cameras, read_maps, cfg.assembly, read_drops, on_read
                     )
-                    return self._decoded(frames, pool, mission, read_drops)
+                    return self._decoded(frames, pool, mission, read_drops, read_notes)
 
                 # Reading, assembling and decoding run in a thread ahead of this one: they go on while this
                 # thread reads the pose tracks, creates the dataset (LeRobot's imports), adds frames and
@@ -511,6 +523,17 @@ class LimoDatasetWriter:
             mission.close()
         report.dropped.update(drops)
         report.dropped.update(read_drops)
+        report.notes.update(read_notes)
+        log = mission.read_log
+        report.notes.update(log.counts)
+        report.times.update({k: list(v) for k, v in log.times.items()})
+        expected = mission.expected_frames(cfg.assembly.key_camera)
+        if report.error is None and expected is not None and report.frames_read != expected:
+            # Never fewer frames than the recording holds with nothing said (the reader names its reasons).
+            report.notes[
+                f"{cfg.assembly.key_camera} images listed by the recording's index: {expected}, read: "
+                f"{report.frames_read}"
+            ] += 1
         if report.frames_read == 0 and report.error is None:
             report.error = "no key-camera images in the mission"
         self._missions[mission.name] = {
@@ -543,7 +566,12 @@ class LimoDatasetWriter:
         return out
 
     def _decoded(
-        self, frames: Iterator[Frame], pool: ThreadPoolExecutor, mission: Mission, drops: DropCounter
+        self,
+        frames: Iterator[Frame],
+        pool: ThreadPoolExecutor,
+        mission: Mission,
+        drops: DropCounter,
+        notes: Counter,
     ):
         """Decode images ahead of use in the pool; yields ``(frame, {camera: rgb})`` in order."""
         cfg = self.config
@@ -577,7 +605,12 @@ class LimoDatasetWriter:
 
         for frame in frames:
             if frame.elevation is not None:
-                frame.elevation.get()  # decode the picked map here, ahead of the writer thread
+                try:
+                    frame.elevation.get()  # decode the picked map here, ahead of the writer thread
+                except UndecodableMessage as err:
+                    logger.warning("mission %s: %s", mission.name, err)
+                    notes["elevation unknown: the nearest map is undecodable"] += 1
+                    frame.elevation, frame.elevation_undecodable = None, True
             futures = {
                 cam: pool.submit(decode_image, payload, cfg.image_hw, reduction_for(cam, payload))
                 for cam, payload in frame.images.items()
@@ -647,6 +680,8 @@ class LimoDatasetWriter:
             map_poses, map_ok = map_track.at(stamps, max_gap_s=self.config.max_pose_gap_s)
         for k, (frame, _) in enumerate(batch):
             if frame.elevation is None:
+                if frame.elevation_undecodable:
+                    continue  # counted by the reader
                 report.notes["elevation unknown: no map within the tolerance"] += 1
                 continue
             emap = frame.elevation.get()
@@ -691,13 +726,23 @@ class LimoDatasetWriter:
 
     def _add(self, item: _Processed, report: MissionReport, drops: DropCounter) -> None:
         cfg = self.config
-        if self._segment_size and (
-            item.stamp - self._segment_last_stamp > cfg.max_frame_gap_s
-            or self._segment_size >= cfg.max_episode_frames
-        ):
-            if item.stamp - self._segment_last_stamp > cfg.max_frame_gap_s:
+        if self._segment_size:
+            # LeRobot's ``timestamp`` is frame_index / fps. An episode goes on only while that stays within
+            # half a frame period of the source time since its first frame, so delta_timestamps pick the
+            # frames they name: a dropped (or never recorded) frame starts a new episode.
+            period = 1.0 / cfg.fps
+            elapsed = item.stamp - self._segment_rows[0][0]
+            gap = item.stamp - self._segment_last_stamp > cfg.max_frame_gap_s
+            off_timing = abs(elapsed - self._segment_size * period) > 0.5 * period
+            if gap:
                 report.notes["new episode after a time gap"] += 1
-            self._close_segment(report, drops)
+            elif off_timing:
+                report.notes[
+                    f"new episode: a frame missing (dropped or not recorded) or more than half a frame period "
+                    f"off the {cfg.fps} Hz timing"
+                ] += 1
+            if gap or off_timing or self._segment_size >= cfg.max_episode_frames:
+                self._close_segment(report, drops)
         ds = self._ensure_dataset()
         frame = {
             schema.STATE_KEY: item.state,

@@ -29,6 +29,25 @@ def matrix_from_pose(translation: np.ndarray, quaternion_xyzw: np.ndarray) -> np
     return out
 
 
+def pose_sample_problems(translation: np.ndarray, quaternion_xyzw: np.ndarray) -> dict[str, np.ndarray]:
+    """Masks ``(N,)`` of unusable pose samples by reason (each sample under its first reason only).
+
+    A NaN or infinite position or quaternion, or a quaternion of (near) zero norm, has no meaning as a pose:
+    such samples are dropped and counted, never interpolated or normalised into an arbitrary rotation.
+    """
+    translation = np.asarray(translation, dtype=np.float64).reshape(-1, 3)
+    q = np.asarray(quaternion_xyzw, dtype=np.float64).reshape(-1, 4)
+    bad_position = ~np.isfinite(translation).all(axis=1)
+    bad_quaternion = ~np.isfinite(q).all(axis=1) & ~bad_position
+    with np.errstate(invalid="ignore", over="ignore"):
+        zero = (np.linalg.norm(np.nan_to_num(q), axis=1) < 1e-9) & ~bad_position & ~bad_quaternion
+    return {
+        "NaN or infinite position": bad_position,
+        "NaN or infinite quaternion": bad_quaternion,
+        "zero-norm quaternion": zero,
+    }
+
+
 def invert(transform: np.ndarray) -> np.ndarray:
     """Inverse of rigid transforms ``(..., 4, 4)``."""
     rot_t = np.swapaxes(transform[..., :3, :3], -1, -2)
@@ -84,6 +103,12 @@ class TfTree:
             self.static[(parent, child)] = transform
         else:
             self.dynamic[(parent, child)].append((stamp, transform))
+
+    def edges(self) -> list[str]:
+        """``"parent -> child"`` of every edge (static ones marked), for error messages."""
+        out = [f"{a} -> {b} (static)" for a, b in self.static]
+        out += [f"{a} -> {b}" for a, b in self.dynamic if (a, b) not in self.static]
+        return sorted(out)
 
     def frames(self) -> set[str]:
         names = set()

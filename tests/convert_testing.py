@@ -202,14 +202,15 @@ def _messages(ts, rec: Recording):
                 (f"/boxi/hdr/{cam}/image_raw/compressed", "sensor_msgs/msg/CompressedImage", t0 + t, msg)
             )
         if k == 0:
-            out.append(
-                (
-                    "/boxi/hdr/front/camera_info",
-                    "sensor_msgs/msg/CameraInfo",
-                    t0 + t,
-                    _camera_info(ts, t0 + t, rec.image_hw),
+            for cam in rec.cameras:
+                out.append(
+                    (
+                        f"/boxi/hdr/{cam}/camera_info",
+                        "sensor_msgs/msg/CameraInfo",
+                        t0 + t,
+                        _camera_info(ts, t0 + t, rec.image_hw),
+                    )
                 )
-            )
     odo_t = rec.times(rec.odom_hz)
     base = base_pose_odom(odo_t)
     base_in_dlio = se2.compose(np.broadcast_to(ODOM_IN_DLIO, base.shape), base)

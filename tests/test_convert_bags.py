@@ -177,6 +177,7 @@ def test_side_cameras(tmp_path):
         root=tmp_path / "ds",
         image_hw=(32, 48),
         cameras=("front", "left"),
+        with_elevation=False,
         show_progress=False,
     )
     with LimoDatasetWriter(cfg) as writer:
@@ -188,6 +189,7 @@ def test_side_cameras(tmp_path):
         root=tmp_path / "ds2",
         image_hw=(32, 48),
         cameras=("front", "right"),
+        with_elevation=False,
         show_progress=False,
     )
     with _pytest.raises(MissionError, match=r"has no \['right'\] camera"), LimoDatasetWriter(cfg) as writer:

@@ -66,11 +66,12 @@ def test_ros1_tf_chain_pose_via_yaml_cli(tmp_path):
 
 @pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
 def test_ros2_bag_with_grandtour_preset(tmp_path, storage):
-    rec = Recording(duration_s=4.0, lever_arm=0.38, map_hz=2.0)
+    # The preset names all three cameras and their camera_info: a bag must hold them all.
+    rec = Recording(duration_s=4.0, lever_arm=0.38, map_hz=2.0, cameras=("front", "left", "right"))
     bag = write_ros2_mission(tmp_path / f"ros2_{storage}", rec, storage=storage)
     assert find_bag_missions(tmp_path) == [[bag]]
     mission = BagMission(bag, TopicConfig.from_yaml(REPO_ROOT / "configs" / "grandtour_topics.yaml"))
-    assert mission.is_ros2 and mission.cameras == ("front", "left", "right")[:1]
+    assert mission.is_ros2 and mission.cameras == ("front", "left", "right")
     cfg = WriterConfig(repo_id="test/g", root=tmp_path / "ds", image_hw=(32, 48), show_progress=False)
     with LimoDatasetWriter(cfg) as writer:
         writer.add_mission(mission)

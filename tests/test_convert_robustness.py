@@ -71,7 +71,7 @@ def test_missing_topic_lists_topics_present(tmp_path):
 
 def test_clock_jumps_and_out_of_order(tmp_path):
     times = np.concatenate([np.arange(0.0, 2.0, 0.1), np.arange(4.0, 6.0, 0.1), [7.5]]) + 0.013
-    offsets = {3: 0.15, 4: -0.15}  # two stamps swapped relative to the recording order (within the window)
+    offsets = {3: 0.12, 4: -0.12}  # two stamps swapped relative to the recording order (within the window)
     offsets.update({k: -3.0 for k in (30, 31)})  # a backwards clock jump beyond the reorder window
     rec, folder = _write(
         tmp_path, duration_s=8.0, image_times=times, image_stamp_offsets=offsets, shuffle_odometry=True
@@ -84,9 +84,12 @@ def test_clock_jumps_and_out_of_order(tmp_path):
     assert (
         report.dropped["segment shorter than 2 frames (LeRobot stats need 2+)"] == 1
     )  # the lone frame at 7.5 s
-    assert report.episodes == 2  # the 2 s gap splits the mission into two contiguous segments
+    # The 2 s gap splits the mission, and so do the two frames dropped at 5.0 and 5.1 s (timestamps stay true).
+    assert report.episodes == 3
+    assert report.notes["new episode after a time gap"] == 2  # 2.0 -> 4.0 s and 5.9 -> 7.5 s
+    assert sum(n for r, n in report.notes.items() if r.startswith("new episode: a frame missing")) == 1
     meta = load_limo_metadata(tmp_path / "ds")
-    assert [e["segment"] for e in meta["episodes"]] == [0, 1]
+    assert [e["segment"] for e in meta["episodes"]] == [0, 1, 2]
     import pyarrow.parquet as pq
 
     frames = pq.read_table(tmp_path / "ds" / "meta/limo_frames.parquet").to_pandas()
@@ -121,11 +124,14 @@ def test_empty_mission_writes_nothing(tmp_path):
     _, folder = _write(tmp_path)
     bag = folder / f"{MISSION}_hdr_front.bag"
     bag.unlink()
-    with Writer(bag) as writer:  # the topic exists but carries no message
+    with Writer(bag) as writer:  # the topics exist but carry no message
         writer.add_connection(
             "/boxi/hdr/front/image_raw/compressed",
             "sensor_msgs/msg/CompressedImage",
             typestore=ros1_typestore(),
+        )
+        writer.add_connection(
+            "/boxi/hdr/front/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ros1_typestore()
         )
     out = tmp_path / "ds"
     with (

@@ -69,10 +69,13 @@ class GrandTourBagsSource(SourceConfig):
         pose_source: "dlio" (DLIO LiDAR odometry, base pose via /tf_static or the yaw correction) or
             "state_estimator" (ANYmal state estimator, odom frame).
         elevation_layer: GridMap layer holding heights ("elevation", "elevation_inpainted", ...).
+        keep_readable: a bag that ends before its index says (truncated or corrupt) is an error; with this,
+            the messages before the damage are converted and the lost ones counted in the summary.
     """
 
     pose_source: str = "dlio"
     elevation_layer: str = "elevation"
+    keep_readable: bool = False
 
     def missions(self) -> list[tuple[str, Callable[[], Mission]]]:
         from converters.grandtour_bags import GrandTourBagMission, find_grandtour_missions, mission_name_of
@@ -80,7 +83,13 @@ class GrandTourBagsSource(SourceConfig):
         return [
             (
                 mission_name_of(sorted(p.glob("*.bag"))[0]),
-                functools.partial(GrandTourBagMission, p, self.pose_source, self.elevation_layer),
+                functools.partial(
+                    GrandTourBagMission,
+                    p,
+                    self.pose_source,
+                    self.elevation_layer,
+                    keep_readable=self.keep_readable,
+                ),
             )
             for p in find_grandtour_missions(self.path)
         ]
@@ -112,9 +121,17 @@ class GrandTourZarrSource(SourceConfig):
 @SourceConfig.register_subclass("bags")
 @dataclass
 class BagsSource(SourceConfig):
-    """Generic ROS1 bags or rosbag2 folders (sqlite3 / mcap). ``topics``: the topic-mapping YAML."""
+    """Generic ROS1 bags or rosbag2 folders (sqlite3 / mcap).
+
+    Args:
+        topics: the topic-mapping YAML (configs/grandtour_topics.yaml shows the layout); every key is checked
+            and every topic it names must be in the bags.
+        keep_readable: a bag that ends before its index/metadata says (truncated or corrupt) is an error;
+            with this, the messages before the damage are converted and the lost ones counted in the summary.
+    """
 
     topics: Path | None = None
+    keep_readable: bool = False
 
     def missions(self) -> list[tuple[str, Callable[[], Mission]]]:
         from converters.generic_bags import BagMission, TopicConfig, find_bag_missions, mission_name_for
@@ -125,7 +142,10 @@ class BagsSource(SourceConfig):
             )
         topics = TopicConfig.from_yaml(self.topics)
         return [
-            (mission_name_for(paths), functools.partial(BagMission, paths, topics))
+            (
+                mission_name_for(paths),
+                functools.partial(BagMission, paths, topics, keep_readable=self.keep_readable),
+            )
             for paths in find_bag_missions(self.path)
         ]
 
