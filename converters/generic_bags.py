@@ -50,7 +50,8 @@ from converters.mission import (
     Record,
     UndecodableMessage,
 )
-from converters.transforms import (
+from lerobot_limo.dataset_schema import CAMERAS
+from lerobot_limo.transforms import (
     TfTree,
     interpolate_transforms,
     matrix_from_pose,
@@ -58,8 +59,6 @@ from converters.transforms import (
     pose_sample_problems,
     se2_from_matrix,
 )
-from lerobot_limo.dataset_schema import CAMERAS
-from lerobot_limo.transforms import TfTree, matrix_from_pose, matrix_from_se2, se2_from_matrix
 
 logger = logging.getLogger(__name__)
 
@@ -168,7 +167,9 @@ class TopicConfig:
         def check_keys(spec: dict, valid: tuple[str, ...], prefix: str) -> None:
             for key in spec:
                 if key not in valid:
-                    fail(f"unknown key {prefix}{key}; {closest_key_hint(key, valid)}valid keys: {list(valid)}")
+                    fail(
+                        f"unknown key {prefix}{key}; {closest_key_hint(key, valid)}valid keys: {list(valid)}"
+                    )
 
         def topic_name(value, key: str, required: bool = True) -> str | None:
             if value is None and not required:
@@ -186,7 +187,9 @@ class TopicConfig:
         cameras = {}
         for name, spec in cams.items():
             if name not in CAMERAS:
-                fail(f"camera {name!r} is not one of {CAMERAS}; {closest_key_hint(name, CAMERAS)}".rstrip("; "))
+                fail(
+                    f"camera {name!r} is not one of {CAMERAS}; {closest_key_hint(name, CAMERAS)}".rstrip("; ")
+                )
             if isinstance(spec, str):
                 spec = {"topic": spec}
             if not isinstance(spec, dict) or "topic" not in spec:
@@ -194,7 +197,9 @@ class TopicConfig:
             check_keys(spec, CAMERA_KEYS, f"cameras.{name}.")
             cameras[name] = CameraTopics(
                 topic=topic_name(spec["topic"], f"cameras.{name}.topic"),
-                camera_info=topic_name(spec.get("camera_info"), f"cameras.{name}.camera_info", required=False),
+                camera_info=topic_name(
+                    spec.get("camera_info"), f"cameras.{name}.camera_info", required=False
+                ),
             )
         if "front" not in cameras:
             fail(f"'cameras' needs the key camera 'front'; it has {sorted(cameras)}")
@@ -217,7 +222,9 @@ class TopicConfig:
                     fail(f"poses.{name}.correction must be [x, y, yaw] (finite numbers), got {corr!r}")
                 src.correction = tuple(float(c) for c in corr)
             if src.type not in POSE_TYPES:
-                fail(f"poses.{name}.type is {src.type!r}; {closest_key_hint(src.type, POSE_TYPES)}expected one of {POSE_TYPES}")
+                fail(
+                    f"poses.{name}.type is {src.type!r}; {closest_key_hint(src.type, POSE_TYPES)}expected one of {POSE_TYPES}"
+                )
             if src.type in ("odometry", "pose_stamped"):
                 src.topic = topic_name(src.topic, f"poses.{name}.topic ({src.type})")
             if src.type == "tf" and not (src.parent_frame and src.child_frame):
@@ -361,6 +368,7 @@ class BagMission(Mission):
             c for c in CAMERAS if c in topics.cameras and topics.cameras[c].topic in self._present
         )
         self._tf: dict[str, TfTree] = {}
+        self._tracks: dict[str, PoseTrack] = {}
         self._camera_info: dict[str, CameraInfo | None] = {}
 
     # ---- opening and errors
@@ -371,7 +379,9 @@ class BagMission(Mission):
             reader = AnyReader(paths, default_typestore=self._typestore)
             reader.open()
         except Exception as err:  # rosbags raises several types for unreadable files
-            hint = "; a ROS1 bag that was not closed cleanly needs `rosbag reindex`" if not self.is_ros2 else ""
+            hint = (
+                "; a ROS1 bag that was not closed cleanly needs `rosbag reindex`" if not self.is_ros2 else ""
+            )
             raise MissionError(
                 f"cannot open {bag_error_context(paths)}: {type(err).__name__}: {err} (truncated or corrupt "
                 f"bag?{hint})"
@@ -393,7 +403,9 @@ class BagMission(Mission):
                     self._counts[conn.topic] = self._counts.get(conn.topic, 0) + max(int(conn.msgcount), 0)
                     self._topic_paths.setdefault(conn.topic, []).append(path)
             except Exception as err:  # a damaged index can fail here rather than in open()
-                raise MissionError(f"cannot read the topic index of {path}: {err} (truncated or corrupt bag?)") from None
+                raise MissionError(
+                    f"cannot read the topic index of {path}: {err} (truncated or corrupt bag?)"
+                ) from None
             finally:
                 reader.close()
         return present
@@ -517,6 +529,12 @@ class BagMission(Mission):
         return self._tf[key]
 
     def _pose_source_track(self, name: str) -> PoseTrack:
+        # Read once: the state and the map poses often share a source (and its drops are counted once).
+        if name not in self._tracks:
+            self._tracks[name] = self._read_pose_source(name)
+        return self._tracks[name]
+
+    def _read_pose_source(self, name: str) -> PoseTrack:
         src = self.topics.poses[name]
         if src.type == "tf":
             try:
@@ -579,7 +597,9 @@ class BagMission(Mission):
         if self.topics.tf_static_topic in self._present:
             exact = self.tf_tree(static_only=True).static_transform(child, base)
             if exact is not None:
-                logger.info("pose source %s: using %s chain %s -> %s", name, self.topics.tf_static_topic, child, base)
+                logger.info(
+                    "pose source %s: using %s chain %s -> %s", name, self.topics.tf_static_topic, child, base
+                )
                 return times, mats @ exact
         tree = None
         if self.topics.tf_topic in self._present:
@@ -598,16 +618,22 @@ class BagMission(Mission):
                         times[~inside],
                     )
                 times, mats = times[inside], mats[inside]
-                logger.info("pose source %s: using %s chain %s -> %s", name, self.topics.tf_topic, child, base)
+                logger.info(
+                    "pose source %s: using %s chain %s -> %s", name, self.topics.tf_topic, child, base
+                )
                 return times, mats @ interpolate_transforms(tf_times, tf_mats, times)
         if src.correction is not None:
             return times, mats @ matrix_from_se2(np.asarray(src.correction, dtype=np.float64))
         if tree is None:
-            tree = self.tf_tree(static_only=True) if self.topics.tf_static_topic in self._present else TfTree()
+            tree = (
+                self.tf_tree(static_only=True) if self.topics.tf_static_topic in self._present else TfTree()
+            )
         edges = tree.edges()
         read = [t for t in (self.topics.tf_static_topic, self.topics.tf_topic) if t in self._present]
         found = (
-            f"transforms found in {read}: {edges}" if edges else f"no transforms found (tf topics in the bags: {read or 'none'})"
+            f"transforms found in {read}: {edges}"
+            if edges
+            else f"no transforms found (tf topics in the bags: {read or 'none'})"
         )
         raise MissionError(
             f"mission {self.name}: pose source {name!r} gives the pose of frame {child!r}, but the base frame "
@@ -648,17 +674,23 @@ class BagMission(Mission):
                         info = CameraInfo(
                             width=int(msg.width),
                             height=int(msg.height),
-                            K=np.asarray(getattr(msg, "k", getattr(msg, "K", None)), dtype=float).reshape(3, 3),
+                            K=np.asarray(getattr(msg, "k", getattr(msg, "K", None)), dtype=float).reshape(
+                                3, 3
+                            ),
                             D=np.asarray(getattr(msg, "d", getattr(msg, "D", None)), dtype=float),
                             distortion_model=str(msg.distortion_model),
                             frame_id=str(msg.header.frame_id),
                         )
                     except (TypeError, ValueError):
-                        self.read_log.add(f"unusable CameraInfo messages on {info_topic} skipped", 1, [t_ns * 1e-9])
+                        self.read_log.add(
+                            f"unusable CameraInfo messages on {info_topic} skipped", 1, [t_ns * 1e-9]
+                        )
                         continue
                     break
                 if info is None:
-                    raise MissionError(f"mission {self.name}: camera_info topic {info_topic} has no usable message")
+                    raise MissionError(
+                        f"mission {self.name}: camera_info topic {info_topic} has no usable message"
+                    )
             self._camera_info[camera] = info
         return self._camera_info[camera]
 
@@ -675,7 +707,9 @@ class BagMission(Mission):
             if info_topic:
                 self._require(info_topic, f"camera_info of camera {cam}", {CAMERA_INFO_TYPE})
             else:
-                self.read_log.add(f"camera {cam}: no camera_info topic in the mapping, intrinsics not recorded")
+                self.read_log.add(
+                    f"camera {cam}: no camera_info topic in the mapping, intrinsics not recorded"
+                )
             topic_to_camera[topic] = cam
         map_topic = None
         if with_elevation:

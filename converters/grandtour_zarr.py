@@ -41,7 +41,13 @@ from converters.mission import (
 )
 from lerobot_limo.dataset_schema import ELEVATION_SHAPE
 from lerobot_limo.gridmap import GridMap
-from lerobot_limo.transforms import invert, matrix_from_pose, matrix_from_se2, se2_from_matrix
+from lerobot_limo.transforms import (
+    invert,
+    matrix_from_pose,
+    matrix_from_se2,
+    pose_sample_problems,
+    se2_from_matrix,
+)
 
 CAMERA_TOPICS = {"front": "hdr_front", "left": "hdr_left", "right": "hdr_right"}
 DLIO_CORRECTION = (0.0, 0.0, -math.pi / 2)
@@ -209,6 +215,22 @@ class GrandTourZarrMission(Mission):
             raise MissionError(
                 f"{where}: timestamp, pose_pos, pose_orien lengths differ ({len(times)}, {len(pos)}, {len(quat)})"
             )
+        if pos.ndim != 2 or pos.shape[1] != 3 or quat.ndim != 2 or quat.shape[1] != 4:
+            raise MissionError(
+                f"{where}: pose_pos must be (n, 3) and pose_orien (n, 4), got {pos.shape}, {quat.shape}"
+            )
+        keep = np.isfinite(times)
+        if (~keep).any():
+            self.read_log.add(f"pose samples dropped ({where}): non-finite timestamp", int((~keep).sum()))
+        for reason, mask in pose_sample_problems(pos, quat).items():
+            if (mask & keep).any():
+                self.read_log.add(
+                    f"pose samples dropped ({where}): {reason}", int((mask & keep).sum()), times[mask & keep]
+                )
+            keep &= ~mask
+        if keep.sum() < 2:
+            raise MissionError(f"{where}: {int(keep.sum())} usable of {len(times)} odometry samples")
+        times, pos, quat = times[keep], pos[keep], quat[keep]
         mats = matrix_from_pose(pos, quat) @ self._child_to_base(group)
         frame_id = str(
             group.attrs.get("frame_id", "dlio_map" if self.pose_topic.startswith("dlio") else "odom")
@@ -249,6 +271,12 @@ class GrandTourZarrMission(Mission):
 
     def has_elevation(self) -> bool:
         return self.elevation_topic in self.data_topics()
+
+    def elevation_problem(self) -> str:
+        return (
+            f"data/{self.elevation_topic} (elevation maps) is missing; topics present in "
+            f"{self.folder / 'data'}: {self.data_topics()}"
+        )
 
     def camera_info(self, camera: str) -> CameraInfo | None:
         topic = CAMERA_TOPICS[camera]

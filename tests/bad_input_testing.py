@@ -81,3 +81,36 @@ def convert_args(source: Path, topics: Path, root: Path, *more: str) -> list[str
         "--progress=false",
         *more,
     ]
+
+
+def broken_odometry(rules: list[tuple[float, float, str]], topic: str = STATE):
+    """An ``extra["edit"]`` hook: odometry on ``topic`` in ``[a, b]`` s gets ``kind`` ("nan_q", "zero_q", "nan_p")."""
+    from dataclasses import replace
+
+    def edit(ts, msg_topic, t_rel, msg):
+        if msg_topic != topic:
+            return msg
+        for a, b, kind in rules:
+            if a - 1e-6 <= t_rel <= b + 1e-6:
+                T = ts.types
+                pose = msg.pose.pose
+                if kind == "nan_p":
+                    pose = replace(pose, position=T["geometry_msgs/msg/Point"](x=float("nan"), y=0.0, z=0.0))
+                else:
+                    v = float("nan") if kind == "nan_q" else 0.0
+                    quat = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=v, w=v)
+                    pose = replace(pose, orientation=quat)
+                return replace(msg, pose=replace(msg.pose, pose=pose))
+        return msg
+
+    return edit
+
+
+def damage(path: Path, fraction: float, size: int) -> Path:
+    """Overwrite ``size`` bytes with zeros at ``fraction`` of the bag's data file (ROS 1 .bag, .db3, .mcap)."""
+    data = path if path.is_file() else next(f for f in path.iterdir() if f.suffix in (".db3", ".mcap"))
+    raw = bytearray(data.read_bytes())
+    offset = int(fraction * len(raw))
+    raw[offset : offset + size] = bytes(size)
+    data.write_bytes(bytes(raw))
+    return data

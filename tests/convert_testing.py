@@ -314,7 +314,8 @@ def write_ros1_mission(
             for topic, msgtype, t_abs, msg in items:
                 if topic not in conns:
                     conns[topic] = writer.add_connection(topic, msgtype, typestore=ts)
-                writer.write(conns[topic], int(round((t_abs + 0.002) * 1e9)), ts.serialize_ros1(msg, msgtype))
+                data = msg if isinstance(msg, bytes) else ts.serialize_ros1(msg, msgtype)  # bytes: as given
+                writer.write(conns[topic], int(round((t_abs + 0.002) * 1e9)), data)
     return folder
 
 
@@ -330,7 +331,8 @@ def write_ros2_mission(path: Path, rec: Recording, storage: str = "sqlite3") -> 
         for topic, msgtype, t_abs, msg in msgs:
             if topic not in conns:
                 conns[topic] = writer.add_connection(topic, msgtype, typestore=ts)
-            writer.write(conns[topic], int(round((t_abs + 0.002) * 1e9)), ts.serialize_cdr(msg, msgtype))
+            data = msg if isinstance(msg, bytes) else ts.serialize_cdr(msg, msgtype)  # bytes: as given
+            writer.write(conns[topic], int(round((t_abs + 0.002) * 1e9)), data)
     return path
 
 

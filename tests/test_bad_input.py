@@ -15,9 +15,27 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
-from bad_input_testing import FORMATS, convert_args, mapping, write_bag, write_yaml
+from bad_input_testing import (
+    DLIO,
+    FORMATS,
+    MAPS,
+    STATE,
+    broken_odometry,
+    convert_args,
+    damage,
+    mapping,
+    small_recording,
+    write_bag,
+    write_yaml,
+)
+from convert_testing import ODOM_IN_DLIO, T_BASE_HESAI_YAW, base_pose_odom
 
+from converters.generic_bags import BagMission, TopicConfig
+from converters.mission import MissionError
+from converters.to_lerobot import LimoDatasetWriter, WriterConfig
+from lerobot_limo import se2
 from lerobot_limo.cli import convert as cli
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -125,3 +143,205 @@ def test_termination_signal_leaves_no_partial_folder(tmp_path, capsys, fmt, sign
     assert (root / "meta/info.json").read_text() == info_before
     assert sorted(str(p.relative_to(root)) for p in root.rglob("*")) == files_before
     assert json.loads(info_before)["total_frames"] > 0
+
+
+# ---- the topic YAML is validated completely
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"tf_topc": "/tf"}, "unknown key tf_topc; did you mean 'tf_topic'?"),
+        (
+            {"cameras": {"front": {"topic": "/f", "camera_inf": "/i"}}},
+            "unknown key cameras.front.camera_inf; did you mean 'camera_info'?",
+        ),
+        (
+            {"elevation": {"topic": "/m", "layr": "elevation"}},
+            "unknown key elevation.layr; did you mean 'layer'?",
+        ),
+        (
+            {"poses": {"odom": {"type": "odometry", "topic": "/o", "base_fram": "base"}}},
+            "unknown key poses.odom.base_fram; did you mean 'base_frame'?",
+        ),
+        ({"cameras": {"frnt": {"topic": "/f"}}}, "camera 'frnt' is not one of"),
+        ({"poses": {"odom": {"type": "odometri", "topic": "/o"}}}, "did you mean 'odometry'?"),
+        ({"cameras": {"front": {"topic": 3}}}, "cameras.front.topic must be a topic name"),
+        ({"poses": {"odom": {"topic": "/o", "correction": [0, "x", 0]}}}, "correction must be [x, y, yaw]"),
+    ],
+)
+def test_topic_yaml_unknown_keys_name_the_closest_valid_key(change, message):
+    with pytest.raises(ValueError) as err:
+        TopicConfig.from_dict(mapping(**change), "my_topics.yaml")
+    assert "topic mapping my_topics.yaml" in str(err.value)
+    assert message in str(err.value)
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_every_named_topic_must_be_in_the_bag(tmp_path, capsys, fmt):
+    bag = write_bag(tmp_path / "bags", fmt)
+    cameras = {"front": {"topic": "/boxi/hdr/front/image_raw/compressed", "camera_info": "/front/info"}}
+    cases = {
+        "camera_info": (mapping(cameras=cameras), "/front/info (camera_info of camera front)"),
+        "elevation": (mapping(elevation={"topic": "/elevation_map"}), "/elevation_map (elevation map)"),
+        "tf_static": (mapping(tf_static_topic="/tf_statc"), "/tf_statc (tf topic named in the mapping)"),
+        "pose": (
+            mapping(poses={"odom": {"type": "odometry", "topic": "/odom"}}),
+            "/odom (pose source 'odom')",
+        ),
+    }
+    for what, (raw, named) in cases.items():
+        with pytest.raises(MissionError) as err:
+            BagMission(bag, TopicConfig.from_dict(raw, "t.yaml"))
+        msg = str(err.value)
+        assert named in msg and "named in t.yaml" in msg and str(bag) in msg, what
+        assert "topics present:" in msg and f"{STATE} [nav_msgs/msg/Odometry]" in msg, what
+    # No elevation section: an error unless maps are turned off (all-NaN maps would pass for data).
+    topics = write_yaml(tmp_path / "no_maps.yaml", mapping(elevation=None))
+    code, _, err = _convert(capsys, bag, topics, tmp_path / "ds")
+    assert code == 1 and "has no 'elevation' section" in err and "--with_elevation=false" in err
+    assert not (tmp_path / "ds").exists()
+    code, out, _ = _convert(capsys, bag, topics, tmp_path / "ds", "--with_elevation=false")
+    assert code == 0 and "kept 30" in out
+
+
+# ---- pose frames: the pose of another frame than the base needs a transform chain
+
+
+def _dlio_mapping(**src):
+    raw = mapping(pose="lidar", elevation={"topic": MAPS, "pose": "odom"})
+    raw["poses"]["lidar"] = {"type": "odometry", "topic": DLIO, "base_frame": "base", **src}
+    return raw
+
+
+def _tf_base_to_lidar(ts):
+    """/tf base -> hesai_lidar at 10 Hz (a mounting published on /tf instead of /tf_static)."""
+    from convert_testing import _tf
+
+    rec = small_recording()
+    pose = np.array([0.0, 0.0, T_BASE_HESAI_YAW])
+    return [
+        ("/tf", "tf2_msgs/msg/TFMessage", rec.t0 + t, _tf(ts, rec.t0 + t, "base", "hesai_lidar", pose))
+        for t in np.arange(0.0, rec.duration_s, 0.1)
+    ]
+
+
+def _dlio_error(track, rec):
+    gt = se2.compose(np.broadcast_to(ODOM_IN_DLIO, (len(track), 3)), base_pose_odom(track.times - rec.t0))
+    return np.abs(se2.relative(gt, track.poses)).max()
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_pose_of_another_frame_needs_a_transform_chain(tmp_path, fmt):
+    rec = small_recording(with_tf_static=False)
+    bag = write_bag(tmp_path / "plain", fmt, rec)
+    mission = BagMission(bag, TopicConfig.from_dict(_dlio_mapping(), "t.yaml"))
+    with pytest.raises(MissionError) as err:
+        mission.pose_track()
+    msg = str(err.value)
+    assert "frame 'hesai_lidar'" in msg and "base frame is 'base'" in msg
+    assert "no transforms found" in msg and "poses.lidar.correction" in msg
+    # An explicit correction in the YAML is used (planar: the LiDAR's yaw; no lever arm here).
+    corrected = TopicConfig.from_dict(_dlio_mapping(correction=[0.0, 0.0, -T_BASE_HESAI_YAW]), "t.yaml")
+    assert _dlio_error(BagMission(bag, corrected).pose_track(), rec) < 1e-3
+    # /tf_static gives the exact chain (the recording's lever arm included).
+    rec_static = small_recording(lever_arm=0.38)
+    bag = write_bag(tmp_path / "static", fmt, rec_static)
+    track = BagMission(bag, TopicConfig.from_dict(_dlio_mapping(), "t.yaml")).pose_track()
+    assert _dlio_error(track, rec_static) < 1e-3
+    # A chain on /tf works too (interpolated at each pose time); the transforms found are listed otherwise.
+    bag = write_bag(tmp_path / "tf", fmt, small_recording(with_tf_static=False), extra=_tf_base_to_lidar)
+    track = BagMission(bag, TopicConfig.from_dict(_dlio_mapping(), "t.yaml")).pose_track()
+    assert _dlio_error(track, rec) < 1e-3 and len(track) > 50
+    other_base = _dlio_mapping(base_frame="base_link")
+    with pytest.raises(MissionError, match=r"transforms found in \['/tf'\]: \['base -> hesai_lidar'\]"):
+        BagMission(bag, TopicConfig.from_dict(other_base, "t.yaml")).pose_track()
+
+
+# ---- damaged bags: an error naming the bag and where reading stopped, or the readable part and a count
+
+_DAMAGE = {"ros1": (0.3, 4096), "sqlite3": (0.7, 4096), "mcap": (0.6, 4096)}
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_damaged_bag_is_an_error_or_a_counted_loss(tmp_path, capsys, fmt):
+    bag = write_bag(tmp_path / "bags", fmt)
+    damage(bag, *_DAMAGE[fmt])
+    topics = write_yaml(tmp_path / "topics.yaml", mapping())
+    code, _, err = _convert(capsys, bag, topics, tmp_path / "ds")
+    assert code == 1
+    assert str(bag) in err and "stopped at bag time 17000000" in err and "keep_readable" in err
+    assert not (tmp_path / "ds").exists()
+    code, out, _ = _convert(capsys, bag, topics, tmp_path / "ds", "--source.keep_readable=true")
+    assert code == 0
+    lost = [line for line in out.splitlines() if "messages lost to a damaged bag" in line]
+    assert lost and all(int(line.split("note")[1].split(":")[0]) > 0 for line in lost)
+
+
+def _garbage_odometry(ts):
+    rec = small_recording()
+    return [(STATE, "nav_msgs/msg/Odometry", rec.t0 + 1.234, b"\x01\x02\x03")]
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_undecodable_message_is_dropped_and_counted(tmp_path, fmt):
+    bag = write_bag(tmp_path / "bags", fmt, extra=_garbage_odometry)
+    mission = BagMission(bag, TopicConfig.from_dict(mapping(), "t.yaml"))
+    track = mission.pose_track()
+    assert len(track) == 60  # every good message is used
+    reason = f"undecodable nav_msgs/msg/Odometry messages on {STATE} dropped"
+    assert mission.read_log.counts == {reason: 1}
+    assert mission.read_log.times[reason] == [pytest.approx(small_recording().t0 + 1.236, abs=1e-3)]
+
+
+# ---- invalid poses: dropped and counted per reason with their times; the mission goes on
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_invalid_poses_are_dropped_and_counted(tmp_path, fmt):
+    rules = [(1.0, 1.0, "nan_q"), (1.5, 1.5, "zero_q"), (0.5, 0.5, "nan_p"), (2.0, 2.6, "nan_p")]
+    rec = small_recording()
+    rec.extra["edit"] = broken_odometry(rules)
+    bag = write_bag(tmp_path / "bags", fmt, rec)
+    cfg = WriterConfig(repo_id="test/bad", root=tmp_path / "ds", image_hw=(32, 48), show_progress=False)
+    with LimoDatasetWriter(cfg) as writer:
+        report = writer.add_mission(BagMission(bag, TopicConfig.from_dict(mapping(), "t.yaml")))
+    prefix = f"pose samples dropped (pose source 'odom', {STATE}): "
+    assert report.notes[prefix + "NaN or infinite quaternion"] == 1
+    assert report.notes[prefix + "zero-norm quaternion"] == 1
+    assert report.notes[prefix + "NaN or infinite position"] == 1 + 13  # 0.5 s and 2.0 .. 2.6 s at 20 Hz
+    assert report.times[prefix + "zero-norm quaternion"] == [pytest.approx(rec.t0 + 1.5, abs=1e-3)]
+    assert report.times[prefix + "NaN or infinite position"][:2] == pytest.approx(
+        [rec.t0 + 0.5, rec.t0 + 2.0], abs=1e-3
+    )
+    # Single dropped samples are bridged (0.1 s gap); the 0.7 s gap loses the frames inside it, counted.
+    gap_drops = report.dropped["no pose at the image time (outside the odometry or across a gap)"]
+    assert 6 <= gap_drops <= 8
+    assert report.frames_kept == 30 - gap_drops and report.episodes == 2
+
+
+# ---- an episode is split where a frame is dropped: LeRobot timestamps stay true
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_episode_split_where_a_frame_is_dropped(tmp_path, capsys, fmt):
+    import pyarrow.parquet as pq
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    bag = write_bag(tmp_path / "bags", fmt, small_recording(corrupt_images=(7, 19, 20)))
+    topics = write_yaml(tmp_path / "topics.yaml", mapping())
+    root = tmp_path / "ds"
+    code, out, _ = _convert(capsys, bag, topics, root)
+    assert code == 0 and "dropped      3: undecodable image" in out
+    assert "new episode: a frame missing" in out
+    ds = LeRobotDataset("test/bad", root=root)
+    hf = ds.hf_dataset.with_format("numpy")
+    episode, timestamp = np.asarray(hf["episode_index"]), np.asarray(hf["timestamp"])
+    frames = pq.read_table(root / "meta/limo_frames.parquet").to_pandas()
+    assert (frames["episode_index"].to_numpy() == episode).all()
+    source = frames["source_time_s"].to_numpy()
+    assert ds.meta.total_episodes == 3  # 0-6, 8-18, 21-29
+    for e in np.unique(episode):
+        inside = episode == e
+        since_first = source[inside] - source[inside][0]
+        assert np.abs(timestamp[inside] - since_first).max() <= 0.5 / ds.fps
