@@ -11,18 +11,19 @@ The YAML says which topics carry what (the GrandTour preset is ``configs/grandto
         parent_frame: odom        # for tf (and pose_stamped when the header frame is empty)
         child_frame: base_link    # for tf and pose_stamped; odometry uses the message's child_frame_id
         base_frame: base_link     # the robot base; when the pose is of another frame, /tf_static gives the
-                                  # exact 3-D chain; without it ``correction`` (the base pose [x, y, yaw]
-                                  # in the pose's child frame) is applied in the plane
+                                  # exact 3-D chain, else /tf, else ``correction`` (the base pose [x, y, yaw]
+                                  # in the pose's child frame, applied in the plane); with none: an error
         correction: [0.0, 0.0, 0.0]
     pose: odom                    # the source of observation.state and the teleop labels
     elevation:                    # optional
       topic: /elevation_map       # grid_map_msgs/GridMap
       layer: elevation
       pose: odom                  # a pose source giving the base in the map's header frame
-    tf_topic: /tf
-    tf_static_topic: /tf_static
+    tf_topic: /tf                 # optional (these are the defaults, read when present); a topic named
+    tf_static_topic: /tf_static   # here must be in the bags
 
-ROS1 bags (one or several ``.bag`` files) and rosbag2 folders (sqlite3 or mcap storage) are read with
+Every key is checked (an unknown one is an error naming the closest valid key) and every topic named must be
+in the bags. ROS1 bags (one or several ``.bag`` files) and rosbag2 folders (sqlite3 or mcap storage) are read with
 rosbags; grid_map_msgs is registered from :mod:`converters.ros_types` when a bag does not embed it.
 """
 

@@ -479,6 +479,8 @@ class LimoDatasetWriter:
                 )
             self._current = (mission.name, split)
             self._segment_index = 0
+            self._intervals: list[float] = []
+            self._rate_checked = False
             with ThreadPoolExecutor(max_workers=max(1, cfg.decode_workers)) as pool:
 
                 def decoded_frames():
@@ -637,6 +639,7 @@ class LimoDatasetWriter:
             stamps, ids, states = stamps[keep], ids[keep], states[keep]
         if not batch:
             return
+        self._check_frame_rate(stamps, mission)
         teleop = teleop_samples(track, stamps, ids, mission.name, cfg.teleop, cfg.max_pose_gap_s)
         for reason in teleop.reasons:
             if reason is not None:
@@ -671,6 +674,24 @@ class LimoDatasetWriter:
             )
             self._add(item, report, drops)
         self.timings["add_frame_s"] += time.perf_counter() - t_add
+
+    def _check_frame_rate(self, stamps: np.ndarray, mission: Mission) -> None:
+        """A key camera at another rate than ``fps`` would make every frame an episode split (or, before
+        those splits, every LeRobot timestamp wrong): refuse it early, naming the rate to pass."""
+        if self._rate_checked:
+            return
+        self._intervals.extend(np.diff(stamps).tolist())
+        if len(self._intervals) < 8:
+            return
+        self._rate_checked = True
+        period = float(np.median(self._intervals))
+        fps = self.config.fps
+        if abs(period * fps - 1.0) > 0.25:
+            raise MissionError(
+                f"mission {mission.name}: the {self.config.assembly.key_camera} camera runs at about "
+                f"{1.0 / period:.2f} Hz but the dataset fps is {fps}; pass --fps={round(1.0 / period)} "
+                "(LeRobot's timestamps are frame_index / fps)"
+            )
 
     def _elevation_batch(self, batch, stamps, map_track, report) -> np.ndarray:
         n = len(batch)

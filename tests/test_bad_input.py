@@ -345,3 +345,12 @@ def test_episode_split_where_a_frame_is_dropped(tmp_path, capsys, fmt):
         inside = episode == e
         since_first = source[inside] - source[inside][0]
         assert np.abs(timestamp[inside] - since_first).max() <= 0.5 / ds.fps
+
+
+def test_camera_rate_other_than_fps_is_an_error(tmp_path, capsys):
+    bag = write_bag(tmp_path / "bags", "mcap", small_recording(image_hz=5.0))
+    topics = write_yaml(tmp_path / "topics.yaml", mapping())
+    code, _, err = _convert(capsys, bag, topics, tmp_path / "ds")
+    assert code == 1 and "runs at about 5.00 Hz but the dataset fps is 10; pass --fps=5" in err
+    code, out, _ = _convert(capsys, bag, topics, tmp_path / "ds", "--fps=5")
+    assert code == 0 and "kept 15, 1 episode(s)" in out

@@ -40,6 +40,7 @@ def _convert(bags, root, *extra):
         "--image_width=48",
         "--progress=false",
         "--teleop.variant=released",  # shorter goal times: most frames get a teleop sample
+        "--fps=2",  # the synthetic camera rate below
         *extra,
     ]
     assert convert_cli.main(args) == 0
