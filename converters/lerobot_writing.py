@@ -1,7 +1,7 @@
 """LeRobot's dataset writer, tuned for offline conversion.
 
 :class:`LimoLeRobotDataset` is a ``LeRobotDataset`` whose episodes are written exactly as LeRobot writes them
-(same parquet, videos, metadata and stats keys), with four changes for converting recordings rather than
+(same parquet, videos, metadata and stats keys), with these changes for converting recordings rather than
 recording live:
 
 - Video frames are never dropped. LeRobot's streaming encoder drops a frame when its queue stays full for
@@ -22,6 +22,9 @@ The encoder comes through LeRobot's ``_build_streaming_encoder`` hook. The stats
 no hook in LeRobot 0.6.1: :class:`OfflineDatasetWriter` runs LeRobot's own ``save_episode`` code with those
 few names bound to ours (:func:`_with_globals`). Nothing process-wide is replaced, so any other
 ``LeRobotDataset`` written in the same process, in any thread, is written exactly as LeRobot writes it.
+
+:func:`replace_feature_values` writes a copy of a dataset with new values for existing features (what
+limo-label needs and ``lerobot.datasets.dataset_tools`` cannot do), with the same stats.
 """
 
 from __future__ import annotations
