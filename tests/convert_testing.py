@@ -202,14 +202,15 @@ def _messages(ts, rec: Recording):
                 (f"/boxi/hdr/{cam}/image_raw/compressed", "sensor_msgs/msg/CompressedImage", t0 + t, msg)
             )
         if k == 0:
-            out.append(
-                (
-                    "/boxi/hdr/front/camera_info",
-                    "sensor_msgs/msg/CameraInfo",
-                    t0 + t,
-                    _camera_info(ts, t0 + t, rec.image_hw),
+            for cam in rec.cameras:
+                out.append(
+                    (
+                        f"/boxi/hdr/{cam}/camera_info",
+                        "sensor_msgs/msg/CameraInfo",
+                        t0 + t,
+                        _camera_info(ts, t0 + t, rec.image_hw),
+                    )
                 )
-            )
     odo_t = rec.times(rec.odom_hz)
     base = base_pose_odom(odo_t)
     base_in_dlio = se2.compose(np.broadcast_to(ODOM_IN_DLIO, base.shape), base)
@@ -313,7 +314,8 @@ def write_ros1_mission(
             for topic, msgtype, t_abs, msg in items:
                 if topic not in conns:
                     conns[topic] = writer.add_connection(topic, msgtype, typestore=ts)
-                writer.write(conns[topic], int(round((t_abs + 0.002) * 1e9)), ts.serialize_ros1(msg, msgtype))
+                data = msg if isinstance(msg, bytes) else ts.serialize_ros1(msg, msgtype)  # bytes: as given
+                writer.write(conns[topic], int(round((t_abs + 0.002) * 1e9)), data)
     return folder
 
 
@@ -329,7 +331,8 @@ def write_ros2_mission(path: Path, rec: Recording, storage: str = "sqlite3") -> 
         for topic, msgtype, t_abs, msg in msgs:
             if topic not in conns:
                 conns[topic] = writer.add_connection(topic, msgtype, typestore=ts)
-            writer.write(conns[topic], int(round((t_abs + 0.002) * 1e9)), ts.serialize_cdr(msg, msgtype))
+            data = msg if isinstance(msg, bytes) else ts.serialize_cdr(msg, msgtype)  # bytes: as given
+            writer.write(conns[topic], int(round((t_abs + 0.002) * 1e9)), data)
     return path
 
 
