@@ -32,12 +32,26 @@ import torch
 
 from lerobot_limo import dataset_schema as schema
 from lerobot_limo import metrics
+from lerobot_limo.video_backend import video_backend
+
+
+def load_world(path: Path):
+    """The true heightfield of a mission's ground truth (also of npz files from older limo-synth versions,
+    which store the same world_* arrays)."""
+    from lerobot_limo.sim.world import SyntheticWorld
+
+    with np.load(path) as f:
+        return SyntheticWorld(
+            f["world_height"],
+            float(f["world_resolution"]),
+            tuple(f["world_origin_xy"].tolist()),
+            f["world_obstacle"],
+        )
 
 
 def load_split(dataset, meta: dict, split: str, ground_truth: dict[str, Path]):
     """All frames of ``split``: images, goals, sources, labels and true-heightfield maps, batched."""
     from lerobot_limo.gridmap import robot_centric_crop
-    from lerobot_limo.sim.ground_truth import load_ground_truth
 
     worlds = {}
     image_key = dataset.meta.camera_keys[0]
@@ -47,7 +61,7 @@ def load_split(dataset, meta: dict, split: str, ground_truth: dict[str, Path]):
     for e in episodes:
         mission = e["mission"]
         if mission not in worlds:
-            worlds[mission] = load_ground_truth(ground_truth[mission]).world
+            worlds[mission] = load_world(ground_truth[mission])
         for i in np.flatnonzero(ep_col == e["episode_index"]):
             item = dataset[int(i)]
             out["image"].append(item[image_key])
@@ -200,7 +214,7 @@ def main() -> None:
     root = demo / "dataset"
     meta = json.loads((root / "meta" / "limo.json").read_text())
     ground_truth = {p.stem: p for p in (demo / "synthetic" / "ground_truth").glob("*.npz")}
-    dataset = LeRobotDataset(meta.get("repo_id", "local/limo_demo"), root=root)
+    dataset = LeRobotDataset(meta.get("repo_id", "local/limo_demo"), root=root, video_backend=video_backend())
     image_key, train = load_split(dataset, meta, "train", ground_truth)
     _, test = load_split(dataset, meta, "test", ground_truth)
     checkpoint = next(demo.glob("train_*/checkpoints/last/pretrained_model"))

@@ -1,0 +1,830 @@
+"""The paper's effect, measured: D_TEL- versus D_AUG-trained LiMo beside the baselines, over several seeds.
+
+The whole pipeline of the paper (sections III-IV, docs/DESIGN.md sections 3-5) at a CPU-affordable scale,
+once per seed:
+
+1. ``synth``: synthesise ``train_missions`` + ``test_missions`` GrandTour-format missions in worlds of
+   ``--difficulty`` (default ``mixed``: a straight line meets obstacles on a good share of goals);
+2. ``convert``: convert them (teleop slot plus ``goals_per_frame`` MPPI goal slots per frame, the
+   held-out missions in the ``test`` split);
+3. ``train_k<K>``: one ``lerobot-train --policy.type=limo`` run (a subprocess, as a user would run it) per
+   entry of ``ablation_goals``: K = 0 is D_TEL (teleop goals only), K = ``goals_per_frame`` is D_AUG, the
+   others use the first K geometric slots of each frame (the paper's figure 6 ablation);
+4. ``eval``: `lerobot_limo.evaluation.evaluate` on the held-out missions with every trained policy, the
+   straight line, the recorded paths, the dataset labels and the oracle planner, collisions and geodesic
+   distances on the worlds' true heightfields (paper IV-C), plus path-shape statistics of every method
+   (length over geodesic distance, waypoint jitter);
+5. ``closed_loop`` (when the simulator's closed-loop rollout is installed): the D_TEL and D_AUG policies
+   driving in the held-out worlds.
+
+The report (``report.md`` and ``report.json`` in ``--output_dir``) gives mean and spread (sample standard
+deviation, min-max) over the seeds and says, per seed, whether the paper's ordering held: on D_AUG goals
+D_AUG-trained above D_TEL-trained, and D_AUG-trained at least as good as the straight line in SPL with fewer
+collisions. It is a hypothesis test at small scale (a small random backbone trained for minutes), not a
+reproduction of table II.
+
+Every stage writes a ``stage.json`` marker holding its settings; a rerun reuses every finished stage whose
+settings (and upstream stages) are unchanged, so an interrupted run resumes where it stopped.
+
+Examples::
+
+    PYTHONPATH=. python benchmarks/paper_effect.py --output_dir=outputs/paper_effect        # defaults
+    PYTHONPATH=. python benchmarks/paper_effect.py --output_dir=/tmp/pe_smoke --seeds='[0]' \\
+        --train_missions=1 --test_missions=1 --duration_s=12 --train_steps=4 --ablation_goals='[0,2]' \\
+        --goals_per_frame=2
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import logging
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lerobot_limo.video_backend import video_backend
+
+logger = logging.getLogger("paper_effect")
+
+REPO_ID = "local/limo_paper_effect"
+STAGE_FILE = "stage.json"
+
+
+@dataclass
+class BackboneConfig:
+    """The small, randomly initialised LiMo network trained here (``--policy.*`` flags of lerobot-train).
+
+    Args:
+        hidden_size / num_layers / num_heads / mlp_ratio / patch_size: DINOv2 architecture (random weights,
+            nothing downloaded).
+        image_height / image_width: policy input size (multiples of patch_size); also the stored size.
+        decoder_layers / decoder_heads / dim_feedforward / dropout: the waypoint decoder.
+    """
+
+    hidden_size: int = 96
+    num_layers: int = 4
+    num_heads: int = 4
+    mlp_ratio: int = 2
+    patch_size: int = 14
+    image_height: int = 112
+    image_width: int = 168
+    decoder_layers: int = 2
+    decoder_heads: int = 4
+    dim_feedforward: int = 384
+    dropout: float = 0.0
+
+    def policy_flags(self) -> list[str]:
+        flags = {
+            "pretrained_backbone": "",
+            "backbone_hidden_size": self.hidden_size,
+            "backbone_num_layers": self.num_layers,
+            "backbone_num_heads": self.num_heads,
+            "backbone_mlp_ratio": self.mlp_ratio,
+            "backbone_patch_size": self.patch_size,
+            "backbone_image_size": self.image_height,
+            "freeze_backbone": "false",
+            "image_size": f"[{self.image_height}, {self.image_width}]",
+            "n_decoder_layers": self.decoder_layers,
+            "n_heads": self.decoder_heads,
+            "dim_feedforward": self.dim_feedforward,
+            "dropout": self.dropout,
+        }
+        return [f"--policy.{k}={v}" for k, v in flags.items()]
+
+
+@dataclass
+class PaperEffectConfig:
+    """``benchmarks/paper_effect.py`` options (defaults: about an hour on 2 CPU cores for 3 seeds).
+
+    Args:
+        output_dir: where every stage and the report go (reused stage by stage on a rerun).
+        seeds: one full pipeline per seed (worlds, labels, training and oracle seeds all derive from it).
+        train_missions / test_missions: synthetic missions per seed for training and held out.
+        duration_s: length of each mission (s).
+        difficulty: world difficulty preset of the simulator (open, mixed, cluttered).
+        camera_rate_hz: camera rate of the missions and dataset fps (fewer frames, fewer labels).
+        elevation_rate_hz: GridMap rate of the missions.
+        render_height / render_width: rendered camera size before conversion.
+        goals_per_frame: K geometric (MPPI) goal slots per frame in the dataset (paper: 10); D_AUG uses all.
+        ablation_goals: geometric goals per frame of each trained policy; 0 is D_TEL, ``goals_per_frame``
+            is D_AUG (both are always trained).
+        planner_population / planner_iterations: MPPI samples and iterations for the labels and the oracle
+            (released planner: 512 and 15; lowered for a CPU budget).
+        train_steps / batch_size / learning_rate: lerobot-train settings (one-cycle schedule to this peak).
+        eval_frame_stride: evaluate every n-th held-out frame.
+        closed_loop: also run the closed-loop benchmark of the D_TEL and D_AUG policies when available.
+        closed_loop_episodes: closed-loop episodes per held-out world and policy.
+        device: "cpu" or "cuda" (labelling, training, evaluation).
+        backbone: the small network (see `BackboneConfig`).
+        progress: progress bars.
+    """
+
+    output_dir: Path = Path("outputs/paper_effect")
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    train_missions: int = 4
+    test_missions: int = 1
+    duration_s: float = 60.0
+    difficulty: str = "mixed"
+    camera_rate_hz: int = 3
+    elevation_rate_hz: float = 5.0
+    render_height: int = 240
+    render_width: int = 360
+    goals_per_frame: int = 10
+    ablation_goals: list[int] = field(default_factory=lambda: [0, 1, 4, 10])
+    planner_population: int = 128
+    planner_iterations: int = 8
+    train_steps: int = 800
+    batch_size: int = 8
+    learning_rate: float = 1e-3
+    eval_frame_stride: int = 1
+    closed_loop: bool = True
+    closed_loop_episodes: int = 4
+    device: str = "cpu"
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    progress: bool = True
+
+    def __post_init__(self):
+        if not self.seeds:
+            raise ValueError("--seeds must name at least one seed")
+        if self.train_missions < 1 or self.test_missions < 1:
+            raise ValueError(
+                f"--train_missions ({self.train_missions}) and --test_missions ({self.test_missions}) "
+                "must both be >= 1"
+            )
+        if self.goals_per_frame < 1:
+            raise ValueError(f"--goals_per_frame must be >= 1 (D_AUG needs them), got {self.goals_per_frame}")
+        bad = [k for k in self.ablation_goals if not 0 <= k <= self.goals_per_frame]
+        if bad:
+            raise ValueError(f"--ablation_goals {bad} outside 0..goals_per_frame={self.goals_per_frame}")
+        if self.train_steps < 2:
+            raise ValueError(f"--train_steps must be >= 2 (one-cycle schedule), got {self.train_steps}")
+
+    @property
+    def trained_goals(self) -> list[int]:
+        """Geometric goals per frame of every trained policy: 0 (D_TEL), the ablation, K (D_AUG)."""
+        return sorted({0, self.goals_per_frame, *self.ablation_goals})
+
+
+def policy_name(k: int, cfg: PaperEffectConfig) -> str:
+    if k == 0:
+        return "limo_d_tel"
+    if k == cfg.goals_per_frame:
+        return "limo_d_aug"
+    return f"limo_k{k}"
+
+
+def policy_label(k: int, cfg: PaperEffectConfig) -> str:
+    if k == 0:
+        return "LiMo trained on D_TEL"
+    if k == cfg.goals_per_frame:
+        return f"LiMo trained on D_AUG (K={k})"
+    return f"LiMo trained on D_TEL + {k} geometric goals/frame"
+
+
+# ---- stage bookkeeping -------------------------------------------------------------------------------------
+def _fingerprint(settings: dict) -> str:
+    return hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+class Stage:
+    """A resumable stage: done when its folder holds a marker with the same settings fingerprint."""
+
+    def __init__(self, folder: Path, settings: dict):
+        self.folder = Path(folder)
+        self.settings = settings
+        self.fingerprint = _fingerprint(settings)
+
+    @property
+    def marker(self) -> Path:
+        return self.folder / STAGE_FILE
+
+    def done(self) -> dict | None:
+        if not self.marker.is_file():
+            return None
+        data = json.loads(self.marker.read_text())
+        return data if data.get("fingerprint") == self.fingerprint else None
+
+    def start(self) -> None:
+        """Clear what an unfinished or differently configured earlier run of this stage left."""
+        if self.folder.exists():
+            shutil.rmtree(self.folder)
+        self.folder.mkdir(parents=True)
+
+    def finish(self, result: dict, seconds: float) -> dict:
+        data = {"fingerprint": self.fingerprint, "settings": self.settings, "seconds": round(seconds, 1)}
+        data["result"] = result
+        tmp = self.marker.with_suffix(".tmp")
+        tmp.write_text(json.dumps(data, indent=2, default=str))
+        tmp.replace(self.marker)
+        return data
+
+
+def run_stage(stage: Stage, fn, bar=None, name: str = "") -> dict:
+    """Reuse a finished stage or run ``fn(folder) -> result dict``; returns the marker's content."""
+    done = stage.done()
+    if done is not None:
+        if bar is not None:
+            bar.write(f"  {name}: reused ({stage.folder})")
+        return done
+    if bar is not None:
+        bar.write(f"  {name}: running -> {stage.folder}")
+    stage.start()
+    start = time.perf_counter()
+    result = fn(stage.folder)
+    data = stage.finish(result, time.perf_counter() - start)
+    if bar is not None:
+        bar.write(f"  {name}: {data['seconds']:.0f} s")
+    return data
+
+
+# ---- 1. synthesise -------------------------------------------------------------------------------------------
+def synthesise(cfg: PaperEffectConfig, seed: int, folder: Path) -> dict:
+    from lerobot_limo.sim.mission import SyntheticMissionConfig, generate_mission
+
+    mission_cfg = SyntheticMissionConfig(
+        duration_s=cfg.duration_s,
+        image_hw=(cfg.render_height, cfg.render_width),
+        camera_rate_hz=cfg.camera_rate_hz,
+        elevation_rate_hz=cfg.elevation_rate_hz,
+        write_zarr=False,
+        show_progress=False,
+    )
+    _set_difficulty(mission_cfg, cfg.difficulty)
+    missions = []
+    total = cfg.train_missions + cfg.test_missions
+    for i in range(total):
+        # Mission seeds of different pipeline seeds never overlap.
+        m = generate_mission(folder, seed=1000 * seed + i, config=mission_cfg)
+        role = "test" if i >= cfg.train_missions else "train"
+        missions.append({"name": m.name, "split": role, "ground_truth": str(m.ground_truth_npz)})
+    return {"missions": missions}
+
+
+def _set_difficulty(mission_cfg, difficulty: str) -> None:
+    """Select the world difficulty preset on the simulator's mission config (where it has one)."""
+    world = getattr(mission_cfg, "world", None)
+    if world is not None and hasattr(world, "difficulty"):
+        world.difficulty = difficulty
+    elif hasattr(mission_cfg, "difficulty"):
+        mission_cfg.difficulty = difficulty
+    elif difficulty != "mixed":
+        raise ValueError(
+            f"--difficulty={difficulty!r}: this simulator has no world difficulty presets (only its one "
+            "world, which is the 'mixed' preset); pass --difficulty=mixed"
+        )
+
+
+# ---- 2. convert ----------------------------------------------------------------------------------------------
+def planner_config(cfg: PaperEffectConfig):
+    from lerobot_limo.planning import PlannerConfig
+
+    return PlannerConfig(population_size=cfg.planner_population, num_iterations=cfg.planner_iterations)
+
+
+def convert(cfg: PaperEffectConfig, seed: int, synth: dict, folder: Path) -> dict:
+    from lerobot_limo.cli.convert import ConvertConfig, GeometricConfig, GrandTourBagsSource
+    from lerobot_limo.cli.convert import convert as run_convert
+
+    test = [m["name"] for m in synth["missions"] if m["split"] == "test"]
+    split_file = folder / "split.yaml"
+    split_file.write_text("default: train\ntest:\n" + "".join(f"  - '{n}'\n" for n in test))
+    root, _ = run_convert(
+        ConvertConfig(
+            source=GrandTourBagsSource(path=Path(synth["folder"]) / "bags"),
+            repo_id=REPO_ID,
+            root=folder / "dataset",
+            image_height=cfg.backbone.image_height,
+            image_width=cfg.backbone.image_width,
+            with_elevation=True,
+            fps=cfg.camera_rate_hz,
+            split_file=split_file,
+            geometric=GeometricConfig(goals_per_frame=cfg.goals_per_frame, seed=seed),
+            planner=planner_config(cfg),
+            device="cuda" if cfg.device.startswith("cuda") else "cpu",
+            progress=False,
+        )
+    )
+    meta = json.loads((root / "meta" / "limo.json").read_text())
+    episodes = {
+        split: [e["episode_index"] for e in meta["episodes"] if e["split"] == split]
+        for split in ("train", "test")
+    }
+    if not episodes["train"] or not episodes["test"]:
+        raise RuntimeError(f"conversion gave train episodes {episodes['train']} and test {episodes['test']}")
+    return {
+        "root": str(root),
+        "episodes": episodes,
+        "frames": {s: sum(e["num_frames"] for e in meta["episodes"] if e["split"] == s) for s in episodes},
+        "labelling": meta.get("geometric_labelling", {}).get("summary"),
+    }
+
+
+# ---- 3. train ------------------------------------------------------------------------------------------------
+_STEP_RE = re.compile(r"Training:.*?(\d+)/(\d+) \[")
+
+
+def train(cfg: PaperEffectConfig, seed: int, k: int, dataset: dict, folder: Path) -> dict:
+    """One lerobot-train run on D_TEL (k = 0) or teleop + the first k geometric slots per frame."""
+    sources = "[teleop]" if k == 0 else "[teleop, geometric]"
+    run_dir = folder / "run"
+    command = [
+        str(Path(sys.executable).with_name("lerobot-train")),
+        "--policy.type=limo",
+        f"--dataset.repo_id={REPO_ID}",
+        f"--dataset.root={dataset['root']}",
+        f"--dataset.episodes=[{', '.join(str(e) for e in dataset['episodes']['train'])}]",
+        f"--output_dir={run_dir}",
+        f"--job_name=paper_effect_s{seed}_k{k}",
+        f"--policy.device={cfg.device}",
+        "--policy.push_to_hub=false",
+        f"--policy.train_goal_sources={sources}",
+        f"--policy.optimizer_lr={cfg.learning_rate}",
+        *cfg.backbone.policy_flags(),
+        f"--steps={cfg.train_steps}",
+        f"--batch_size={cfg.batch_size}",
+        "--num_workers=0",
+        f"--dataset.video_backend={video_backend()}",
+        f"--save_freq={cfg.train_steps}",
+        f"--log_freq={max(cfg.train_steps // 10, 1)}",
+        f"--seed={seed}",
+    ]
+    if 0 < k < cfg.goals_per_frame:
+        command.append(f"--policy.train_geometric_goals_per_frame={k}")
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+    log_path = folder / "train.log"
+    code = _run_logged(command, env, log_path, cfg.train_steps, f"seed {seed} k={k}", cfg.progress)
+    text = log_path.read_text()
+    if code != 0:
+        raise RuntimeError(
+            f"lerobot-train (seed {seed}, k={k}) failed (exit {code}); log {log_path}:\n{text[-2000:]}"
+        )
+    losses = [float(m) for m in re.findall(r" loss:([0-9.eE+-]+)", text)]
+    checkpoint = run_dir / "checkpoints" / "last" / "pretrained_model"
+    return {"checkpoint": str(checkpoint), "logged_losses": losses, "command": " ".join(command[1:])}
+
+
+def _run_logged(command, env, log_path: Path, steps: int, desc: str, progress: bool) -> int:
+    """Run lerobot-train with its whole output in ``log_path`` and one progress bar here."""
+    from tqdm import tqdm
+
+    with (
+        log_path.open("w") as log,
+        tqdm(total=steps, desc=f"    train {desc}", unit="step", leave=False, disable=not progress) as bar,
+        subprocess.Popen(
+            command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True
+        ) as proc,
+    ):
+        for line in proc.stdout:
+            log.write(line)
+            match = _STEP_RE.search(line)
+            if match:
+                bar.update(int(match.group(1)) - bar.n)
+        return proc.wait()
+
+
+# ---- 4. evaluate ---------------------------------------------------------------------------------------------
+def path_shape(paths: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Per-path shape statistics of ``paths (P, N, 3)`` starting at the robot (the origin).
+
+    length_m: sum of segment lengths (the SPL's p); jitter_m: mean norm of the xy second differences (a
+    smooth path at constant speed has ~0); heading_error_rad: mean |yaw - direction of travel| over moving
+    segments (how far the predicted yaw is from where the path goes).
+    """
+    xy = torch.cat([torch.zeros_like(paths[:, :1, :2]), paths[..., :2]], dim=1)
+    seg = xy[:, 1:] - xy[:, :-1]
+    seg_len = seg.norm(dim=-1)
+    jitter = (xy[:, 2:] - 2 * xy[:, 1:-1] + xy[:, :-2]).norm(dim=-1).mean(dim=-1)
+    travel = torch.atan2(seg[..., 1], seg[..., 0])
+    diff = torch.remainder(travel - paths[..., 2] + torch.pi, 2 * torch.pi) - torch.pi
+    moving = seg_len > 0.02
+    heading = (diff.abs() * moving).sum(-1) / moving.sum(-1).clamp(min=1)
+    return {"length_m": seg_len.sum(-1), "jitter_m": jitter, "heading_error_rad": heading}
+
+
+class ShapeRecorder:
+    """Wraps a method's ``predict`` and keeps the shape statistics of its paths on every used slot."""
+
+    def __init__(self, predict):
+        self.predict = predict
+        self.stats: dict[str, list[torch.Tensor]] = {}
+
+    def __call__(self, batch):
+        paths = torch.as_tensor(self.predict(batch)).float()
+        used = (batch.sources >= 0) & torch.isfinite(batch.goals).all(dim=-1)
+        for key, value in path_shape(torch.nan_to_num(paths[used.to(paths.device)][..., :3]).cpu()).items():
+            self.stats.setdefault(key, []).append(value)
+        return paths
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: torch.cat(v).numpy() for k, v in self.stats.items()}
+
+
+def ground_truth_elevation_fn(dataset_meta: dict, gt_files: dict[str, str]):
+    """Evaluation maps from the synthetic worlds' true heightfields, cropped at each frame's pose."""
+    from lerobot_limo.gridmap import robot_centric_crop
+    from lerobot_limo.sim.ground_truth import load_ground_truth
+
+    episode_mission = {e["episode_index"]: e["mission"] for e in dataset_meta["episodes"]}
+    cache: dict[str, object] = {}
+
+    def fn(episode: int, state: np.ndarray, stored) -> np.ndarray:
+        mission = episode_mission[int(episode)]
+        if mission not in cache:
+            cache[mission] = load_ground_truth(gt_files[mission]).world
+        return robot_centric_crop(cache[mission], state).astype(np.float32)
+
+    return fn
+
+
+def evaluate(
+    cfg: PaperEffectConfig, seed: int, synth: dict, dataset: dict, trained: dict, folder: Path
+) -> dict:
+    """Open-loop evaluation of every trained policy and baseline on the held-out missions (paper IV-C)."""
+    try:
+        from lerobot_limo.evaluation import evaluate as _  # noqa: F401  (the evaluation library)
+    except ImportError:
+        return _evaluate_with_demo_report(cfg, seed, synth, dataset, trained, folder)
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot_limo.evaluation.methods import resolve_methods
+
+    from lerobot_limo import dataset_schema as schema
+    from lerobot_limo.evaluation import EvalConfig, Method, policy_method
+    from lerobot_limo.evaluation import evaluate as run_evaluation
+
+    ds = LeRobotDataset(REPO_ID, root=dataset["root"], video_backend=video_backend())
+    meta = json.loads((Path(dataset["root"]) / "meta" / "limo.json").read_text())
+    gt = {m["name"]: m["ground_truth"] for m in synth["missions"]}
+    methods, recorders = [], {}
+    for k, entry in sorted(trained.items()):
+        base = policy_method(
+            entry["checkpoint"], cfg.device, name=policy_name(k, cfg), label=policy_label(k, cfg)
+        )
+        methods.append(base)
+    for base in resolve_methods(["straight_line", "recorded", "labels", "planner"], None, cfg.device, 5.0):
+        methods.append(base)
+    wrapped = []
+    for base in methods:
+        recorders[base.name] = ShapeRecorder(base.predict)
+        wrapped.append(Method(base.name, recorders[base.name], base.label, base.goal_sources))
+    results = run_evaluation(
+        ds,
+        wrapped,
+        EvalConfig(
+            split="test",
+            frame_stride=cfg.eval_frame_stride,
+            device=cfg.device,
+            seed=seed + 1,
+            planner=planner_config(cfg),
+            gallery_frames=0,
+            progress=cfg.progress,
+        ),
+        elevation_fn=ground_truth_elevation_fn(meta, gt),
+    )
+    out = {"num_frames": results.num_frames, "goal_sets": {}, "labels": results.method_labels}
+    rec = results.records
+    for key, gs in results.goal_sets.items():
+        in_set = np.isin(rec.source, {"d_tel": [schema.SOURCE_TELEOP]}.get(key, [0, 1]))
+        entry = {
+            "num_goals": gs.num_goals,
+            "num_goals_before_filter": gs.num_goals_before_filter,
+            "methods": {},
+        }
+        for name, scores in gs.methods.items():
+            s = rec.scores[name]
+            chosen = in_set & rec.kept & s.scored
+            shape = recorders[name].arrays()
+            success = chosen & s.success
+            ratio = shape["length_m"][success] / np.maximum(rec.shortest_m[success], 1e-3)
+            entry["methods"][name] = {
+                "collision": scores.collision,
+                "success": scores.success,
+                "spl": scores.spl,
+                "n": scores.n,
+                "length_over_geodesic_on_success": float(np.mean(ratio)) if ratio.size else float("nan"),
+                "jitter_cm": 100 * float(np.mean(shape["jitter_m"][chosen])),
+                "heading_error_rad": float(np.mean(shape["heading_error_rad"][chosen])),
+            }
+        out["goal_sets"][key] = entry
+    (folder / "eval.json").write_text(json.dumps(out, indent=2))
+    return out
+
+
+def _evaluate_with_demo_report(cfg, seed, synth, dataset, trained, folder: Path) -> dict:
+    """The same table through limo-demo's evaluator, for trees without the evaluation library (shape
+    statistics then cover every goal of a set, not only those the oracle reaches)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_limo.evaluation import demo_report as dr
+    from lerobot_limo.modeling_limo import LimoPolicy
+
+    ds = LeRobotDataset(REPO_ID, root=dataset["root"], video_backend=video_backend())
+    meta = json.loads((Path(dataset["root"]) / "meta" / "limo.json").read_text())
+    gt = {m["name"]: m["ground_truth"] for m in synth["missions"]}
+    candidates, labels = [], {}
+    for k, entry in sorted(trained.items()):
+        policy = LimoPolicy.from_pretrained(entry["checkpoint"]).to(cfg.device)
+        pre, post = make_pre_post_processors(policy.config, pretrained_path=entry["checkpoint"])
+        candidates.append(dr.PolicyUnderTest(policy_name(k, cfg), policy, pre, post))
+        labels[policy_name(k, cfg)] = policy_label(k, cfg)
+    elevation = ground_truth_elevation_fn(meta, gt)
+    result = dr.evaluate_policy_on_dataset(
+        candidates,
+        ds,
+        dataset["episodes"]["test"],
+        frame_stride=cfg.eval_frame_stride,
+        elevation_fn=lambda ep, states, stored: np.stack([elevation(ep, s, None) for s in states]),
+        planner_config=planner_config(cfg),
+        seed=seed + 1,
+    )
+    frames = result["frames"]
+    rename = {dr.STRAIGHT_LINE: "straight_line", dr.LABELS: "labels", dr.ORACLE: "planner"}
+    labels |= {v: k for k, v in rename.items()}
+    paths_of = dict(result["predictions"]) | {"labels": frames.labels, "planner": result["oracle_paths"]}
+    out = {"num_frames": result["num_frames"], "goal_sets": {}, "labels": labels, "evaluator": "demo_report"}
+    for key, (set_name, sources) in zip(("d_tel", "d_aug"), dr.GOAL_SETS.items(), strict=True):
+        gs = result["goal_sets"][set_name]
+        in_set = torch.isin(frames.sources, torch.tensor(sources))
+        entry = {"num_goals": gs["num_goals"], "num_goals_before_filter": gs["num_goals_before_filter"]}
+        entry["methods"] = {}
+        for method, m in gs["methods"].items():
+            name = rename.get(method, method)
+            if name in paths_of:
+                shape = path_shape(torch.nan_to_num(paths_of[name][in_set]).float())
+            else:
+                goals = torch.nan_to_num(frames.goals[in_set])
+                shape = path_shape(dr.straight_line_paths(goals))
+            entry["methods"][name] = {
+                "collision": m["collision_pct"],
+                "success": m["success_pct"],
+                "spl": m["spl_pct"],
+                "n": m["num_problems"],
+                "length_over_geodesic_on_success": float("nan"),
+                "jitter_cm": 100 * float(shape["jitter_m"].mean()),
+                "heading_error_rad": float(shape["heading_error_rad"].mean()),
+            }
+        if key == "d_tel" and "labels" in entry["methods"]:
+            entry["methods"]["recorded"] = entry["methods"]["labels"]
+        out["goal_sets"][key] = entry
+    (folder / "eval.json").write_text(json.dumps(out, indent=2))
+    return out
+
+
+# ---- report --------------------------------------------------------------------------------------------------
+def spread(values: list[float]) -> dict:
+    v = np.asarray([x for x in values if x == x], dtype=np.float64)
+    if v.size == 0:
+        return {"mean": float("nan"), "std": float("nan"), "min": float("nan"), "max": float("nan"), "n": 0}
+    return {
+        "mean": float(v.mean()),
+        "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+        "min": float(v.min()),
+        "max": float(v.max()),
+        "n": int(v.size),
+    }
+
+
+def aggregate(per_seed: dict[int, dict]) -> dict:
+    """Mean and spread over seeds of every (goal set, method, metric)."""
+    out: dict = {}
+    for ev in per_seed.values():
+        for key, gs in ev["goal_sets"].items():
+            for method, m in gs["methods"].items():
+                for metric, value in m.items():
+                    out.setdefault(key, {}).setdefault(method, {}).setdefault(metric, []).append(value)
+    return {
+        key: {method: {metric: spread(v) for metric, v in ms.items()} for method, ms in methods.items()}
+        for key, methods in out.items()
+    }
+
+
+def hypothesis_checks(ev: dict) -> dict:
+    """The paper's ordering on D_AUG goals, for one seed's evaluation."""
+    aug = ev["goal_sets"]["d_aug"]["methods"]
+    d_aug, d_tel, line = aug.get("limo_d_aug"), aug.get("limo_d_tel"), aug.get("straight_line")
+    if not (d_aug and d_tel and line):
+        return {}
+    return {
+        "d_aug_spl_above_d_tel": d_aug["spl"] > d_tel["spl"],
+        "d_aug_spl_at_least_straight_line": d_aug["spl"] >= line["spl"],
+        "d_aug_fewer_collisions_than_straight_line": d_aug["collision"] < line["collision"],
+    }
+
+
+def _cell(stats: dict, metric: str) -> str:
+    s = stats.get(metric)
+    if s is None or s["n"] == 0:
+        return "-"
+    return f"{s['mean']:.1f} ± {s['std']:.1f}"
+
+
+def format_report(cfg: PaperEffectConfig, report: dict) -> str:
+    agg, labels = report["aggregate"], report["labels"]
+    seeds = report["seeds"]
+    order = [policy_name(k, cfg) for k in (0, cfg.goals_per_frame)]
+    order += ["straight_line", "recorded", "labels", "planner"]
+    lines = [
+        "# Paper effect (benchmarks/paper_effect.py)",
+        "",
+        f"Seeds {seeds}; per seed {cfg.train_missions} training + {cfg.test_missions} held-out synthetic "
+        f"missions of {cfg.duration_s:.0f} s in `{cfg.difficulty}` worlds, cameras at {cfg.camera_rate_hz} Hz, "
+        f"{cfg.goals_per_frame} MPPI goals per frame (population {cfg.planner_population}, "
+        f"{cfg.planner_iterations} iterations); lerobot-train {cfg.train_steps} steps, batch {cfg.batch_size}, "
+        f"peak lr {cfg.learning_rate}, random DINOv2 ({cfg.backbone.num_layers} layers, width "
+        f"{cfg.backbone.hidden_size}). Mean ± sample std over seeds.",
+        "",
+        "## Collision % / success % / SPL % (held-out missions, goals the oracle reaches)",
+        "",
+        "| method | D_TEL goals: Col | Succ | SPL | D_AUG goals: Col | Succ | SPL |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for method in order:
+        cells = []
+        for key in ("d_tel", "d_aug"):
+            stats = agg.get(key, {}).get(method)
+            cells += (
+                ["-"] * 3 if stats is None else [_cell(stats, m) for m in ("collision", "success", "spl")]
+            )
+        lines.append(f"| {labels.get(method, method)} | " + " | ".join(cells) + " |")
+    goals = {
+        key: [report["per_seed"][str(s)]["goal_sets"][key]["num_goals"] for s in seeds]
+        for key in ("d_tel", "d_aug")
+    }
+    lines += [
+        "",
+        f"Goals per seed after the oracle filter: D_TEL {goals['d_tel']}, D_AUG {goals['d_aug']}.",
+        "",
+    ]
+    lines += [
+        "## Ablation: SPL % against geometric goals per frame",
+        "",
+        "| geometric goals / frame | D_TEL goals SPL | D_AUG goals SPL | D_AUG goals Col |",
+        "|---|---|---|---|",
+    ]
+    for k in cfg.trained_goals:
+        name = policy_name(k, cfg)
+        tel, aug = agg.get("d_tel", {}).get(name, {}), agg.get("d_aug", {}).get(name, {})
+        lines.append(f"| {k} | {_cell(tel, 'spl')} | {_cell(aug, 'spl')} | {_cell(aug, 'collision')} |")
+    lines += [
+        "",
+        "## Path shape (D_AUG goals): length / geodesic distance on successes, jitter, heading error",
+        "",
+        "| method | length / geodesic | jitter (cm, mean xy 2nd difference) | heading error (rad) |",
+        "|---|---|---|---|",
+    ]
+    for method in order:
+        stats = agg.get("d_aug", {}).get(method)
+        if stats is None:
+            continue
+        lines.append(
+            f"| {labels.get(method, method)} | {stats['length_over_geodesic_on_success']['mean']:.2f} | "
+            f"{stats['jitter_cm']['mean']:.2f} | {stats['heading_error_rad']['mean']:.2f} |"
+        )
+    lines += ["", "## The paper's ordering on D_AUG goals, per seed", ""]
+    checks = report["hypothesis"]
+    if checks:
+        names = list(next(iter(checks.values())))
+        lines += ["| seed | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+        for seed, c in checks.items():
+            lines.append(f"| {seed} | " + " | ".join("yes" if c.get(n) else "no" for n in names) + " |")
+    lines += ["", "## Stage times (s)", "", "| seed | stage | seconds |", "|---|---|---|"]
+    for seed, stages in report["stage_seconds"].items():
+        for stage, sec in stages.items():
+            lines.append(f"| {seed} | {stage} | {sec:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+# ---- driver --------------------------------------------------------------------------------------------------
+SYNTH_FIELDS = (
+    "train_missions",
+    "test_missions",
+    "duration_s",
+    "difficulty",
+    "camera_rate_hz",
+    "elevation_rate_hz",
+    "render_height",
+    "render_width",
+)
+
+
+def run_seed(cfg: PaperEffectConfig, seed: int, bar) -> tuple[dict, dict]:
+    """Every stage of one seed (each reused when already done); returns its evaluation and stage times."""
+    base = Path(cfg.output_dir) / f"seed_{seed}"
+    times: dict[str, float] = {}
+
+    s_synth = Stage(base / "synth", {k: getattr(cfg, k) for k in SYNTH_FIELDS} | {"seed": seed})
+    synth = run_stage(
+        s_synth, lambda f: synthesise(cfg, seed, f) | {"folder": str(f)}, bar, f"seed {seed} synth"
+    )
+    times["synth"] = synth["seconds"]
+    bar.update()
+
+    conv_settings = {
+        "upstream": s_synth.fingerprint,
+        "goals_per_frame": cfg.goals_per_frame,
+        "planner": [cfg.planner_population, cfg.planner_iterations],
+        "image": [cfg.backbone.image_height, cfg.backbone.image_width],
+    }
+    s_conv = Stage(base / "convert", conv_settings)
+    conv = run_stage(s_conv, lambda f: convert(cfg, seed, synth["result"], f), bar, f"seed {seed} convert")
+    times["convert"] = conv["seconds"]
+    bar.update()
+
+    trained = {}
+    for k in cfg.trained_goals:
+        train_settings = {
+            "upstream": s_conv.fingerprint,
+            "k": k,
+            "steps": cfg.train_steps,
+            "batch": cfg.batch_size,
+            "lr": cfg.learning_rate,
+            "backbone": asdict(cfg.backbone),
+        }
+        s_train = Stage(base / f"train_k{k}", train_settings)
+        done = run_stage(
+            s_train,
+            functools.partial(train, cfg, seed, k, conv["result"]),
+            bar,
+            f"seed {seed} train k={k}",
+        )
+        trained[k] = done["result"] | {"fingerprint": s_train.fingerprint}
+        times[f"train_k{k}"] = done["seconds"]
+        bar.update()
+
+    eval_settings = {
+        "trained": {k: v["fingerprint"] for k, v in trained.items()},
+        "stride": cfg.eval_frame_stride,
+        "planner": [cfg.planner_population, cfg.planner_iterations],
+    }
+    s_eval = Stage(base / "eval", eval_settings)
+    ev = run_stage(
+        s_eval,
+        functools.partial(evaluate, cfg, seed, synth["result"], conv["result"], trained),
+        bar,
+        f"seed {seed} eval",
+    )
+    times["eval"] = ev["seconds"]
+    bar.update()
+    return ev["result"], times
+
+
+def run(cfg: PaperEffectConfig) -> dict:
+    """All seeds, then the report (report.json, report.md in ``output_dir``)."""
+    from tqdm import tqdm
+
+    out = Path(cfg.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    per_seed, stage_seconds, hypothesis = {}, {}, {}
+    start = time.perf_counter()
+    total = (3 + len(cfg.trained_goals)) * len(cfg.seeds)
+    with tqdm(total=total, desc="paper effect", unit="stage", disable=not cfg.progress) as bar:
+        for seed in cfg.seeds:
+            ev, times = run_seed(cfg, seed, bar)
+            per_seed[str(seed)] = ev
+            stage_seconds[str(seed)] = times
+            hypothesis[str(seed)] = hypothesis_checks(ev)
+    report = {
+        "config": json.loads(json.dumps(asdict(cfg), default=str)),
+        "seeds": cfg.seeds,
+        "labels": next(iter(per_seed.values()))["labels"],
+        "per_seed": per_seed,
+        "aggregate": aggregate(per_seed),
+        "hypothesis": hypothesis,
+        "stage_seconds": stage_seconds,
+        "total_seconds_this_run": round(time.perf_counter() - start, 1),
+        "machine": f"{os.cpu_count()} CPU threads visible, torch {torch.__version__}",
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    (out / "report.md").write_text(format_report(cfg, report))
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    os.environ.setdefault("SVT_LOG", "1")
+    from lerobot_limo.cli.common import parse_config
+
+    cfg = parse_config(PaperEffectConfig, argv, "paper_effect")
+    if cfg is None:
+        return 1
+    try:
+        run(cfg)
+    except (ValueError, RuntimeError, FileNotFoundError) as err:
+        print(f"paper_effect: error: {err}", file=sys.stderr)
+        return 1
+    print((Path(cfg.output_dir) / "report.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
