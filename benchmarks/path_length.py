@@ -18,6 +18,8 @@ weight; ``randtime`` keeps the N(0, 1) start.
 
     PYTHONPATH=. python benchmarks/path_length.py --demo_dir=outputs/demo --variants before after \\
         --sources teleop --steps 400
+    PYTHONPATH=. python benchmarks/path_length.py --demo_dir=outputs/demo --variants \\
+        --checkpoints outputs/demo/train_d_tel/checkpoints/last/pretrained_model   # score the demo's own
 """
 
 from __future__ import annotations
@@ -193,13 +195,16 @@ def main() -> None:
     parser.add_argument(
         "--demo_dir", type=Path, default=Path("outputs/demo"), help="a limo-demo output folder"
     )
-    parser.add_argument("--variants", nargs="+", default=["before", "after"])
+    parser.add_argument("--variants", nargs="*", default=["before", "after"])
     parser.add_argument("--sources", default="teleop", help="train_goal_sources, comma separated")
     parser.add_argument("--steps", type=int, default=400)
     parser.add_argument("--batch_size", type=int, default=8)
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument(
+        "--checkpoints", nargs="*", default=[], help="also score these trained pretrained_model folders"
+    )
     parser.add_argument("--output", type=Path, default=None, help="JSON lines of the results")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -244,6 +249,12 @@ def main() -> None:
     report(
         "straight line", straight_line_paths(torch.nan_to_num(test["goal"]).view(-1, 3)).view(f, g, -1, 3), {}
     )
+    from lerobot_limo.modeling_limo import LimoPolicy
+
+    for path in args.checkpoints:
+        policy = LimoPolicy.from_pretrained(path).eval()
+        pre, post = make_pre_post_processors(policy.config, pretrained_path=str(path))
+        report(f"checkpoint {path}", predict(policy, pre, post, test, image_key), {})
     for variant in args.variants:
         config = LimoConfig.from_pretrained(checkpoint)
         config.pretrained_backbone = ""
