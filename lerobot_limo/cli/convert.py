@@ -44,6 +44,7 @@ from lerobot_limo.cli.common import parse_config
 from lerobot_limo.dataset_schema import DEFAULT_IMAGE_HW
 from lerobot_limo.planning.config import PlannerConfig
 from lerobot_limo.planning.labeller import GeometricLabelConfig, GeometricLabeller, check_device
+from lerobot_limo.scaleout.config import ExecutorConfig
 
 logger = logging.getLogger("limo-convert")
 
@@ -171,6 +172,9 @@ class ConvertConfig:
         decode_workers: JPEG decoding threads.
         vcodec: video codec.
         progress: show progress bars.
+        executor: scale-out over datatrove tasks (``--executor.type=local|slurm``, ``--executor.tasks``,
+            ``--executor.workers``, slurm fields): one shard per mission, then one merge into ``root``;
+            rerunning resumes (see the README's "Scale-out").
     """
 
     source: SourceConfig = field(default_factory=GrandTourBagsSource)
@@ -198,6 +202,7 @@ class ConvertConfig:
     decode_workers: int = 2
     vcodec: str = "libsvtav1"
     progress: bool = True
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig)
 
     def __post_init__(self):
         if self.source.path is None:
@@ -289,11 +294,19 @@ def main(argv: list[str] | None = None) -> int:
     if cfg is None:
         return 1
     try:
-        root, reports = convert(cfg)
+        if cfg.executor.enabled:
+            from lerobot_limo.scaleout.pipeline import convert_scaled
+
+            root, reports = convert_scaled(cfg)
+        else:
+            root, reports = convert(cfg)
     except (MissionError, FileExistsError, FileNotFoundError, ValueError, RuntimeError) as err:
         print(f"limo-convert: error: {err}", file=sys.stderr)
         return 1
     print(format_summary(reports))
+    if not root.exists():  # --executor.type=slurm: the jobs write it
+        print(f"jobs submitted; the dataset is written to {root} when they finish")
+        return 0
     print(f"dataset written to {root}")
     if cfg.push_to_hub:
         push_limo_dataset(root, cfg.repo_id, private=cfg.private)

@@ -1,0 +1,283 @@
+"""Merge LiMo shards into one LiMo dataset: LeRobot's dataset aggregation plus the LiMo metadata.
+
+:func:`aggregate_limo_shards` runs the steps of ``lerobot.datasets.aggregate.aggregate_datasets`` (LeRobot
+0.6.1) with LeRobot's own functions for the metadata checks, videos (concatenated, timestamps shifted),
+per-episode metadata and tasks, with one step replaced: the data files. LeRobot's ``aggregate_data`` round-
+trips every data file through pandas, which fails for any multi-dimensional feature once ``datasets`` is
+imported (pyarrow ``ArrowTypeError: Did not pass numpy.dtype object`` for ``observation.goal``, shape (G, 3),
+and ``action``, (G, 50, 3)); :func:`_aggregate_data_arrow` shifts ``index`` and ``episode_index`` and maps
+``task_index`` in Arrow instead, one destination file per source file, one row group per episode.
+
+Two more things it leaves to us:
+
+- ``meta/stats.json``: it aggregates each shard's dataset stats as they are, so the stats of the
+  bookkeeping columns ``index`` and ``episode_index`` describe shard-local numbers (every shard starts at
+  0). We aggregate them again with each shard's stats shifted by its frame and episode offsets, which gives
+  what a one-process conversion writes.
+- ``meta/limo.json`` and ``meta/limo_frames.parquet`` (missions, splits, labeller parameters, per-frame source
+  times): concatenated in shard order with episode indices shifted; labeller counts are summed.
+
+The merged dataset is built in ``.<name>.aggregate`` beside the target and moved onto it only when complete
+(`lerobot_limo.io_utils.replace_folder`).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from lerobot_limo.io_utils import LIMO_META_FILE, replace_folder, write_json
+
+logger = logging.getLogger(__name__)
+
+LIMO_FRAMES_FILE = "meta/limo_frames.parquet"
+_SHIFTED_STATS = ("min", "max", "mean", "q01", "q10", "q50", "q90", "q99")
+
+
+@dataclass
+class Shard:
+    """One finished shard: a LiMo dataset holding one mission."""
+
+    mission: str
+    root: Path
+
+
+def _shifted(stats: dict, key: str, offset: int) -> None:
+    if key not in stats:
+        return
+    for stat, value in stats[key].items():
+        if stat in _SHIFTED_STATS or (stat.startswith("q") and stat[1:].isdigit()):
+            stats[key][stat] = np.asarray(value) + offset
+
+
+def merged_stats(shard_stats: list[dict], frame_offsets: list[int], episode_offsets: list[int]) -> dict:
+    """Dataset stats of the merged dataset from the shards' stats (index columns shifted first)."""
+    from lerobot.datasets.compute_stats import aggregate_stats
+
+    shifted = []
+    for stats, frames, episodes in zip(shard_stats, frame_offsets, episode_offsets, strict=True):
+        stats = copy.deepcopy(stats)
+        _shifted(stats, "index", frames)
+        _shifted(stats, "episode_index", episodes)
+        shifted.append(stats)
+    return aggregate_stats(shifted)
+
+
+def _sum_counts(values: list):
+    """Element-wise sum of labeller summaries (numbers added, dicts of counts merged)."""
+    first = values[0]
+    if isinstance(first, dict):
+        keys = {k for v in values for k in v}
+        return {k: _sum_counts([v[k] for v in values if k in v]) for k in sorted(keys)}
+    if isinstance(first, bool) or not isinstance(first, int | float):
+        return first
+    return sum(values)
+
+
+def merged_limo_metadata(
+    shard_metas: list[dict],
+    episode_offsets: list[int],
+    repo_id: str,
+    failed_missions: dict[str, dict] | None = None,
+    scaleout: dict | None = None,
+) -> dict:
+    """``meta/limo.json`` of the merged dataset (shard order = dataset order)."""
+    merged = copy.deepcopy(shard_metas[0])
+    merged["repo_id"] = repo_id
+    merged["episodes"], merged["splits"], merged["missions"] = [], {}, {}
+    for meta, offset in zip(shard_metas, episode_offsets, strict=True):
+        for episode in meta["episodes"]:
+            merged["episodes"].append({**episode, "episode_index": episode["episode_index"] + offset})
+        for split, names in meta["splits"].items():
+            merged["splits"].setdefault(split, []).extend(
+                n for n in names if n not in merged["splits"][split]
+            )
+        merged["missions"].update(meta["missions"])
+    for name, failure in (failed_missions or {}).items():
+        merged["missions"][name] = failure
+    labelling = [m["geometric_labelling"] for m in shard_metas if "geometric_labelling" in m]
+    if labelling:
+        parameters = {
+            k: v for k, v in labelling[0].items() if k not in ("summary", "source_dataset", "created_at")
+        }
+        merged["geometric_labelling"] = {
+            **parameters,
+            "tool": "limo-convert --executor (limo-label per shard, frame ids = merged dataset index)",
+            "summary": _sum_counts([m.get("summary", {}) for m in labelling]),
+        }
+        if "summary" in merged["geometric_labelling"]:
+            s = merged["geometric_labelling"]["summary"]
+            if s.get("seconds") and "plans" in s:
+                s["plans_per_s"] = s["plans"] / s["seconds"]
+    if scaleout is not None:
+        merged["scaleout"] = scaleout
+    return merged
+
+
+def _merged_frames_table(shards: list[Shard], episode_offsets: list[int]):
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    tables = []
+    for shard, offset in zip(shards, episode_offsets, strict=True):
+        table = pq.read_table(shard.root / LIMO_FRAMES_FILE)
+        column = table.schema.get_field_index("episode_index")
+        table = table.set_column(
+            column, "episode_index", pc.add(table.column("episode_index"), pa.scalar(offset, pa.int64()))
+        )
+        tables.append(table)
+    return pa.concat_tables(tables)
+
+
+def _aggregate_data_arrow(src_meta, dst_meta, data_idx: dict, chunk_size: int) -> dict:
+    """LeRobot's ``aggregate_data`` without the pandas round trip (see the module docstring)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+    from lerobot.datasets.io_utils import write_table_one_row_group_per_episode
+    from lerobot.datasets.utils import DEFAULT_DATA_PATH, update_chunk_file_indices
+
+    pairs = sorted(
+        set(zip(src_meta.episodes["data/chunk_index"], src_meta.episodes["data/file_index"], strict=True))
+    )
+    task_map = {
+        int(src_index): int(dst_meta.tasks.loc[name, "task_index"])
+        for name, src_index in src_meta.tasks["task_index"].items()
+    }
+    src_to_dst = {}
+    for src_chunk, src_file in pairs:
+        table = pq.read_table(
+            src_meta.root / DEFAULT_DATA_PATH.format(chunk_index=src_chunk, file_index=src_file)
+        )
+        shifts = {"episode_index": dst_meta.info.total_episodes, "index": dst_meta.info.total_frames}
+        for name, offset in shifts.items():
+            i = table.schema.get_field_index(name)
+            column = table.column(name)
+            table = table.set_column(
+                i, table.schema.field(name), pc.add(column, pa.scalar(offset, column.type))
+            )
+        i = table.schema.get_field_index("task_index")
+        tasks = table.column("task_index")
+        mapped = pa.array([task_map[int(t)] for t in tasks.to_pylist()], type=tasks.type)
+        table = table.set_column(i, table.schema.field("task_index"), mapped)
+        dst = (data_idx["chunk"], data_idx["file"])
+        path = dst_meta.root / DEFAULT_DATA_PATH.format(chunk_index=dst[0], file_index=dst[1])
+        if path.exists():  # the previous shard's file: move on to a new one
+            dst = update_chunk_file_indices(*dst, chunk_size)
+            path = dst_meta.root / DEFAULT_DATA_PATH.format(chunk_index=dst[0], file_index=dst[1])
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_table_one_row_group_per_episode(table, path)
+        data_idx["chunk"], data_idx["file"] = dst
+        src_to_dst[(src_chunk, src_file)] = dst
+    data_idx["src_to_dst"] = src_to_dst
+    return data_idx
+
+
+def _lerobot_aggregate(repo_id: str, roots: list[Path], aggr_root: Path) -> None:
+    """``aggregate_datasets(roots -> aggr_root)`` of LeRobot 0.6.1, data step in Arrow."""
+    import pandas as pd
+    from lerobot.datasets import aggregate as lr
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.datasets.utils import (
+        DEFAULT_CHUNK_SIZE,
+        DEFAULT_DATA_FILE_SIZE_IN_MB,
+        DEFAULT_VIDEO_FILE_SIZE_IN_MB,
+    )
+
+    all_metadata = [LeRobotDatasetMetadata(repo_id, root=root) for root in roots]
+    fps, robot_type, _ = lr.validate_all_metadata(all_metadata)
+    features = lr.merge_video_feature_info_for_aggregate(all_metadata)
+    video_keys = [key for key in features if features[key]["dtype"] == "video"]
+    dst_meta = LeRobotDatasetMetadata.create(
+        repo_id=repo_id,
+        fps=fps,
+        robot_type=robot_type,
+        features=features,
+        root=aggr_root,
+        use_videos=bool(video_keys),
+        chunks_size=DEFAULT_CHUNK_SIZE,
+        data_files_size_in_mb=DEFAULT_DATA_FILE_SIZE_IN_MB,
+        video_files_size_in_mb=DEFAULT_VIDEO_FILE_SIZE_IN_MB,
+    )
+    unique_tasks = pd.concat([m.tasks for m in all_metadata]).index.unique()
+    dst_meta.tasks = pd.DataFrame(
+        {"task_index": range(len(unique_tasks))}, index=pd.Index(unique_tasks, name="task")
+    )
+    meta_idx = {"chunk": 0, "file": 0}
+    data_idx = {"chunk": 0, "file": 0}
+    videos_idx = {
+        key: {"chunk": 0, "file": 0, "latest_duration": 0, "episode_duration": 0} for key in video_keys
+    }
+    dst_meta.episodes = {}
+    for src_meta in all_metadata:
+        videos_idx = lr.aggregate_videos(
+            src_meta, dst_meta, videos_idx, DEFAULT_VIDEO_FILE_SIZE_IN_MB, DEFAULT_CHUNK_SIZE, True
+        )
+        data_idx = _aggregate_data_arrow(src_meta, dst_meta, data_idx, DEFAULT_CHUNK_SIZE)
+        meta_idx = lr.aggregate_metadata(src_meta, dst_meta, meta_idx, data_idx, videos_idx)
+        data_idx.pop("src_to_dst", None)
+        dst_meta.info.total_episodes += src_meta.total_episodes
+        dst_meta.info.total_frames += src_meta.total_frames
+    lr.finalize_aggregation(dst_meta, all_metadata)
+
+
+def aggregate_limo_shards(
+    shards: list[Shard],
+    target: str | Path,
+    repo_id: str,
+    failed_missions: dict[str, dict] | None = None,
+    scaleout: dict | None = None,
+) -> Path:
+    """Merge ``shards`` (in this order) into the LiMo dataset ``target``; returns ``target``.
+
+    The caller decides whether an existing ``target`` may be replaced (`check_overwritable`); it is replaced
+    only once the merged dataset is complete.
+    """
+    import pyarrow.parquet as pq
+    from lerobot.datasets.io_utils import write_stats
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    if not shards:
+        raise ValueError("no shards to aggregate")
+    target = Path(target)
+    staging = target.parent / f".{target.name}.aggregate"
+    if staging.exists():
+        logger.warning("removing %s left by an interrupted aggregation", staging)
+        shutil.rmtree(staging)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        metas = [LeRobotDatasetMetadata(repo_id, root=s.root) for s in shards]
+        frame_offsets = (
+            np.concatenate([[0], np.cumsum([m.total_frames for m in metas])[:-1]]).astype(int).tolist()
+        )
+        episode_offsets = (
+            np.concatenate([[0], np.cumsum([m.total_episodes for m in metas])[:-1]]).astype(int).tolist()
+        )
+        _lerobot_aggregate(repo_id, [s.root for s in shards], staging)
+        write_stats(merged_stats([m.stats for m in metas], frame_offsets, episode_offsets), staging)
+        limo_metas = [json.loads((s.root / LIMO_META_FILE).read_text()) for s in shards]
+        if scaleout is not None:
+            scaleout = {
+                **scaleout,
+                "shards": [
+                    {"mission": s.mission, "frame_offset": f, "episode_offset": e, "frames": m.total_frames}
+                    for s, f, e, m in zip(shards, frame_offsets, episode_offsets, metas, strict=True)
+                ],
+            }
+        write_json(
+            staging / LIMO_META_FILE,
+            merged_limo_metadata(limo_metas, episode_offsets, repo_id, failed_missions, scaleout),
+        )
+        pq.write_table(_merged_frames_table(shards, episode_offsets), staging / LIMO_FRAMES_FILE)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    replace_folder(staging, target)
+    return target
