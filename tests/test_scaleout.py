@@ -174,8 +174,9 @@ def test_corrupt_mission_fails_only_its_shard(runs, tmp_path, capsys):
     assert _load(out).meta.total_frames == sum(e["num_frames"] for e in meta["episodes"])
 
 
-def test_slurm_submits_job_arrays_in_order(runs, tmp_path, monkeypatch, capsys):
-    base, _, _ = runs
+def test_slurm_submits_job_arrays_in_order(tmp_path, monkeypatch, capsys):
+    for name in MISSIONS:  # only listed: nothing runs here, the jobs would
+        write_ros1_mission(tmp_path / "missions" / name, Recording(duration_s=2.5), mission=name)
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     sbatch = bin_dir / "sbatch"
@@ -197,9 +198,13 @@ def test_slurm_submits_job_arrays_in_order(runs, tmp_path, monkeypatch, capsys):
         "--executor.time=01:00:00",
         "--executor.cpus_per_task=3",
     ]
-    assert cli.main(_labelled(base / "missions", out, *flags)) == 0
+    assert cli.main(_labelled(tmp_path / "missions", out, *flags)) == 0
     assert "jobs submitted" in capsys.readouterr().out
-    scripts = {p.read_text().split("--job-name=")[1].split()[0]: p for p in sorted(tmp_path.glob("job_*.sh"))}
+    scripts = {  # the pipeline jobs (datatrove also submits a stats-merging job per stage)
+        p.read_text().split("--job-name=")[1].split()[0]: p
+        for p in sorted(tmp_path.glob("job_*.sh"))
+        if "launch_pickled_pipeline" in p.read_text()
+    }
     assert {"limo-convert-convert", "limo-convert-label", "limo-convert-aggregate"} <= set(scripts)
     convert_job = scripts["limo-convert-convert"].read_text()
     assert (

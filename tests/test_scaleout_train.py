@@ -1,0 +1,70 @@
+"""Training at scale: lerobot-train --policy.type=limo under ``accelerate launch`` (2 CPU processes, DDP).
+
+LeRobot 0.6.1's lerobot-train creates its own ``Accelerator`` (``cpu=True`` when ``--policy.device=cpu``)
+and records the world size in each checkpoint. ``accelerate launch --multi_gpu --num_processes=N`` starts N
+processes through torchrun; on CPU they join a gloo process group (on N GPUs the same command gives DDP on
+NCCL). ``accelerate launch --cpu --num_processes=2`` is not a multi-process launch: without an MPI hostfile
+accelerate 1.16 starts a single process, which this test would catch (world size 1).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+from convert_testing import Recording, write_ros1_mission
+from lerobot.common.train_utils import load_training_num_processes
+from limo_policy_helpers import TINY_BACKBONE, TINY_DECODER
+
+from converters.grandtour_bags import GrandTourBagMission
+from converters.to_lerobot import LimoDatasetWriter, WriterConfig
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_accelerate_two_cpu_processes_train_limo(tmp_path):
+    root = tmp_path / "ds"
+    cfg = WriterConfig(repo_id="local/limo_accel", root=root, image_hw=(40, 60), show_progress=False)
+    with LimoDatasetWriter(cfg) as writer:
+        writer.add_mission(GrandTourBagMission(write_ros1_mission(tmp_path / "m", Recording(duration_s=6.0))))
+    flags = [f"--policy.{k}={v}" for k, v in {**TINY_BACKBONE, **TINY_DECODER}.items()]
+    command = [
+        sys.executable,
+        "-m",
+        "accelerate.commands.launch",
+        "--multi_gpu",  # the torchrun launcher; no GPU needed, lerobot-train picks gloo on CPU
+        "--num_processes=2",
+        "--num_machines=1",
+        "--mixed_precision=no",
+        "--dynamo_backend=no",
+        f"--main_process_port={_free_port()}",
+        str(Path(sys.executable).with_name("lerobot-train")),
+        "--policy.type=limo",
+        "--dataset.repo_id=local/limo_accel",
+        f"--dataset.root={root}",
+        f"--output_dir={tmp_path / 'run'}",
+        "--policy.image_size=[28, 42]",
+        "--policy.device=cpu",
+        "--policy.push_to_hub=false",
+        "--steps=3",
+        "--batch_size=2",
+        "--num_workers=0",
+        "--save_freq=3",
+        "--log_freq=1",
+        *flags,
+    ]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1"}
+    result = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600)
+    log = result.stdout + result.stderr
+    assert result.returncode == 0, log[-4000:]
+    assert "loss_teleop" in log
+    checkpoint = tmp_path / "run" / "checkpoints" / "000003"
+    assert (checkpoint / "pretrained_model" / "model.safetensors").is_file()
+    assert load_training_num_processes(checkpoint) == 2  # the world size LeRobot recorded: 2 DDP processes
