@@ -26,9 +26,9 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import os
 import queue
 import shutil
+import signal
 import threading
 import time
 from collections import Counter, deque
@@ -46,6 +46,7 @@ from converters.mission import (
     Frame,
     Mission,
     MissionError,
+    UndecodableMessage,
     assemble_frames,
     decode_image,
     image_size,
@@ -54,11 +55,32 @@ from converters.mission import (
 from converters.teleop import TeleopConfig, teleop_samples
 from lerobot_limo import dataset_schema as schema
 from lerobot_limo.gridmap import robot_centric_crop
+from lerobot_limo.io_utils import (
+    LEROBOT_INFO_FILE,
+    LIMO_META_FILE,
+    check_overwritable,
+    json_default,
+    replace_folder,
+)
+from lerobot_limo.video_backend import video_backend
 
 logger = logging.getLogger(__name__)
 
-LIMO_META_FILE = "meta/limo.json"
 LIMO_FRAMES_FILE = "meta/limo_frames.parquet"
+
+#: Signals that end a conversion cleanly (the partial folder is removed, an old dataset stays in place).
+#: SIGINT already raises KeyboardInterrupt; SIGTERM (kill, systemd, a batch scheduler) and SIGHUP (a closed
+#: terminal or SSH session) would otherwise end the process without any cleanup.
+TERMINATION_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
+
+
+class ConversionInterrupted(KeyboardInterrupt):
+    """A termination signal arrived during a conversion; nothing was written at the target."""
+
+    def __init__(self, signum: int):
+        self.signum = signum
+        super().__init__(f"interrupted by {signal.Signals(signum).name}; nothing was written")
+
 
 #: ``label_frame(elevation (B, 200, 200) float32 NaN = unknown, rng) -> (goals (B, K, 3), paths (B, K, 50, 3))``
 #: in the robot frame. A goal row containing NaN marks a slot the labeller could not fill (left empty).
@@ -160,6 +182,8 @@ class MissionReport:
     episodes: int = 0
     dropped: Counter = field(default_factory=Counter)
     notes: Counter = field(default_factory=Counter)
+    #: source times (s) of what a note counts, where the reader knows them (the first few per reason)
+    times: dict[str, list[float]] = field(default_factory=dict)
     error: str | None = None
 
     def to_dict(self) -> dict:
@@ -171,6 +195,7 @@ class MissionReport:
             "episodes": self.episodes,
             "dropped": dict(self.dropped),
             "notes": dict(self.notes),
+            "times": {k: list(v) for k, v in self.times.items()},
             "error": self.error,
         }
 
@@ -227,6 +252,10 @@ def format_summary(reports: list[MissionReport]) -> str:
             lines.append(f"    dropped {n:6d}: {reason}")
         for reason, n in sorted(r.notes.items(), key=lambda kv: -kv[1]):
             lines.append(f"    note    {n:6d}: {reason}")
+            if r.times.get(reason):
+                shown = ", ".join(f"{t:.3f}" for t in r.times[reason])
+                more = " ..." if n > len(r.times[reason]) else ""
+                lines.append(f"                  at source time {shown}{more} s")
     lines.append(f"total: read {total_read} frames, kept {total_kept}, dropped {total_read - total_kept}")
     return "\n".join(lines)
 
@@ -342,6 +371,9 @@ class LimoDatasetWriter:
             raise FileExistsError(
                 f"{target} already exists; pass overwrite=True (CLI: --overwrite=true) to replace it, or pick another --root"
             )
+        if config.overwrite:
+            # Only a dataset (or an empty folder) may be replaced: never a folder of someone's own files.
+            check_overwritable(target, (LEROBOT_INFO_FILE, LIMO_META_FILE))
         self.partial_root = target.parent / f".{target.name}.partial"
         if self.partial_root.exists():
             logger.warning("removing %s left by an interrupted conversion", self.partial_root)
@@ -356,13 +388,28 @@ class LimoDatasetWriter:
     # ---- context manager
 
     def __enter__(self) -> LimoDatasetWriter:
+        self._old_handlers = {}
+        if threading.current_thread() is threading.main_thread():  # handlers can only be set there
+            for signum in TERMINATION_SIGNALS:
+                self._old_handlers[signum] = signal.signal(signum, self._on_signal)
         return self
 
+    def _on_signal(self, signum, _frame) -> None:
+        raise ConversionInterrupted(signum)
+
     def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.finalize()
-        else:
-            self.abort()
+        try:
+            if exc_type is None:
+                self.finalize()
+            else:
+                # A second signal must not cut the clean-up short (it would leave the partial folder).
+                for signum in self._old_handlers:
+                    signal.signal(signum, signal.SIG_IGN)
+                self.abort()
+        finally:
+            for signum, handler in self._old_handlers.items():
+                signal.signal(signum, handler)
+            self._old_handlers = {}
 
     # ---- dataset creation
 
@@ -385,9 +432,7 @@ class LimoDatasetWriter:
             streaming_encoding=True,
             rgb_encoder=RGBEncoderConfig(vcodec=cfg.vcodec),
             encoder_threads=cfg.encoder_threads,
-            # The writer never decodes video; naming the backend skips LeRobot's torchcodec probe, which on a
-            # machine without a matching FFmpeg prints a long (harmless) traceback.
-            video_backend="pyav",
+            video_backend=video_backend(),  # chosen without LeRobot's noisy torchcodec probe
         )
         return self._dataset
 
@@ -404,10 +449,9 @@ class LimoDatasetWriter:
             raise ValueError(f"mission {mission.name} was already added to this dataset")
         need_map = cfg.with_elevation or self.label_frame is not None
         read_maps = need_map and mission.has_elevation()
-        if need_map and not read_maps:
-            report.notes["mission has no elevation maps: maps stored as unknown (NaN)"] = 1
         drops = DropCounter()
         read_drops = DropCounter()  # counted by the reader thread (a Counter is not safe to share)
+        read_notes = Counter()  # likewise
         progress = tqdm(
             desc=f"{mission.name}",
             total=mission.expected_frames(cfg.assembly.key_camera),
@@ -422,6 +466,11 @@ class LimoDatasetWriter:
 
         track = None
         try:
+            if need_map and not read_maps:  # all-NaN maps would pass for data and label nothing
+                raise MissionError(
+                    f"mission {mission.name}: {mission.elevation_problem()}\n(convert with "
+                    "--with_elevation=false and no geometric slots to store no maps)"
+                )
             missing = [c for c in cfg.cameras if c not in mission.cameras]
             if missing:
                 raise MissionError(
@@ -429,6 +478,8 @@ class LimoDatasetWriter:
                 )
             self._current = (mission.name, split)
             self._segment_index = 0
+            self._intervals: list[float] = []
+            self._rate_checked = False
             with ThreadPoolExecutor(max_workers=max(1, cfg.decode_workers)) as pool:
 
                 def decoded_frames():
@@ -436,7 +487,7 @@ class LimoDatasetWriter:
                     frames = assemble_frames(
                         records, cfg.cameras, read_maps, cfg.assembly, read_drops, on_read
                     )
-                    return self._decoded(frames, pool, mission, read_drops)
+                    return self._decoded(frames, pool, mission, read_drops, read_notes)
 
                 # Reading, assembling and decoding run in a thread ahead of this one: they go on while this
                 # thread reads the pose tracks, creates the dataset (LeRobot's imports), adds frames and
@@ -473,6 +524,17 @@ class LimoDatasetWriter:
             mission.close()
         report.dropped.update(drops)
         report.dropped.update(read_drops)
+        report.notes.update(read_notes)
+        log = mission.read_log
+        report.notes.update(log.counts)
+        report.times.update({k: list(v) for k, v in log.times.items()})
+        expected = mission.expected_frames(cfg.assembly.key_camera)
+        if report.error is None and expected is not None and report.frames_read != expected:
+            # Never fewer frames than the recording holds with nothing said (the reader names its reasons).
+            report.notes[
+                f"{cfg.assembly.key_camera} images listed by the recording's index: {expected}, read: "
+                f"{report.frames_read}"
+            ] += 1
         if report.frames_read == 0 and report.error is None:
             report.error = "no key-camera images in the mission"
         self._missions[mission.name] = {
@@ -505,7 +567,12 @@ class LimoDatasetWriter:
         return out
 
     def _decoded(
-        self, frames: Iterator[Frame], pool: ThreadPoolExecutor, mission: Mission, drops: DropCounter
+        self,
+        frames: Iterator[Frame],
+        pool: ThreadPoolExecutor,
+        mission: Mission,
+        drops: DropCounter,
+        notes: Counter,
     ):
         """Decode images ahead of use in the pool; yields ``(frame, {camera: rgb})`` in order."""
         cfg = self.config
@@ -539,7 +606,12 @@ class LimoDatasetWriter:
 
         for frame in frames:
             if frame.elevation is not None:
-                frame.elevation.get()  # decode the picked map here, ahead of the writer thread
+                try:
+                    frame.elevation.get()  # decode the picked map here, ahead of the writer thread
+                except UndecodableMessage as err:
+                    logger.warning("mission %s: %s", mission.name, err)
+                    notes["elevation unknown: the nearest map is undecodable"] += 1
+                    frame.elevation, frame.elevation_undecodable = None, True
             futures = {
                 cam: pool.submit(decode_image, payload, cfg.image_hw, reduction_for(cam, payload))
                 for cam, payload in frame.images.items()
@@ -566,6 +638,7 @@ class LimoDatasetWriter:
             stamps, ids, states = stamps[keep], ids[keep], states[keep]
         if not batch:
             return
+        self._check_frame_rate(stamps, mission)
         teleop = teleop_samples(track, stamps, ids, mission.name, cfg.teleop, cfg.max_pose_gap_s)
         for reason in teleop.reasons:
             if reason is not None:
@@ -601,6 +674,24 @@ class LimoDatasetWriter:
             self._add(item, report, drops)
         self.timings["add_frame_s"] += time.perf_counter() - t_add
 
+    def _check_frame_rate(self, stamps: np.ndarray, mission: Mission) -> None:
+        """A key camera at another rate than ``fps`` would make every frame an episode split (or, before
+        those splits, every LeRobot timestamp wrong): refuse it early, naming the rate to pass."""
+        if self._rate_checked:
+            return
+        self._intervals.extend(np.diff(stamps).tolist())
+        if len(self._intervals) < 8:
+            return
+        self._rate_checked = True
+        period = float(np.median(self._intervals))
+        fps = self.config.fps
+        if abs(period * fps - 1.0) > 0.25:
+            raise MissionError(
+                f"mission {mission.name}: the {self.config.assembly.key_camera} camera runs at about "
+                f"{1.0 / period:.2f} Hz but the dataset fps is {fps}; pass --fps={round(1.0 / period)} "
+                "(LeRobot's timestamps are frame_index / fps)"
+            )
+
     def _elevation_batch(self, batch, stamps, map_track, report) -> np.ndarray:
         n = len(batch)
         out = np.full((n, *schema.ELEVATION_SHAPE), np.nan, dtype=np.float32)
@@ -609,6 +700,8 @@ class LimoDatasetWriter:
             map_poses, map_ok = map_track.at(stamps, max_gap_s=self.config.max_pose_gap_s)
         for k, (frame, _) in enumerate(batch):
             if frame.elevation is None:
+                if frame.elevation_undecodable:
+                    continue  # counted by the reader
                 report.notes["elevation unknown: no map within the tolerance"] += 1
                 continue
             emap = frame.elevation.get()
@@ -653,13 +746,23 @@ class LimoDatasetWriter:
 
     def _add(self, item: _Processed, report: MissionReport, drops: DropCounter) -> None:
         cfg = self.config
-        if self._segment_size and (
-            item.stamp - self._segment_last_stamp > cfg.max_frame_gap_s
-            or self._segment_size >= cfg.max_episode_frames
-        ):
-            if item.stamp - self._segment_last_stamp > cfg.max_frame_gap_s:
+        if self._segment_size:
+            # LeRobot's ``timestamp`` is frame_index / fps. An episode goes on only while that stays within
+            # half a frame period of the source time since its first frame, so delta_timestamps pick the
+            # frames they name: a dropped (or never recorded) frame starts a new episode.
+            period = 1.0 / cfg.fps
+            elapsed = item.stamp - self._segment_rows[0][0]
+            gap = item.stamp - self._segment_last_stamp > cfg.max_frame_gap_s
+            off_timing = abs(elapsed - self._segment_size * period) > 0.5 * period
+            if gap:
                 report.notes["new episode after a time gap"] += 1
-            self._close_segment(report, drops)
+            elif off_timing:
+                report.notes[
+                    f"new episode: a frame missing (dropped or not recorded) or more than half a frame period "
+                    f"off the {cfg.fps} Hz timing"
+                ] += 1
+            if gap or off_timing or self._segment_size >= cfg.max_episode_frames:
+                self._close_segment(report, drops)
         ds = self._ensure_dataset()
         frame = {
             schema.STATE_KEY: item.state,
@@ -774,21 +877,15 @@ class LimoDatasetWriter:
         try:
             self._dataset.finalize()
             meta = self.limo_metadata()
-            (self.partial_root / LIMO_META_FILE).write_text(json.dumps(meta, indent=2, default=_json_default))
+            (self.partial_root / LIMO_META_FILE).write_text(json.dumps(meta, indent=2, default=json_default))
             self._write_frames_table()
         except BaseException:
             self._discard()
             raise
         target = self.config.root
-        if target.exists():  # overwrite was asked for (checked at construction)
-            old = target.parent / f".{target.name}.old"
-            if old.exists():
-                shutil.rmtree(old)
-            os.replace(target, old)
-            os.replace(self.partial_root, target)
-            shutil.rmtree(old)
-        else:
-            os.replace(self.partial_root, target)
+        if target.exists():  # overwrite was asked for and allowed (checked at construction)
+            check_overwritable(target, (LEROBOT_INFO_FILE, LIMO_META_FILE))  # it may have changed since
+        replace_folder(self.partial_root, target)
         return target
 
     def _write_frames_table(self) -> None:
@@ -821,16 +918,6 @@ class LimoDatasetWriter:
                 logger.debug("finalize during abort failed", exc_info=True)
         if self.partial_root.exists():
             shutil.rmtree(self.partial_root, ignore_errors=True)
-
-
-def _json_default(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, Path):
-        return str(value)
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
 def load_limo_metadata(root: str | Path) -> dict:
@@ -880,7 +967,7 @@ def push_limo_dataset(root: str | Path, repo_id: str | None = None, private: boo
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     meta = load_limo_metadata(root)
-    dataset = LeRobotDataset(repo_id or meta["repo_id"], root=root)
+    dataset = LeRobotDataset(repo_id or meta["repo_id"], root=root, video_backend=video_backend())
     dataset.push_to_hub(
         tags=["LiMo", "navigation", "GrandTour", "lerobot-limo"],
         private=private,
