@@ -3,7 +3,7 @@ processes, the per-frame and per-plan costs, and from them an estimate for all o
 
     PYTHONPATH=. python benchmarks/scaleout.py --missions 4 --duration 20 --image_hw 320 480
 
-Missions are synthetic (converters/synthetic.py). Conversion runs without geometric slots (one stage per
+Missions are synthetic (lerobot_limo/sim). Conversion runs without geometric slots (one stage per
 mission, then the merge); labelling cost is measured separately with the default planner on maps of the
 converted dataset, since on a CPU it dominates and scales with cores, not with the converter.
 """
@@ -80,7 +80,7 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=None, help="write the numbers as JSON here")
     args = p.parse_args()
 
-    from converters.synthetic import generate_missions
+    from lerobot_limo.sim.mission import generate_missions
 
     work = Path(tempfile.mkdtemp(prefix="limo-scaleout-bench-"))
     try:

@@ -21,7 +21,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
 from lerobot_limo.configuration_limo import LimoConfig
-from lerobot_limo.dataset_schema import ACTION_KEY, GOAL_KEY, GOAL_SOURCE_KEY, SOURCE_NAMES
+from lerobot_limo.dataset_schema import ACTION_KEY, GOAL_KEY, GOAL_SOURCE_KEY, SOURCE_GEOMETRIC, SOURCE_NAMES
 from lerobot_limo.nn.backbone import Dinov2PatchEncoder
 from lerobot_limo.nn.decoder import WaypointDecoder
 
@@ -329,7 +329,7 @@ class LimoPolicy(PreTrainedPolicy):
         """L2 loss over the goal slots whose source is in ``train_goal_sources``; empty slots never count.
 
         Returns the loss (scalar, or per frame (B,) with reduction="none") and logged floats: the loss of
-        each selected source present in the batch, the mean final-waypoint xy error in metres and the mean
+        each selected source the slot layout can hold (0 when the batch has none), the mean final-waypoint xy error in metres and the mean
         number of supervised slots per frame.
         """
         goals, sources, targets = batch[GOAL_KEY], batch[GOAL_SOURCE_KEY], batch[ACTION_KEY]
@@ -337,6 +337,7 @@ class LimoPolicy(PreTrainedPolicy):
             goals, targets = goals[:, None], targets[:, None]
         # LeRobot stores a (1,) feature as a scalar, so one-slot (teleop-only) datasets give sources (B,).
         sources = sources.reshape(goals.shape[:-1])
+        num_slots = goals.shape[1]
         selected = torch.isin(sources, torch.tensor(self.config.train_source_ids, device=sources.device))
 
         # Decode only as many slots per frame as the fullest frame supervises: selected slots first.
@@ -358,13 +359,17 @@ class LimoPolicy(PreTrainedPolicy):
         else:
             raise ValueError(f"reduction must be 'mean' or 'none', got {reduction!r}")
 
+        # The same keys on every step and every process: lerobot-train registers a meter per key and reduces
+        # them across processes under accelerate, so a key one rank lacks deadlocks the others. A source that
+        # the layout can hold (geometric needs slots 1..K) but this batch lacks logs 0.
         logs: dict[str, float] = {"supervised_slots_per_frame": slot_count.float().mean().item()}
         with torch.no_grad():
             for source_id in self.config.train_source_ids:
+                if source_id == SOURCE_GEOMETRIC and num_slots < 2:
+                    continue
                 in_source = selected & (sources == source_id)
-                if in_source.any():
-                    logs[f"loss_{SOURCE_NAMES[source_id]}"] = slot_loss[in_source].mean().item()
-            if selected.any():
-                final_error = (paths[..., -1, :2] - targets[..., -1, :2]).norm(dim=-1)
-                logs["final_waypoint_error_m"] = final_error[selected].mean().item()
+                value = slot_loss[in_source].mean().item() if in_source.any() else 0.0
+                logs[f"loss_{SOURCE_NAMES[source_id]}"] = value
+            final_error = (paths[..., -1, :2] - targets[..., -1, :2]).norm(dim=-1)
+            logs["final_waypoint_error_m"] = final_error[selected].mean().item() if selected.any() else 0.0
         return loss, logs

@@ -68,3 +68,24 @@ def test_accelerate_two_cpu_processes_train_limo(tmp_path):
     checkpoint = tmp_path / "run" / "checkpoints" / "000003"
     assert (checkpoint / "pretrained_model" / "model.safetensors").is_file()
     assert load_training_num_processes(checkpoint) == 2  # the world size LeRobot recorded: 2 DDP processes
+
+
+def test_logged_keys_do_not_depend_on_the_batch():
+    """Under accelerate every rank must log the same keys (lerobot-train reduces each across processes)."""
+    import torch
+    from limo_policy_helpers import random_batch, tiny_config
+
+    from lerobot_limo.modeling_limo import LimoPolicy
+
+    policy = LimoPolicy(tiny_config(num_slots=3, dropout=0.0)).train()
+    batch = random_batch(policy.config, batch_size=2, num_slots=3)
+    with_both = batch["observation.goal_source"].clone()
+    with_both[:, 0], with_both[:, 1:] = 0, 1
+    teleop_only = torch.full_like(with_both, -1)
+    teleop_only[:, 0] = 0
+    keys = []
+    for sources in (with_both, teleop_only, torch.full_like(with_both, -1)):
+        _, logs = policy.forward({**batch, "observation.goal_source": sources})
+        keys.append(sorted(logs))
+    assert keys[0] == keys[1] == keys[2]
+    assert {"loss_teleop", "loss_geometric", "final_waypoint_error_m"} <= set(keys[0])
