@@ -26,7 +26,7 @@ CAMERA_HZ = 10.0
 
 
 def _convert(missions_dir: Path, out: Path, workers: int, tasks: int, image_hw) -> dict:
-    from lerobot_limo.cli.convert import ConvertConfig, GrandTourBagsSource
+    from lerobot_limo.pipeline.convert import ConvertConfig, GrandTourBagsSource
     from lerobot_limo.scaleout.config import ExecutorConfig
     from lerobot_limo.scaleout.pipeline import convert_scaled
 

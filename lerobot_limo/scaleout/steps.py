@@ -17,7 +17,7 @@ from lerobot_limo.scaleout.shards import CONVERT, LABEL, ShardLayout, run_stage_
 
 def library_convert():
     """The one-process conversion (``limo-convert`` without ``--executor``) that writes one shard."""
-    from lerobot_limo.cli.convert import convert
+    from lerobot_limo.pipeline.convert import convert
 
     return convert
 
