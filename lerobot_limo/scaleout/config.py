@@ -40,6 +40,7 @@ class ExecutorConfig:
         job_name: prefix of the slurm job names.
         venv_path: activate script sourced by each slurm job (e.g. ``.venv/bin/activate``).
         logging_dir: datatrove logs, stats and completion files; default ``<work_dir>/logs``.
+        sbatch_args: extra sbatch directives for every job, e.g. ``--executor.sbatch_args='{account: me}'``.
     """
 
     type: str = "none"
