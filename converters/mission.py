@@ -419,9 +419,14 @@ def decode_image(payload: bytes | np.ndarray, target_hw: tuple[int, int], reduct
         rgb = payload
     else:
         buf = np.frombuffer(payload, dtype=np.uint8)
-        bgr = cv2.imdecode(buf, _REDUCED_FLAGS[reduction])
+        try:
+            bgr = cv2.imdecode(buf, _REDUCED_FLAGS[reduction])
+        except cv2.error as err:  # damaged headers can make OpenCV raise instead of returning None
+            raise ValueError(f"image payload of {len(payload)} bytes could not be decoded: {err}") from None
         if bgr is None:
             raise ValueError(f"image payload of {len(payload)} bytes could not be decoded")
+        if bgr.ndim != 3 or bgr.shape[2] != 3:
+            raise ValueError(f"image payload decodes to shape {bgr.shape}, not a colour image")
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     h, w = target_hw
     if rgb.shape[:2] != (h, w):
@@ -435,7 +440,10 @@ def image_size(payload: bytes | np.ndarray) -> tuple[int, int]:
     """``(H, W)`` of an image payload (a full decode for encoded bytes: call it once per camera)."""
     if isinstance(payload, np.ndarray):
         return payload.shape[:2]
-    img = cv2.imdecode(np.frombuffer(payload, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    try:
+        img = cv2.imdecode(np.frombuffer(payload, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        img = None
     if img is None:
         raise ValueError(f"image payload of {len(payload)} bytes could not be decoded")
     return img.shape[:2]

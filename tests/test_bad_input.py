@@ -354,3 +354,49 @@ def test_camera_rate_other_than_fps_is_an_error(tmp_path, capsys):
     assert code == 1 and "runs at about 5.00 Hz but the dataset fps is 10; pass --fps=5" in err
     code, out, _ = _convert(capsys, bag, topics, tmp_path / "ds", "--fps=5")
     assert code == 0 and "kept 15, 1 episode(s)" in out
+
+
+def test_invalid_poses_in_zarr_and_tf_are_dropped_and_counted(tmp_path):
+    import zarr
+    from convert_testing import _tf, write_zarr_mission
+
+    from converters.grandtour_zarr import GrandTourZarrMission
+
+    rec = small_recording()
+    folder = write_zarr_mission(tmp_path / "2024-11-02-17-18-32", rec)
+    dlio = zarr.open_group(str(folder / "data" / "dlio_map_odometry"), mode="r+")
+    quat, pos = dlio["pose_orien"][...], dlio["pose_pos"][...]
+    quat[10], pos[20] = np.nan, np.nan
+    quat[30] = 0.0
+    dlio["pose_orien"][...], dlio["pose_pos"][...] = quat, pos
+    mission = GrandTourZarrMission(folder)
+    assert len(mission.pose_track()) == 60 - 3
+    counts = {reason.split(": ")[-1]: n for reason, n in mission.read_log.counts.items()}
+    assert counts == {
+        "NaN or infinite quaternion": 1,
+        "NaN or infinite position": 1,
+        "zero-norm quaternion": 1,
+    }
+
+    # A /tf chain pose source: a transform with a zero quaternion is dropped and counted, the rest used.
+    def tf_with_a_bad_one(ts):
+        out = []
+        for k, t in enumerate(np.arange(0.0, rec.duration_s, 0.05)):
+            msg = _tf(ts, rec.t0 + t, "odom", "base", base_pose_odom(t))
+            if k == 7:
+                from dataclasses import replace
+
+                tr = msg.transforms[0]
+                zero = ts.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=0.0)
+                msg = replace(msg, transforms=[replace(tr, transform=replace(tr.transform, rotation=zero))])
+            out.append(("/tf", "tf2_msgs/msg/TFMessage", rec.t0 + t, msg))
+        return out
+
+    bag = write_bag(tmp_path / "bags", "sqlite3", extra=tf_with_a_bad_one)
+    raw = mapping(poses={"tf": {"type": "tf", "parent_frame": "odom", "child_frame": "base"}}, pose="tf")
+    raw["elevation"]["pose"] = "tf"
+    mission = BagMission(bag, TopicConfig.from_dict(raw, "t.yaml"))
+    track = mission.pose_track()
+    assert len(track) == 59
+    assert mission.read_log.counts == {"transforms on /tf dropped: zero-norm quaternion": 1}
+    np.testing.assert_allclose(track.poses, base_pose_odom(track.times - rec.t0), atol=1e-4)

@@ -311,7 +311,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     try:
         root, reports = convert(cfg)
-    except (MissionError, FileExistsError, FileNotFoundError, ValueError, RuntimeError) as err:
+    except (MissionError, OSError, ValueError, RuntimeError) as err:  # OSError: files, permissions, disk
         print(f"limo-convert: error: {err}", file=sys.stderr)
         return 1
     except ConversionInterrupted as err:
