@@ -885,7 +885,14 @@ class LimoDatasetWriter:
         target = self.config.root
         if target.exists():  # overwrite was asked for and allowed (checked at construction)
             check_overwritable(target, (LEROBOT_INFO_FILE, LIMO_META_FILE))  # it may have changed since
-        replace_folder(self.partial_root, target)
+        # The two renames of a replacement must not be split by a signal (it would leave only the old copy
+        # aside); signals that arrive meanwhile are delivered right after.
+        blocked = {signal.SIGINT, *TERMINATION_SIGNALS}
+        previous = signal.pthread_sigmask(signal.SIG_BLOCK, blocked)
+        try:
+            replace_folder(self.partial_root, target)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, previous)
         return target
 
     def _write_frames_table(self) -> None:

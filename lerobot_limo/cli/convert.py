@@ -14,7 +14,8 @@ Examples::
     limo-convert --source.type=bags --source.path=my_run.bag --source.topics=my_topics.yaml --repo_id=me/my_run
 
 The dataset is written to ``--root`` (default ``$HF_LEROBOT_HOME/<repo_id>``) through a temporary folder
-beside it and moved into place only when complete; ``--overwrite=true`` replaces an existing one.
+beside it and moved into place only when complete; ``--overwrite=true`` replaces an existing dataset (never
+a folder that is not one). SIGINT, SIGTERM and SIGHUP leave no partial folder and the old dataset in place.
 """
 
 from __future__ import annotations
@@ -171,7 +172,8 @@ class ConvertConfig:
         root: output folder; default ``$HF_LEROBOT_HOME/<repo_id>``.
         push_to_hub: upload when done (with a dataset card describing schema, frames and units).
         private: create the hub repository private.
-        overwrite: replace an existing dataset at ``root``.
+        overwrite: replace an existing dataset at ``root`` (only a LeRobot/LiMo dataset or an empty folder;
+            anything else is refused).
         image_height / image_width: stored image size (the LiMo model uses 308 x 476).
         cameras: cameras to store; front is required, left/right add the side views.
         with_elevation: store the robot-centric elevation maps (needed by limo-label and limo-eval).
