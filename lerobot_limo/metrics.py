@@ -10,6 +10,9 @@ Grids are robot-centric ``(B, H, W)`` maps indexed ``[x_idx, y_idx]`` with the c
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import torch
 
 
@@ -84,3 +87,103 @@ def summarize(
         "collision_pct": 100.0 * float(collided.float().sum()) / n,
         "spl_pct": 100.0 * float(spl_terms(success, shortest, length).sum()) / n,
     }
+
+
+def footprint_points(footprint_x, footprint_y, resolution: float, device=None) -> torch.Tensor:
+    """Sample points ``(E, 2)`` of the robot rectangle ``[x0, x1] x [y0, y1]`` (m, robot frame): the
+    multiples of ``resolution`` inside it, so every cell the footprint covers holds a point (27 x 13
+    points for LiMo's 1.1 m x 0.52 m rectangle at 4 cm; the planner's footprint cost uses the same set)."""
+    eps = 1e-9
+    ix = torch.arange(
+        math.ceil(footprint_x[0] / resolution - eps), math.floor(footprint_x[1] / resolution + eps) + 1
+    )
+    iy = torch.arange(
+        math.ceil(footprint_y[0] / resolution - eps), math.floor(footprint_y[1] / resolution + eps) + 1
+    )
+    gx, gy = torch.meshgrid(ix, iy, indexing="ij")
+    return (torch.stack([gx.reshape(-1), gy.reshape(-1)], dim=-1).double() * resolution).float().to(device)
+
+
+def footprint_collision_mask(
+    paths: torch.Tensor, obstacle: torch.Tensor, resolution: float, footprint: torch.Tensor
+) -> torch.Tensor:
+    """``(B,)`` True where a waypoint's footprint, rotated by its yaw, covers an obstacle cell.
+
+    ``paths (B, N, 3)`` [x, y, yaw]; ``obstacle (B, H, W)`` bool; ``footprint (E, 2)`` from
+    `footprint_points`. Footprint points off the map are not collisions. Non-finite waypoints (NaN) are
+    ignored.
+    """
+    b, n = paths.shape[:2]
+    if b == 0:
+        return torch.zeros(0, dtype=torch.bool, device=paths.device)
+    yaw = paths[..., 2]
+    c, s = torch.cos(yaw)[..., None], torch.sin(yaw)[..., None]
+    fx, fy = footprint[:, 0].to(paths.device), footprint[:, 1].to(paths.device)
+    px = paths[..., 0:1] + c * fx - s * fy  # (B, N, E)
+    py = paths[..., 1:2] + s * fx + c * fy
+    points = torch.stack([px, py], dim=-1).reshape(b, -1, 2)
+    finite = torch.isfinite(points).all(dim=-1)
+    points = torch.nan_to_num(points, nan=0.0, posinf=0.0, neginf=0.0)
+    _, inside = cell_indices(points, resolution, obstacle.shape[-1])
+    on_obstacle = lookup(obstacle.to(torch.uint8), points, resolution).bool()
+    return (on_obstacle & inside & finite).any(dim=-1)
+
+
+@dataclass
+class PathScores:
+    """Per-problem metrics ``(B,)`` of `score_paths` (distances in metres).
+
+    Attributes:
+        length: path length p_i from the start through every waypoint.
+        shortest: geodesic start-to-goal distance l_i.
+        final_distance: distance of the final waypoint to the goal.
+        closest_distance: distance of the closest waypoint to the goal (open-loop success).
+        collided: some footprint covers an obstacle.
+        success: final waypoint within the radius and no collision.
+        success_closest: closest waypoint within the radius and no collision.
+        spl: the SPL terms S_i l_i / max(p_i, l_i).
+    """
+
+    length: torch.Tensor
+    shortest: torch.Tensor
+    final_distance: torch.Tensor
+    closest_distance: torch.Tensor
+    collided: torch.Tensor
+    success: torch.Tensor
+    success_closest: torch.Tensor
+    spl: torch.Tensor
+
+
+def score_paths(
+    paths: torch.Tensor,
+    goal_xy: torch.Tensor,
+    distance_field: torch.Tensor,
+    obstacle: torch.Tensor,
+    resolution: float,
+    footprint: torch.Tensor,
+    radius_m: float = 1.0,
+    start_xy: torch.Tensor | None = None,
+) -> PathScores:
+    """Score ``paths (B, N, 3)`` to ``goal_xy (B, 2)`` on per-problem ``distance_field`` / ``obstacle``
+    ``(B, H, W)`` grids; the start defaults to the robot (the origin)."""
+    b = paths.shape[0]
+    start = torch.zeros(b, 2, device=paths.device) if start_xy is None else start_xy[:, :2]
+    xy = paths[..., :2]
+    to_goal = geodesic_distance_to_goal(distance_field, xy, goal_xy, resolution)  # (B, N)
+    shortest = geodesic_distance_to_goal(distance_field, start[:, None], goal_xy, resolution)[:, 0]
+    collided = footprint_collision_mask(paths, obstacle, resolution, footprint)
+    final = to_goal[:, -1]
+    closest = to_goal.min(dim=1).values
+    success = success_mask(final, collided, radius_m)
+    success_closest = success_mask(closest, collided, radius_m)
+    length = path_length(paths, start=start)
+    return PathScores(
+        length=length,
+        shortest=shortest,
+        final_distance=final,
+        closest_distance=closest,
+        collided=collided,
+        success=success,
+        success_closest=success_closest,
+        spl=spl_terms(success, shortest, length),
+    )
