@@ -326,61 +326,77 @@ def ground_truth_elevation_fn(meta: dict, gt_files: dict[str, Path]):
     episode_mission = {e["episode_index"]: e["mission"] for e in meta["episodes"]}
     cache = {}
 
-    def fn(episode: int, states: np.ndarray, stored) -> np.ndarray:
+    def fn(episode: int, state: np.ndarray, stored) -> np.ndarray:
         mission = episode_mission[episode]
         if mission not in cache:
             cache[mission] = load_ground_truth(gt_files[mission]).world
-        return np.stack([robot_centric_crop(cache[mission], s) for s in states]).astype(np.float32)
+        return robot_centric_crop(cache[mission], state).astype(np.float32)
 
     return fn
 
 
-def evaluate(cfg: DemoConfig, dataset_root: Path, meta: dict, checkpoints: dict, test_episodes, gt_files):
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from lerobot.policies.factory import make_pre_post_processors
+def demo_cameras(meta: dict, gt_files: dict[str, Path], episodes) -> dict:
+    """The front camera of each held-out episode: intrinsics from meta/limo.json, pose from the ground truth."""
+    from converters.synthetic import load_ground_truth
+    from lerobot_limo.evaluation.projection import CameraProjection
 
-    from lerobot_limo.evaluation.demo_report import PolicyUnderTest, evaluate_policy_on_dataset
-    from lerobot_limo.modeling_limo import LimoPolicy
+    episode_mission = {e["episode_index"]: e["mission"] for e in meta["episodes"]}
+    cameras = {}
+    for episode in episodes:
+        mission = episode_mission[episode]
+        info = ((meta.get("missions", {}).get(mission) or {}).get("camera_info") or {}).get("front")
+        if info is None:
+            continue
+        pose = load_ground_truth(gt_files[mission]).T_base_camera.get("hdr_front")
+        cameras[episode] = CameraProjection.from_camera_info(info, tuple(meta["image_hw"]), pose)
+    return cameras
+
+
+def evaluate(cfg: DemoConfig, dataset_root: Path, meta: dict, checkpoints: dict, test_episodes, gt_files):
+    """The library's evaluation (lerobot_limo.evaluation) of both policies beside the baselines."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_limo.evaluation import EvalConfig, policy_method
+    from lerobot_limo.evaluation import evaluate as evaluate_methods
 
     dataset = LeRobotDataset("local/limo_demo", root=dataset_root)
-    candidates = []
-    for name, path in checkpoints.items():
-        policy = LimoPolicy.from_pretrained(path)
-        policy.to(cfg.device)
-        pre, post = make_pre_post_processors(policy.config, pretrained_path=str(path))
-        candidates.append(PolicyUnderTest(name, policy, pre, post))
-    return evaluate_policy_on_dataset(
-        candidates,
-        dataset,
-        test_episodes,
+    policies = [
+        policy_method(
+            path,
+            cfg.device,
+            name="policy_" + ("d_tel" if TRAININGS[name] == ["teleop"] else "d_aug"),
+            label=name,
+        )
+        for name, path in checkpoints.items()
+    ]
+    config = EvalConfig(
+        episodes=list(test_episodes),
         frame_stride=cfg.eval_frame_stride,
-        elevation_fn=ground_truth_elevation_fn(meta, gt_files),
-        planner_config=planner_config(cfg),
+        device=cfg.device,
         seed=cfg.seed + 1,
+        planner=planner_config(cfg),
+        gallery_frames=cfg.figure_frames,
+    )
+    return evaluate_methods(
+        dataset,
+        [*policies, "straight_line", "labels", "planner"],
+        config,
+        elevation_fn=ground_truth_elevation_fn(meta, gt_files),
     )
 
 
 # ---- stage 5 ----------------------------------------------------------------------------------------------
-def draw(cfg: DemoConfig, out: Path, result: dict) -> Path:
-    from lerobot_limo.evaluation.demo_figure import render_frames
+def draw(cfg: DemoConfig, out: Path, result, meta: dict, gt_files, test_episodes) -> Path:
+    from lerobot_limo.evaluation import write_results
+    from lerobot_limo.evaluation.plots import render_gallery
 
-    frames = result["frames"]
-    f = len(frames.indices)
-    n_geo = (frames.sources == 1).sum(dim=1)
-    candidates = torch.argsort(n_geo, descending=True, stable=True)
-    rows = sorted(np.linspace(0, f - 1, min(cfg.figure_frames, f)).round().astype(int).tolist())
-    rows = [r if n_geo[r] > 0 else int(candidates[i % f]) for i, r in enumerate(rows)]
-    image_key = next(iter(frames.images))
-    return render_frames(
+    cameras = demo_cameras(meta, gt_files, test_episodes)
+    write_results(result, out / "evaluation", cameras=cameras, gallery_title="limo-demo: held-out frames")
+    return render_gallery(
         out / "demo_frames.png",
-        frames.images[image_key],
-        result["maps"].risk.nan_to_num(1.0),
-        frames.goals,
-        frames.sources,
-        frames.labels,
-        result["predictions"],
-        rows=list(dict.fromkeys(rows)),
-        oracle_paths=result["oracle_paths"],
+        result.gallery,
+        result.method_labels,
+        cameras=cameras,
         title="limo-demo: held-out frames (smoke-scale, random backbone)",
     )
 
@@ -438,11 +454,11 @@ def run_demo(cfg: DemoConfig) -> dict:
     result = stages.run(
         "evaluate on the held-out mission", evaluate, cfg, root, meta, checkpoints, test_episodes, gt_files
     )
-    figure = stages.run("draw held-out frames", draw, cfg, out, result)
+    figure = stages.run("draw held-out frames", draw, cfg, out, result, meta, gt_files, test_episodes)
 
-    from lerobot_limo.evaluation.demo_report import format_table
+    from lerobot_limo.evaluation import format_table, results_json
 
-    table = format_table(result["goal_sets"])
+    table = format_table(result)
     slot_counts = _slot_counts(root, meta)
     report = {
         "note": HONESTY_NOTE,
@@ -455,7 +471,7 @@ def run_demo(cfg: DemoConfig) -> dict:
         },
         "labeller": label_summary,
         "training": {name: {**train_logs[name], "checkpoint": str(p)} for name, p in checkpoints.items()},
-        "evaluation": {"num_frames": result["num_frames"], "goal_sets": result["goal_sets"]},
+        "evaluation": results_json(result),
         "figure": str(figure),
         "stage_seconds": stages.times,
         "total_seconds": stages.total,

@@ -118,7 +118,9 @@ class PolicyPredictor:
             raise ValueError(f"the policy needs cameras {missing}; the dataset has {sorted(batch.images)}")
         obs = {k: batch.images[k] for k in keys}
         obs[schema.GOAL_KEY] = torch.nan_to_num(batch.goals, nan=0.0)
-        paths = self.postprocessor(self.policy.select_action(self.preprocessor(obs)))
+        # LiMo's predict_goal_set keeps the goal axis even for one slot; other policies: select_action.
+        predict = getattr(self.policy, "predict_goal_set", None) or self.policy.select_action
+        paths = self.postprocessor(predict(self.preprocessor(obs)))
         return paths.float().cpu().reshape(*batch.goals.shape[:2], -1, 3)
 
 
