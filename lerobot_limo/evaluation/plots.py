@@ -108,15 +108,7 @@ def _draw_image(ax, frame: GalleryFrame, camera: CameraProjection | None, styles
         return
     h, w = frame.image.shape[1:]
     if (camera.height, camera.width) != (h, w):
-        camera = CameraProjection(
-            camera.K * np.array([[w / camera.width], [h / camera.height], [1.0]]),
-            camera.D,
-            camera.distortion_model,
-            w,
-            h,
-            camera.T_base_camera,
-            camera.base_height_m,
-        )
+        camera = camera.resized(h, w)
     for s in _used_slots(frame):
         for name, paths in frame.paths.items():
             pts = camera.ground_points(paths[s, :, :2], frame.elevation, resolution_m)

@@ -12,78 +12,48 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
-from lerobot_limo.camera import R_BODY_OPTICAL, FisheyeCamera
-
-GRANDTOUR_FRONT_T_BASE_CAMERA = np.eye(4)
-GRANDTOUR_FRONT_T_BASE_CAMERA[:3, :3] = R_BODY_OPTICAL
-GRANDTOUR_FRONT_T_BASE_CAMERA[:3, 3] = (0.43, 0.0, 0.17)
-BASE_HEIGHT_M = 0.57
+from lerobot_limo.camera import GROUND_Z_M, FisheyeCamera, PinholeCamera, camera_from_camera_info
 
 
 @dataclass
 class CameraProjection:
-    """A camera (intrinsics at the stored image size) and its pose in the base frame.
+    """A camera model at the stored image size (`lerobot_limo.camera`) and the base's height above ground.
 
     Args:
-        K: ``(3, 3)``; D: distortion coefficients; distortion_model: "equidistant" (fisheye) or a pinhole
-            model OpenCV's ``projectPoints`` handles ("plumb_bob", "rational_polynomial", "" for none).
-        width / height: stored image size in pixels.
-        T_base_camera: ``(4, 4)`` optical frame (z forward, x right, y down) in the base frame.
+        camera: `FisheyeCamera` or `PinholeCamera` with its ``T_base_camera``.
         base_height_m: height of the base above the ground under it.
     """
 
-    K: np.ndarray
-    D: np.ndarray
-    distortion_model: str
-    width: int
-    height: int
-    T_base_camera: np.ndarray
-    base_height_m: float = BASE_HEIGHT_M
+    camera: FisheyeCamera | PinholeCamera
+    base_height_m: float = -GROUND_Z_M
 
     @classmethod
     def from_camera_info(
         cls, info: dict, image_hw: tuple[int, int], T_base_camera: np.ndarray | None = None
     ) -> CameraProjection:
-        """From a limo.json CameraInfo record (``width``, ``height``, ``K``, ``D``, ``distortion_model``)
-        for images stored at ``image_hw``."""
-        h, w = image_hw
-        src_w, src_h = float(info.get("width") or w), float(info.get("height") or h)
-        K = np.asarray(info["K"], dtype=np.float64).reshape(3, 3).copy()
-        K[0] *= w / src_w
-        K[1] *= h / src_h
+        """From a limo.json CameraInfo record (``width``, ``height``, ``K``, ``D``, ``distortion_model``,
+        optionally ``T_base_camera``) for images stored at ``image_hw``; the pose defaults to
+        ``T_base_camera``, then to the GrandTour front mount."""
         pose = info.get("T_base_camera", T_base_camera)
-        pose = GRANDTOUR_FRONT_T_BASE_CAMERA if pose is None else np.asarray(pose, dtype=np.float64)
-        return cls(
-            K=K,
-            D=np.asarray(info.get("D", []), dtype=np.float64).reshape(-1),
-            distortion_model=str(info.get("distortion_model", "")),
-            width=int(w),
-            height=int(h),
-            T_base_camera=pose.reshape(4, 4),
-        )
+        camera = camera_from_camera_info(info, None if pose is None else np.asarray(pose, dtype=np.float64))
+        return cls(camera.resized(*image_hw))
+
+    @property
+    def height(self) -> int:
+        return self.camera.height
+
+    @property
+    def width(self) -> int:
+        return self.camera.width
+
+    def resized(self, height: int, width: int) -> CameraProjection:
+        return CameraProjection(self.camera.resized(height, width), self.base_height_m)
 
     def project(self, points_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pixels ``(N, 2)`` of base-frame points ``(N, 3)`` and whether each lies in front of the camera
-        and inside the image."""
-        pts = np.asarray(points_base, dtype=np.float64).reshape(-1, 3)
-        T_cam_base = np.linalg.inv(self.T_base_camera)
-        optical = pts @ T_cam_base[:3, :3].T + T_cam_base[:3, 3]
-        in_front = optical[:, 2] > 0.05
-        if self.distortion_model == "equidistant":
-            d = tuple(self.D[:4]) + (0.0,) * max(0, 4 - len(self.D))
-            fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
-            cam = FisheyeCamera("eval", self.width, self.height, (fx, fy, cx, cy), d, self.T_base_camera)
-            uv = cam.project(optical)
-        else:
-            safe = optical.copy()
-            safe[~in_front, 2] = 1.0
-            uv, _ = cv2.projectPoints(safe.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, self.D)
-            uv = uv.reshape(-1, 2)
-        inside = (uv[:, 0] >= 0) & (uv[:, 0] < self.width) & (uv[:, 1] >= 0) & (uv[:, 1] < self.height)
-        return uv, in_front & inside & np.isfinite(uv).all(axis=1)
+        """Pixels ``(N, 2)`` of base-frame points ``(N, 3)`` and whether each is visible in the image."""
+        return self.camera.project_base(np.asarray(points_base, dtype=np.float64).reshape(-1, 3))
 
     def ground_points(
         self, path_xy: np.ndarray, elevation: np.ndarray | None = None, resolution_m: float = 0.04
