@@ -8,9 +8,9 @@ import json
 import pytest
 from limo_policy_helpers import tiny_config
 
-from converters.synthetic import generate_mission
 from lerobot_limo.cli import convert as convert_cli
 from lerobot_limo.cli import eval as eval_cli
+from lerobot_limo.sim.mission import generate_mission
 
 PLANNER_FLAGS = ["--planner.population_size=64", "--planner.num_iterations=4", "--planner.num_headings=8"]
 

@@ -63,6 +63,7 @@ class LimoEvalConfig:
         gallery_frames: frames drawn in gallery.png.
         planner: oracle planner and ground-truth map parameters (``--planner.population_size``,
             ``--planner.num_iterations``, ``--planner.traversability_method``, ...; released defaults).
+        video_backend: video decoder, "torchcodec" or "pyav" (default: torchcodec where it loads).
         progress: show the progress bar.
     """
 
@@ -81,6 +82,7 @@ class LimoEvalConfig:
     frame_stride: int = 1
     gallery_frames: int = 4
     planner: PlannerConfig = field(default_factory=PlannerConfig)
+    video_backend: str | None = None
     progress: bool = True
 
     def __post_init__(self):

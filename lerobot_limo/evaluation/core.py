@@ -428,7 +428,7 @@ def evaluate(
         episodes=episodes,
         seed=config.seed,
         wall_seconds=round(time.perf_counter() - start_wall, 3),
-        config=_config_dict(config),
+        config={**_config_dict(config), "policy_path": None if policy_path is None else str(policy_path)},
     )
 
 

@@ -155,7 +155,7 @@ def load_policy(path: str, device: str = "cpu"):
 def policy_method(path: str, device: str = "cpu", name: str = "policy", label: str | None = None) -> Method:
     """The ``policy`` method for a checkpoint at ``path`` (see `load_policy`)."""
     policy, pre, post = load_policy(path, device)
-    return Method(name, PolicyPredictor(policy, pre, post), label=label or f"LiMo ({path})")
+    return Method(name, PolicyPredictor(policy, pre, post), label=label or "LiMo policy")
 
 
 def resolve_methods(

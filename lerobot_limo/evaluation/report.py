@@ -104,7 +104,12 @@ def results_markdown(results: EvalResults, title: str = "limo-eval results", not
     parts = [
         f"# {title}",
         *([f"> {note}"] if note else []),
-        f"{results.num_frames} frames of episodes {list(results.episodes)}; seed {results.seed}.",
+        f"{results.num_frames} frames of episodes {list(results.episodes)}; seed {results.seed}"
+        + (
+            f"; policy checkpoint `{results.config['policy_path']}`."
+            if results.config.get("policy_path")
+            else "."
+        ),
         "## Results (collision % / success % / SPL %, paper table II)",
         format_table(results),
         "Success: final waypoint within "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import shutil
 from pathlib import Path
 
@@ -15,7 +16,16 @@ from lerobot_limo.io_utils import check_overwritable, replace_folder
 RESULTS_FILE = "results.json"
 
 
-def open_dataset(repo_id: str | None, root: str | Path | None):
+def default_video_backend() -> str:
+    """torchcodec where it loads, else pyav (LeRobot's own rule, without its page-long warning)."""
+    try:
+        importlib.import_module("torchcodec")
+        return "torchcodec"
+    except (ImportError, OSError, RuntimeError):
+        return "pyav"
+
+
+def open_dataset(repo_id: str | None, root: str | Path | None, video_backend: str | None = None):
     """A ``LeRobotDataset`` from ``root`` (or ``$HF_LEROBOT_HOME/<repo_id>``, or the hub); one-line errors."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -23,7 +33,7 @@ def open_dataset(repo_id: str | None, root: str | Path | None):
         raise EvaluationSetError(f"{root}: not a LeRobot dataset (no meta/info.json)")
     repo = repo_id or f"local/{Path(root).name}"
     try:
-        return LeRobotDataset(repo, root=root)
+        return LeRobotDataset(repo, root=root, video_backend=video_backend or default_video_backend())
     except Exception as err:  # offline, missing repo, unreadable files: say which dataset
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise EvaluationSetError(f"dataset {repo_id or root} could not be opened ({first})") from err
@@ -42,7 +52,7 @@ def run_limo_eval(cfg) -> tuple[dict[str, Path], str]:
         methods = list(DEFAULT_METHODS) if cfg.policy.path else [m for m in DEFAULT_METHODS if m != "policy"]
     else:
         methods = parse_method_list(cfg.methods)
-    dataset = open_dataset(cfg.repo_id, cfg.root)
+    dataset = open_dataset(cfg.repo_id, cfg.root, cfg.video_backend)
     config = EvalConfig(
         episodes=cfg.episodes,
         split=cfg.split,
