@@ -63,7 +63,8 @@ class LimoEvalConfig:
         gallery_frames: frames drawn in gallery.png.
         planner: oracle planner and ground-truth map parameters (``--planner.population_size``,
             ``--planner.num_iterations``, ``--planner.traversability_method``, ...; released defaults).
-        video_backend: video decoder, "torchcodec" or "pyav" (default: torchcodec where it loads).
+        video_backend: video decoder, "torchcodec" or "pyav" (default: torchcodec where it loads, see
+            lerobot_limo/video_backend.py).
         progress: show the progress bar.
     """
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 import shutil
 from pathlib import Path
 
@@ -12,17 +11,9 @@ from lerobot_limo.evaluation.methods import DEFAULT_METHODS, parse_method_list
 from lerobot_limo.evaluation.projection import cameras_from_limo_metadata
 from lerobot_limo.evaluation.report import format_table, write_results
 from lerobot_limo.io_utils import check_overwritable, replace_folder
+from lerobot_limo.video_backend import video_backend as default_video_backend
 
 RESULTS_FILE = "results.json"
-
-
-def default_video_backend() -> str:
-    """torchcodec where it loads, else pyav (LeRobot's own rule, without its page-long warning)."""
-    try:
-        importlib.import_module("torchcodec")
-        return "torchcodec"
-    except (ImportError, OSError, RuntimeError):
-        return "pyav"
 
 
 def open_dataset(repo_id: str | None, root: str | Path | None, video_backend: str | None = None):
