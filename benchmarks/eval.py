@@ -37,9 +37,10 @@ def main() -> None:
 
     from lerobot_limo.evaluation import EvalConfig, evaluate
     from lerobot_limo.planning import PlannerConfig
+    from lerobot_limo.video_backend import video_backend
 
     torch.set_num_threads(args.threads)
-    dataset = LeRobotDataset("local/bench", root=args.root)
+    dataset = LeRobotDataset("local/bench", root=args.root, video_backend=video_backend())
     methods = (["policy"] if args.policy_path else []) + ["straight_line", "recorded", "planner"]
     config = EvalConfig(
         split=args.split,
@@ -64,7 +65,10 @@ def main() -> None:
     print("| method | seconds | frames/s | goals/s |\n|---|---|---|---|")
     for name in first.timing:
         sec = statistics.median(r.timing[name].seconds for r in runs)
-        print(f"| {name} | {sec:.3f} | {frames / sec:.1f} | {goals / sec:.1f} |")
+        if sec < 1e-3:  # copies of stored paths or closed-form lines: below the clock's use
+            print(f"| {name} | < 0.001 | > {frames / 1e-3:.0f} | > {goals / 1e-3:.0f} |")
+        else:
+            print(f"| {name} | {sec:.3f} | {frames / sec:.1f} | {goals / sec:.1f} |")
     wall = statistics.median(r.wall_seconds for r in runs)
     print(
         f"| whole evaluation (loading, maps, oracle, methods, metrics) | {wall:.2f} | {frames / wall:.1f} | "

@@ -87,8 +87,8 @@ def frame_rows(dataset, episodes: Sequence[int], frame_stride: int = 1) -> np.nd
     """Global dataset indices of every ``frame_stride``-th frame of ``episodes``, in episode order."""
     if frame_stride < 1:
         raise EvaluationSetError(f"frame_stride must be >= 1, got {frame_stride}")
-    ep_col = np.asarray(dataset.hf_dataset["episode_index"])
-    idx_col = np.asarray(dataset.hf_dataset["index"])
+    columns = _plain_columns(dataset, ["episode_index", "index"])
+    ep_col, idx_col = np.asarray(columns["episode_index"]), np.asarray(columns["index"])
     rows = []
     for episode in episodes:
         picked = idx_col[ep_col == episode][::frame_stride]
@@ -142,9 +142,23 @@ class EvaluationFrames(Dataset):
         return out
 
 
+def _plain_columns(dataset, names: list[str], rows: np.ndarray | None = None):
+    """Columns of the dataset's table as numpy, without LeRobot's per-row torch transform (which would
+    build every frame's elevation map just to read an index)."""
+    hf = dataset.hf_dataset
+    if hasattr(hf, "select_columns") and hasattr(hf, "with_format"):
+        hf = hf.select_columns(names)
+        if rows is not None:
+            hf = hf.select(rows.tolist())
+        hf = hf.with_format("numpy")
+        return {n: hf[n] for n in names}
+    chosen = hf if rows is None else hf.select(rows.tolist())
+    return {n: chosen[n] for n in names}
+
+
 def goal_sources_of(dataset, rows: np.ndarray) -> np.ndarray:
     """``(F, G)`` goal sources of ``rows`` read from the parquet columns (no video decoding)."""
-    column = dataset.hf_dataset.select(rows.tolist())[schema.GOAL_SOURCE_KEY]
+    column = _plain_columns(dataset, [schema.GOAL_SOURCE_KEY], rows)[schema.GOAL_SOURCE_KEY]
     return np.stack([np.asarray(c, dtype=np.int64).reshape(-1) for c in column])
 
 
