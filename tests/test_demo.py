@@ -5,10 +5,11 @@ made by the evaluation library (its own pieces are tested in tests/test_eval_*.p
 from __future__ import annotations
 
 import json
+from dataclasses import fields
 
 import pytest
 
-from lerobot_limo.cli.demo import DemoConfig, main, run_demo
+from lerobot_limo.cli.demo import DemoConfig, DemoGeometricConfig, DemoPlannerConfig, main, run_demo
 
 
 @pytest.mark.parametrize(
@@ -16,7 +17,7 @@ from lerobot_limo.cli.demo import DemoConfig, main, run_demo
     [
         (["--missions=1"], "--test_missions"),
         (["--missions=3", "--test_missions=3"], "--test_missions"),
-        (["--goals_per_frame=0"], "--goals_per_frame"),
+        (["--geometric.goals_per_frame=0"], "--geometric.goals_per_frame"),
         (["--train_steps=1"], "--train_steps"),
         (["--device=tpu"], "--device"),
     ],
@@ -25,6 +26,17 @@ def test_bad_flags_are_clear_errors(tmp_path, capsys, flags, message):
     assert main([f"--output_dir={tmp_path / 'demo'}", *flags]) == 1
     assert message in capsys.readouterr().err
     assert not (tmp_path / "demo").exists()
+
+
+def test_policy_flags_are_limo_config_fields_under_their_own_names():
+    from lerobot_limo.cli.demo import DemoPolicyConfig
+    from lerobot_limo.configuration_limo import LimoConfig
+
+    limo_fields = {f.name for f in fields(LimoConfig)}
+    flags = DemoPolicyConfig(image_size=(28, 42), freeze_backbone=True).policy_flags()
+    names = [flag.removeprefix("--policy.").split("=")[0] for flag in flags]
+    assert set(names) <= limo_fields
+    assert "--policy.image_size=[28, 42]" in flags and "--policy.freeze_backbone=true" in flags
 
 
 def test_existing_output_dir_is_refused(tmp_path, capsys):
@@ -48,9 +60,8 @@ TINY = dict(
     image_width=90,
     camera_rate_hz=2,
     elevation_rate_hz=2.0,
-    goals_per_frame=2,
-    planner_population=64,
-    planner_iterations=4,
+    geometric=DemoGeometricConfig(goals_per_frame=2),
+    planner=DemoPlannerConfig(population_size=64, num_iterations=4),
     train_steps=4,
     batch_size=4,
     eval_frame_stride=1,
@@ -59,18 +70,18 @@ TINY = dict(
 
 
 def test_demo_end_to_end_tiny(tmp_path):
-    from lerobot_limo.cli.demo import DemoBackboneConfig
+    from lerobot_limo.cli.demo import DemoPolicyConfig
 
     cfg = DemoConfig(
         output_dir=tmp_path / "demo",
-        backbone=DemoBackboneConfig(
-            hidden_size=32,
-            num_layers=1,
-            num_heads=2,
-            image_height=28,
-            image_width=42,
-            decoder_layers=1,
-            decoder_heads=2,
+        policy=DemoPolicyConfig(
+            backbone_hidden_size=32,
+            backbone_num_layers=1,
+            backbone_num_heads=2,
+            backbone_image_size=28,
+            image_size=(28, 42),
+            n_decoder_layers=1,
+            n_heads=2,
             dim_feedforward=64,
         ),
         **TINY,
