@@ -11,7 +11,7 @@ whole network once per goal).
 Quality (``--checkpoint`` and ``--dataset_root``): on the held-out (test split) frames of a LiMo dataset,
 every backend's paths for the frame's goal slots against fp32 PyTorch: per frame the largest xy distance
 over goals and waypoints, then the median (and worst) over frames. With ``--spl=true`` also the open-loop
-success / SPL of fp32, bf16 and ONNX paths (lerobot_limo.evaluation.demo_report, MPPI oracle filter).
+success / SPL of fp32, bf16 and ONNX paths (lerobot_limo.evaluation, MPPI oracle filter).
 
     flock /tmp/limo-bench.lock .venv/bin/python benchmarks/inference.py --threads 2 --goals 10 --int8
     flock /tmp/limo-bench.lock .venv/bin/python benchmarks/inference.py --skip_speed --int8 --spl \\
@@ -130,7 +130,7 @@ def speed(args) -> None:
 
 
 class _OnnxAsPolicy(torch.nn.Module):
-    """An ONNX Runtime backend behind LimoPolicy's select_action, for demo_report's evaluation loop (images
+    """An ONNX Runtime backend behind LimoPolicy's select_action, for the evaluation library's policy method (images
     arrive at the policy's image size, RGB in [0, 1]; the graph normalises them itself)."""
 
     def __init__(self, backend: OnnxPaths):
@@ -188,28 +188,30 @@ def quality(args) -> None:
 def spl(args, policy, backends, dataset, test_episodes) -> None:
     from lerobot.policies.factory import make_pre_post_processors
 
-    from lerobot_limo.evaluation.demo_report import PolicyUnderTest, evaluate_policy_on_dataset
+    from lerobot_limo.evaluation import EvalConfig, Method, evaluate
+    from lerobot_limo.evaluation.methods import PolicyPredictor
 
-    candidates = []
+    methods = []
     for name in ("torch fp32", "torch bf16 (use_amp)"):
         candidate = backends[name].policy
         pre, post = make_pre_post_processors(candidate.config, pretrained_path=args.checkpoint)
-        candidates.append(PolicyUnderTest(name, candidate, pre, post))
+        methods.append(Method(name, PolicyPredictor(candidate, pre, post)))
     for name in [n for n in backends if n.startswith("onnx")]:
-        candidates.append(PolicyUnderTest(name, _OnnxAsPolicy(backends[name]), lambda obs: obs, lambda p: p))
-    result = evaluate_policy_on_dataset(candidates, dataset, test_episodes, frame_stride=args.frame_stride)
+        onnx = PolicyPredictor(_OnnxAsPolicy(backends[name]), lambda obs: obs, lambda p: p)
+        methods.append(Method(name, onnx))
+    config = EvalConfig(episodes=list(test_episodes), frame_stride=args.frame_stride, gallery_frames=0)
+    result = evaluate(dataset, methods, config)
     print("| goal set | backend | goals | collision % | success % | SPL % | SPL change vs fp32 (points) |")
     print("|---|---|---|---|---|---|---|")
-    for set_name, entry in result["goal_sets"].items():
-        methods = entry["methods"]
-        if not methods:
+    for goal_set in result.goal_sets.values():
+        if not goal_set.methods:
             continue
-        base = methods["torch fp32"]["spl_pct"]
-        for c in candidates:
-            m = methods[c.name]
+        base = goal_set.methods["torch fp32"].spl
+        for method in methods:
+            m = goal_set.methods[method.name]
             print(
-                f"| {set_name} | {c.name} | {entry['num_goals']} | {m['collision_pct']:.1f} | {m['success_pct']:.1f} | "
-                f"{m['spl_pct']:.2f} | {m['spl_pct'] - base:+.2f} |"
+                f"| {goal_set.label} | {method.name} | {goal_set.num_goals} | {m.collision:.1f} | {m.success:.1f} | "
+                f"{m.spl:.2f} | {m.spl - base:+.2f} |"
             )
 
 

@@ -108,7 +108,7 @@ class PolicyPredictor:
         self.policy = policy.eval()
         self.preprocessor = preprocessor
         self.postprocessor = postprocessor
-        self.image_keys = list(getattr(policy.config, "image_keys", []))
+        self.image_keys = list(getattr(getattr(policy, "config", None), "image_keys", None) or [])
 
     @torch.no_grad()
     def __call__(self, batch: FrameBatch) -> torch.Tensor:
