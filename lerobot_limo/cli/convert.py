@@ -14,7 +14,8 @@ Examples::
     limo-convert --source.type=bags --source.path=my_run.bag --source.topics=my_topics.yaml --repo_id=me/my_run
 
 The dataset is written to ``--root`` (default ``$HF_LEROBOT_HOME/<repo_id>``) through a temporary folder
-beside it and moved into place only when complete; ``--overwrite=true`` replaces an existing one.
+beside it and moved into place only when complete; ``--overwrite=true`` replaces an existing dataset (never
+a folder that is not one). SIGINT, SIGTERM and SIGHUP leave no partial folder and the old dataset in place.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
             root, reports = convert_scaled(cfg)
         else:
             root, reports = convert(cfg)
-    except (MissionError, FileExistsError, FileNotFoundError, ValueError, RuntimeError) as err:
+    except (MissionError, OSError, ValueError, RuntimeError) as err:  # OSError: files, permissions, disk
         print(f"limo-convert: error: {err}", file=sys.stderr)
         return 1
     except ConversionInterrupted as err:

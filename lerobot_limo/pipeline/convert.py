@@ -156,7 +156,8 @@ class ConvertConfig:
         root: output folder; default ``$HF_LEROBOT_HOME/<repo_id>``.
         push_to_hub: upload when done (with a dataset card describing schema, frames and units).
         private: create the hub repository private.
-        overwrite: replace an existing dataset at ``root``.
+        overwrite: replace an existing dataset at ``root`` (only a LeRobot/LiMo dataset or an empty folder;
+            anything else is refused).
         image_height / image_width: stored image size (the LiMo model uses 308 x 476).
         cameras: cameras to store; front is required, left/right add the side views.
         with_elevation: store the robot-centric elevation maps (needed by limo-label and limo-eval).
