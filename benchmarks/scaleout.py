@@ -42,13 +42,23 @@ def _convert(missions_dir: Path, out: Path, workers: int, tasks: int, image_hw) 
     t = time.perf_counter()
     _, reports = convert_scaled(cfg)
     total = time.perf_counter() - t
+    # Time inside the conversion tasks (datatrove's per-task timer): the work, without process start-up.
+    stats = json.loads((out.parent / f".{out.name}.scaleout" / "logs" / "convert" / "stats.json").read_text())
+    task_s = stats[0]["time_stats"]["total"]
     # The merge alone: remove the dataset and resume (every shard is finished, only the merge runs).
     shutil.rmtree(out)
     t = time.perf_counter()
     convert_scaled(cfg)
     merge = time.perf_counter() - t
     frames = sum(r.frames_kept for r in reports)
-    return {"workers": workers, "tasks": tasks, "frames": frames, "wall_s": total, "merge_s": merge}
+    return {
+        "workers": workers,
+        "tasks": tasks,
+        "frames": frames,
+        "wall_s": total,
+        "task_s": task_s,
+        "merge_s": merge,
+    }
 
 
 def _plan_rate(dataset: Path, frames: int, goals: int, threads: int) -> dict:
@@ -60,7 +70,9 @@ def _plan_rate(dataset: Path, frames: int, goals: int, threads: int) -> dict:
 
     torch.set_num_threads(threads)
     ds = LeRobotDataset("bench/scaleout", root=dataset)
-    elevation = np.asarray(ds.hf_dataset.with_format("numpy")["observation.elevation"][:frames])
+    # Frames spread over the dataset (a mission's first maps are mostly unknown and would be skipped).
+    picked = np.linspace(0, len(ds) - 1, frames).round().astype(int).tolist()
+    elevation = np.asarray(ds.hf_dataset.with_format("numpy").select(picked)["observation.elevation"])
     labeller = GeometricLabeller(goals, seed=0)
     t = time.perf_counter()
     labeller.label(elevation, range(len(elevation)))
@@ -113,20 +125,22 @@ def main() -> None:
         shutil.rmtree(work, ignore_errors=True)
 
     one = runs[0]
-    s_per_frame = one["wall_s"] / one["frames"]  # one worker process, merge and startup included
+    s_per_frame = one["task_s"] / one["frames"]  # one worker process, inside the task
     plan_rate_core = plans[0]["plans_per_s"]  # one thread
     frames_gt = GRANDTOUR_HOURS * 3600 * CAMERA_HZ
     convert_h = frames_gt * s_per_frame / 3600
     label_h = GRANDTOUR_PLANS / plan_rate_core / 3600
-    print("\n| workers | tasks | frames | wall s | merge s | frames/s | x real time | speed-up |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(
+        "\n| workers | tasks | frames | wall s | in tasks s | merge s | frames/s | x real time | speed-up |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in runs:
         print(
-            f"| {r['workers']} | {r['tasks']} | {r['frames']} | {r['wall_s']:.1f} | {r['merge_s']:.1f} | "
-            f"{r['frames_per_s']:.1f} | {r['x_real_time']:.1f} | {one['wall_s'] / r['wall_s']:.2f} |"
+            f"| {r['workers']} | {r['tasks']} | {r['frames']} | {r['wall_s']:.1f} | {r['task_s']:.1f} | "
+            f"{r['merge_s']:.1f} | {r['frames_per_s']:.1f} | {r['x_real_time']:.1f} | {one['wall_s'] / r['wall_s']:.2f} |"
         )
     print(
-        f"\nper frame (1 worker, end to end): {1000 * s_per_frame:.0f} ms; per plan (default planner): "
+        f"\nper frame (1 worker, inside the task): {1000 * s_per_frame:.0f} ms; per plan (default planner): "
         + ", ".join(f"{r['plans_per_s']:.2f} plans/s at {r['threads']} thread(s)" for r in plans)
     )
     print(
