@@ -14,7 +14,8 @@ Examples::
     limo-convert --source.type=bags --source.path=my_run.bag --source.topics=my_topics.yaml --repo_id=me/my_run
 
 The dataset is written to ``--root`` (default ``$HF_LEROBOT_HOME/<repo_id>``) through a temporary folder
-beside it and moved into place only when complete; ``--overwrite=true`` replaces an existing one.
+beside it and moved into place only when complete; ``--overwrite=true`` replaces an existing dataset (never
+a folder that is not one). SIGINT, SIGTERM and SIGHUP leave no partial folder and the old dataset in place.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from converters.mission import MissionError
 from converters.to_lerobot import ConversionInterrupted, format_summary, push_limo_dataset
 from lerobot_limo.cli.common import parse_config
 from lerobot_limo.pipeline.convert import ConvertConfig, convert
+from lerobot_limo.scaleout.pipeline import convert_scaled
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,14 +38,20 @@ def main(argv: list[str] | None = None) -> int:
     if cfg is None:
         return 1
     try:
-        root, reports = convert(cfg)
-    except (MissionError, FileExistsError, FileNotFoundError, ValueError, RuntimeError) as err:
+        if cfg.executor.enabled:  # datatrove tasks, one shard per mission, then one merge
+            root, reports = convert_scaled(cfg)
+        else:
+            root, reports = convert(cfg)
+    except (MissionError, OSError, ValueError, RuntimeError) as err:  # OSError: files, permissions, disk
         print(f"limo-convert: error: {err}", file=sys.stderr)
         return 1
     except ConversionInterrupted as err:
         print(f"limo-convert: {err}", file=sys.stderr)
         return 128 + err.signum
     print(format_summary(reports))
+    if not root.exists():  # --executor.type=slurm: the submitted jobs write it
+        print(f"jobs submitted; the dataset is written to {root} when they finish")
+        return 0
     print(f"dataset written to {root}")
     if cfg.push_to_hub:
         push_limo_dataset(root, cfg.repo_id, private=cfg.private)

@@ -29,6 +29,7 @@ from converters.to_lerobot import (
 from lerobot_limo.dataset_schema import DEFAULT_IMAGE_HW
 from lerobot_limo.planning.config import PlannerConfig
 from lerobot_limo.planning.labeller import GeometricLabelConfig, GeometricLabeller, check_device
+from lerobot_limo.scaleout.config import ExecutorConfig
 
 logger = logging.getLogger(__name__)
 
@@ -155,7 +156,8 @@ class ConvertConfig:
         root: output folder; default ``$HF_LEROBOT_HOME/<repo_id>``.
         push_to_hub: upload when done (with a dataset card describing schema, frames and units).
         private: create the hub repository private.
-        overwrite: replace an existing dataset at ``root``.
+        overwrite: replace an existing dataset at ``root`` (only a LeRobot/LiMo dataset or an empty folder;
+            anything else is refused).
         image_height / image_width: stored image size (the LiMo model uses 308 x 476).
         cameras: cameras to store; front is required, left/right add the side views.
         with_elevation: store the robot-centric elevation maps (needed by limo-label and limo-eval).
@@ -178,6 +180,9 @@ class ConvertConfig:
         decode_workers: JPEG decoding threads.
         vcodec: video codec.
         progress: show progress bars.
+        executor: scale-out over datatrove tasks (``--executor.type=local|slurm``, ``--executor.tasks``,
+            ``--executor.workers``, slurm fields): one shard per mission, then one merge into ``root``;
+            rerunning resumes (lerobot_limo/scaleout, the README's "Scale-out").
     """
 
     source: SourceConfig = field(default_factory=GrandTourBagsSource)
@@ -204,6 +209,7 @@ class ConvertConfig:
     decode_workers: int = 2
     vcodec: str = "libsvtav1"
     progress: bool = True
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig)
 
     def __post_init__(self):
         if self.source.path is None:
