@@ -362,15 +362,16 @@ class LimoPolicy(PreTrainedPolicy):
         ``train_geometric_goals_per_frame`` only the first K geometric slots of a frame count.
 
         Returns the loss (scalar, or per frame (B,) with reduction="none") and logged floats: the waypoint
-        L2 of each selected source present in the batch (``loss_<source>``), the step term
-        (``loss_velocity``), the mean final-waypoint xy error in metres and the mean
-        number of supervised slots per frame.
+        L2 of each selected source the slot layout can hold (``loss_<source>``, 0 when the batch has none),
+        the step term (``loss_velocity``), the mean final-waypoint xy error in metres and the mean number of
+        supervised slots per frame; the keys never depend on the batch (see below).
         """
         goals, sources, targets = batch[GOAL_KEY], batch[GOAL_SOURCE_KEY], batch[ACTION_KEY]
         if goals.dim() == 2:  # one goal per frame
             goals, targets = goals[:, None], targets[:, None]
         # LeRobot stores a (1,) feature as a scalar, so one-slot (teleop-only) datasets give sources (B,).
         sources = sources.reshape(goals.shape[:-1])
+        num_slots = goals.shape[1]
         selected = torch.isin(sources, torch.tensor(self.config.train_source_ids, device=sources.device))
         if self.config.train_geometric_goals_per_frame is not None:
             geometric = sources == SOURCE_GEOMETRIC
@@ -403,15 +404,20 @@ class LimoPolicy(PreTrainedPolicy):
         else:
             raise ValueError(f"reduction must be 'mean' or 'none', got {reduction!r}")
 
+        # The same keys on every step and every process: lerobot-train registers a meter per key and reduces
+        # them across processes under accelerate, so a key one rank lacks deadlocks the others. A source that
+        # the slot layout can hold (geometric needs slots 1..K) but this batch lacks logs 0.
         logs: dict[str, float] = {"supervised_slots_per_frame": slot_count.float().mean().item()}
+        any_selected = bool(selected.any())
         with torch.no_grad():
             for source_id in self.config.train_source_ids:
+                if source_id == SOURCE_GEOMETRIC and num_slots < 2:
+                    continue
                 in_source = selected & (sources == source_id)
-                if in_source.any():
-                    logs[f"loss_{SOURCE_NAMES[source_id]}"] = waypoint_loss[in_source].mean().item()
-            if weight > 0 and paths.shape[-2] > 1 and selected.any():
-                logs["loss_velocity"] = velocity_loss[selected].mean().item()
-            if selected.any():
-                final_error = (paths[..., -1, :2] - targets[..., -1, :2]).norm(dim=-1)
-                logs["final_waypoint_error_m"] = final_error[selected].mean().item()
+                value = waypoint_loss[in_source].mean().item() if in_source.any() else 0.0
+                logs[f"loss_{SOURCE_NAMES[source_id]}"] = value
+            if weight > 0 and paths.shape[-2] > 1:
+                logs["loss_velocity"] = velocity_loss[selected].mean().item() if any_selected else 0.0
+            final_error = (paths[..., -1, :2] - targets[..., -1, :2]).norm(dim=-1)
+            logs["final_waypoint_error_m"] = final_error[selected].mean().item() if any_selected else 0.0
         return loss, logs
