@@ -171,8 +171,10 @@ class PaperEffectConfig:
 
     @property
     def trained_goals(self) -> list[int]:
-        """Geometric goals per frame of every trained policy: 0 (D_TEL), the ablation, K (D_AUG)."""
-        return sorted({0, self.goals_per_frame, *self.ablation_goals})
+        """Geometric goals per frame of every trained policy, in training order: 0 (D_TEL) and K (D_AUG)
+        first, so an interrupted run already has the main comparison, then the rest of the ablation."""
+        rest = sorted(set(self.ablation_goals) - {0, self.goals_per_frame})
+        return [0, self.goals_per_frame, *rest]
 
 
 def policy_name(k: int, cfg: PaperEffectConfig) -> str:
@@ -292,8 +294,8 @@ def planner_config(cfg: PaperEffectConfig):
 
 
 def convert(cfg: PaperEffectConfig, seed: int, synth: dict, folder: Path) -> dict:
-    from lerobot_limo.cli.convert import ConvertConfig, GeometricConfig, GrandTourBagsSource
-    from lerobot_limo.cli.convert import convert as run_convert
+    from lerobot_limo.pipeline.convert import ConvertConfig, GeometricConfig, GrandTourBagsSource
+    from lerobot_limo.pipeline.convert import convert as run_convert
 
     test = [m["name"] for m in synth["missions"] if m["split"] == "test"]
     split_file = folder / "split.yaml"
@@ -450,16 +452,12 @@ def evaluate(
     cfg: PaperEffectConfig, seed: int, synth: dict, dataset: dict, trained: dict, folder: Path
 ) -> dict:
     """Open-loop evaluation of every trained policy and baseline on the held-out missions (paper IV-C)."""
-    try:
-        from lerobot_limo.evaluation import evaluate as _  # noqa: F401  (the evaluation library)
-    except ImportError:
-        return _evaluate_with_demo_report(cfg, seed, synth, dataset, trained, folder)
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from lerobot_limo.evaluation.methods import resolve_methods
 
     from lerobot_limo import dataset_schema as schema
     from lerobot_limo.evaluation import EvalConfig, Method, policy_method
     from lerobot_limo.evaluation import evaluate as run_evaluation
+    from lerobot_limo.evaluation.methods import resolve_methods
 
     ds = LeRobotDataset(REPO_ID, root=dataset["root"], video_backend=video_backend())
     meta = json.loads((Path(dataset["root"]) / "meta" / "limo.json").read_text())
@@ -514,67 +512,6 @@ def evaluate(
                 "jitter_cm": 100 * float(np.mean(shape["jitter_m"][chosen])),
                 "heading_error_rad": float(np.mean(shape["heading_error_rad"][chosen])),
             }
-        out["goal_sets"][key] = entry
-    (folder / "eval.json").write_text(json.dumps(out, indent=2))
-    return out
-
-
-def _evaluate_with_demo_report(cfg, seed, synth, dataset, trained, folder: Path) -> dict:
-    """The same table through limo-demo's evaluator, for trees without the evaluation library (shape
-    statistics then cover every goal of a set, not only those the oracle reaches)."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from lerobot.policies.factory import make_pre_post_processors
-
-    from lerobot_limo.evaluation import demo_report as dr
-    from lerobot_limo.modeling_limo import LimoPolicy
-
-    ds = LeRobotDataset(REPO_ID, root=dataset["root"], video_backend=video_backend())
-    meta = json.loads((Path(dataset["root"]) / "meta" / "limo.json").read_text())
-    gt = {m["name"]: m["ground_truth"] for m in synth["missions"]}
-    candidates, labels = [], {}
-    for k, entry in sorted(trained.items()):
-        policy = LimoPolicy.from_pretrained(entry["checkpoint"]).to(cfg.device)
-        pre, post = make_pre_post_processors(policy.config, pretrained_path=entry["checkpoint"])
-        candidates.append(dr.PolicyUnderTest(policy_name(k, cfg), policy, pre, post))
-        labels[policy_name(k, cfg)] = policy_label(k, cfg)
-    elevation = ground_truth_elevation_fn(meta, gt)
-    result = dr.evaluate_policy_on_dataset(
-        candidates,
-        ds,
-        dataset["episodes"]["test"],
-        frame_stride=cfg.eval_frame_stride,
-        elevation_fn=lambda ep, states, stored: np.stack([elevation(ep, s, None) for s in states]),
-        planner_config=planner_config(cfg),
-        seed=seed + 1,
-    )
-    frames = result["frames"]
-    rename = {dr.STRAIGHT_LINE: "straight_line", dr.LABELS: "labels", dr.ORACLE: "planner"}
-    labels |= {v: k for k, v in rename.items()}
-    paths_of = dict(result["predictions"]) | {"labels": frames.labels, "planner": result["oracle_paths"]}
-    out = {"num_frames": result["num_frames"], "goal_sets": {}, "labels": labels, "evaluator": "demo_report"}
-    for key, (set_name, sources) in zip(("d_tel", "d_aug"), dr.GOAL_SETS.items(), strict=True):
-        gs = result["goal_sets"][set_name]
-        in_set = torch.isin(frames.sources, torch.tensor(sources))
-        entry = {"num_goals": gs["num_goals"], "num_goals_before_filter": gs["num_goals_before_filter"]}
-        entry["methods"] = {}
-        for method, m in gs["methods"].items():
-            name = rename.get(method, method)
-            if name in paths_of:
-                shape = path_shape(torch.nan_to_num(paths_of[name][in_set]).float())
-            else:
-                goals = torch.nan_to_num(frames.goals[in_set])
-                shape = path_shape(dr.straight_line_paths(goals))
-            entry["methods"][name] = {
-                "collision": m["collision_pct"],
-                "success": m["success_pct"],
-                "spl": m["spl_pct"],
-                "n": m["num_problems"],
-                "length_over_geodesic_on_success": float("nan"),
-                "jitter_cm": 100 * float(shape["jitter_m"].mean()),
-                "heading_error_rad": float(shape["heading_error_rad"].mean()),
-            }
-        if key == "d_tel" and "labels" in entry["methods"]:
-            entry["methods"]["recorded"] = entry["methods"]["labels"]
         out["goal_sets"][key] = entry
     (folder / "eval.json").write_text(json.dumps(out, indent=2))
     return out
@@ -671,7 +608,7 @@ def format_report(cfg: PaperEffectConfig, report: dict) -> str:
         "| geometric goals / frame | D_TEL goals SPL | D_AUG goals SPL | D_AUG goals Col |",
         "|---|---|---|---|",
     ]
-    for k in cfg.trained_goals:
+    for k in sorted(cfg.trained_goals):
         name = policy_name(k, cfg)
         tel, aug = agg.get("d_tel", {}).get(name, {}), agg.get("d_aug", {}).get(name, {})
         lines.append(f"| {k} | {_cell(tel, 'spl')} | {_cell(aug, 'spl')} | {_cell(aug, 'collision')} |")
