@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from lerobot_limo.camera import FRONT_HEIGHT, FRONT_WIDTH
 from lerobot_limo.gridmap import MAP_SIZE_CELLS
-from lerobot_limo.io_utils import write_json
+from lerobot_limo.io_utils import replace_folder, write_json
 from lerobot_limo.sim.elevation import ElevationWindow, simulate_elevation
 from lerobot_limo.sim.expert import ExpertConfig, ExpertTrajectory, drive_expert
 from lerobot_limo.sim.ground_truth import GroundTruth
@@ -343,14 +343,6 @@ def _summary_extra(cfg: SyntheticMissionConfig, targets: dict[str, Path | None])
     }
 
 
-def _move_into_place(src: Path, dst: Path) -> None:
-    """Rename ``src`` onto ``dst`` (a mission's own earlier output, checked by :func:`_check_targets`)."""
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    if dst.exists():
-        shutil.rmtree(dst) if dst.is_dir() else dst.unlink()
-    os.replace(src, dst)
-
-
 def _update_manifest(output_dir: Path, truth: GroundTruth) -> None:
     path = output_dir / SYNTH_MANIFEST_FILE
     try:
@@ -413,11 +405,14 @@ def generate_mission(
             )
         gt_npz, gt_json = truth.save(staging / "ground_truth", _summary_extra(cfg, targets))
 
+        # Into place (over the mission's own earlier output, checked by _check_targets): folders through
+        # replace_folder, files by one rename each.
         for key, src in (("bags", staging / "bags"), ("zarr", staging / "zarr" / name)):
             if targets[key] is not None:
-                _move_into_place(src, targets[key])
-        _move_into_place(gt_npz, targets["gt_npz"])
-        _move_into_place(gt_json, targets["gt_json"])
+                replace_folder(src, targets[key])
+        targets["gt_npz"].parent.mkdir(parents=True, exist_ok=True)
+        os.replace(gt_npz, targets["gt_npz"])
+        os.replace(gt_json, targets["gt_json"])
         _update_manifest(output_dir, truth)
     finally:
         if bags is not None:
