@@ -23,6 +23,7 @@ def _convert(bags, root, *extra):
         f"--root={root}",
         "--image_height=32",
         "--image_width=48",
+        "--fps=2",  # the synthetic camera rate below (limo-convert checks it against the camera)
         "--progress=false",
         "--teleop.variant=released",
         *extra,
