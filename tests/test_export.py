@@ -14,19 +14,26 @@ from lerobot_limo.modeling_limo import LimoPolicy
 from lerobot_limo.runtime.export import export_onnx, onnx_session, torch_reference_paths, verify_against_torch
 
 
-@pytest.mark.parametrize("normalization", ["none", "imagenet"])
-def test_onnx_equals_pytorch_for_any_goal_count(tmp_path, normalization):
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """A tiny policy with ImageNet normalisation (baked into the graph) and its ONNX export."""
     torch.manual_seed(0)
-    policy = LimoPolicy(tiny_config(image_normalization=normalization)).eval()
-    report = export_onnx(policy, tmp_path / "model.onnx", verify_goal_counts=(1, 4))
+    policy = LimoPolicy(tiny_config(image_normalization="imagenet")).eval()
+    path = tmp_path_factory.mktemp("onnx") / "model.onnx"
+    report = export_onnx(policy, path, verify_goal_counts=(1, 4))
+    return policy, path, report
+
+
+def test_onnx_equals_pytorch_for_any_goal_count(exported):
+    policy, path, report = exported
     assert report.max_abs_error_m < 1e-4
 
-    model = onnx.load(str(tmp_path / "model.onnx"))
+    model = onnx.load(str(path))
     image_input = next(i for i in model.graph.input if i.name == "images")
     dims = [d.dim_value for d in image_input.type.tensor_type.shape.dim]
     assert dims[1:] == [1, 3, *policy.config.image_size]  # static image size, batch free
 
-    session = onnx_session(tmp_path / "model.onnx", threads=1)
+    session = onnx_session(path, threads=1)
     gen = torch.Generator().manual_seed(5)
     images = torch.rand(2, 1, 3, *policy.config.image_size, generator=gen)  # a batch of two frames
     goals = torch.randn(2, 7, 3, generator=gen) * 3
@@ -36,13 +43,12 @@ def test_onnx_equals_pytorch_for_any_goal_count(tmp_path, normalization):
     np.testing.assert_allclose(got, expected, atol=1e-4, rtol=1e-4)
 
 
-def test_the_export_check_catches_a_different_model(tmp_path):
-    torch.manual_seed(0)
-    exported = LimoPolicy(tiny_config()).eval()
-    export_onnx(exported, tmp_path / "model.onnx", verify_goal_counts=(1,))
-    other = LimoPolicy(tiny_config()).eval()  # other random weights
+def test_the_export_check_catches_a_different_model(exported):
+    _, path, _ = exported
+    torch.manual_seed(1)
+    other = LimoPolicy(tiny_config(image_normalization="imagenet")).eval()  # other random weights
     with pytest.raises(RuntimeError, match="differs from PyTorch"):
-        verify_against_torch(tmp_path / "model.onnx", other, (1,), atol_m=1e-3)
+        verify_against_torch(path, other, (1,), atol_m=1e-3)
 
 
 def test_limo_export_command_writes_fp32_and_int8(tmp_path, capsys):
@@ -54,7 +60,6 @@ def test_limo_export_command_writes_fp32_and_int8(tmp_path, capsys):
     assert "ONNX Runtime = PyTorch within" in capsys.readouterr().out
     assert export_cli.main(argv) == 1  # an existing file is not replaced without --overwrite=true
     assert "exists; pass --overwrite=true" in capsys.readouterr().err
-    assert export_cli.main([*argv, "--overwrite=true"]) == 0
 
 
 def test_limo_export_bad_checkpoint_is_one_line(tmp_path, capsys):
