@@ -83,7 +83,10 @@ class TorchPaths:
         self.policy = policy
         self.image_size = tuple(policy.config.image_size)
         self.image_keys = policy.config.image_keys
-        kwargs = {"pretrained_path": pretrained_path} if pretrained_path else {}
+        kwargs = {}
+        if pretrained_path:  # the checkpoint's own processors, on the policy's device
+            device = {"device_processor": {"device": str(policy.config.device or "cpu")}}
+            kwargs = {"pretrained_path": pretrained_path, "preprocessor_overrides": device}
         self.preprocess, self.postprocess = make_pre_post_processors(policy.config, **kwargs)
 
     def __call__(self, views: list[np.ndarray], goals: np.ndarray) -> np.ndarray:
