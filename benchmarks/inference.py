@@ -93,6 +93,13 @@ def speed(args) -> None:
         for name, backend in backends.items():
             cases[(name, 1)] = lambda b=backend: b([image], goals[:1])
             cases[(name, args.goals)] = lambda b=backend: b([image], goals)
+        fp32_backend = backends["torch fp32"]
+
+        def autocast_only(count):  # what plain autocast costs: every weight cast to bf16 on every call
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                return fp32_backend([image], goals[:count])
+
+        cases[("torch bf16, plain autocast (weights cast every call)", 1)] = lambda: autocast_only(1)
         if args.reference_loop:
             fp32 = backends["torch fp32"]
             cases[("torch fp32, re-encode per goal (reference loop)", args.goals)] = lambda: [
@@ -123,9 +130,9 @@ def speed(args) -> None:
         print(
             f"| {name} | {one:.1f} | {many:.1f} | {many / one:.2f} | {one_fp32 / one:.2f}x | {deviation[name]:.2e} |"
         )
-    for (name, _count), ms in medians.items():
+    for (name, count), ms in medians.items():
         if name not in backends:
-            print(f"| {name} | | {ms:.1f} | {ms / one_fp32:.2f} (to fp32 1 goal) | | |")
+            print(f"| {name}, {count} goal(s) | {ms:.1f} | | | {one_fp32 / ms:.2f}x | |")
     print(f"goal set = one by one (torch fp32): max diff {np.abs(reference - one_by_one).max():.2e} m")
 
 

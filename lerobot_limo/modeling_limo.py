@@ -13,7 +13,7 @@ still returns float32 paths.
 
 from __future__ import annotations
 
-import contextlib
+import copy
 
 import torch
 from huggingface_hub import ModelCard, ModelCardData
@@ -283,8 +283,8 @@ class LimoPolicy(PreTrainedPolicy):
             views.append(image)
         return torch.stack(views, dim=1)
 
-    def inference_autocast(self, device: torch.device | str):
-        """The reduced-precision context of ``--policy.use_amp=true`` at inference, a no-op without it.
+    def amp_dtype(self, device: torch.device | str) -> torch.dtype | None:
+        """The reduced precision of ``--policy.use_amp=true`` at inference on ``device``, None without it.
 
         CPU: bfloat16 (AMX / AVX-512 bf16 make DINOv2 about 2.5x faster than fp32). CUDA: bfloat16 where
         the GPU has it, else float16. Training is unaffected: lerobot-train wraps ``forward`` in its own
@@ -292,11 +292,26 @@ class LimoPolicy(PreTrainedPolicy):
         """
         device = torch.device(device)
         if not self.config.use_amp or device.type not in ("cpu", "cuda"):
-            return contextlib.nullcontext()
-        dtype = torch.bfloat16
+            return None
         if device.type == "cuda" and not torch.cuda.is_bf16_supported():
-            dtype = torch.float16
-        return torch.autocast(device_type=device.type, dtype=dtype)
+            return torch.float16
+        return torch.bfloat16
+
+    def _inference_network(self, dtype: torch.dtype | None) -> LimoNet:
+        """The network that runs inference: ``self.model``, or under use_amp a copy with its weights in
+        ``dtype``. Autocast alone would cast every weight on every call, which on a CPU costs about as
+        much as the bf16 compute itself; the copy is rebuilt whenever a weight of ``self.model`` changes
+        (in-place updates bump a tensor's version: optimizer steps, load_state_dict) or moves."""
+        if dtype is None:
+            return self.model
+        params = list(self.model.parameters()) + list(self.model.buffers())
+        key = (dtype, params[0].device, tuple((id(p), p._version) for p in params))
+        cached = self.__dict__.get("_amp_network")
+        if cached is None or cached[0] != key:
+            with torch.no_grad():
+                network = copy.deepcopy(self.model).to(dtype).eval()
+            self.__dict__["_amp_network"] = cached = (key, network)  # not a submodule: no state_dict entry
+        return cached[1]
 
     @torch.no_grad()
     def predict_goal_set(self, batch: dict[str, Tensor]) -> Tensor:
@@ -305,9 +320,14 @@ class LimoPolicy(PreTrainedPolicy):
         if goals.dim() not in (2, 3) or goals.shape[-1] != 3:
             raise ValueError(f"{GOAL_KEY} must be (B, 3) or (B, G, 3), got {tuple(goals.shape)}")
         images = self._stack_images(batch)
-        with self.inference_autocast(images.device):
-            paths = self.model(images, goals[:, None] if goals.dim() == 2 else goals)
-        return paths.float()
+        goals = goals[:, None] if goals.dim() == 2 else goals
+        dtype = self.amp_dtype(images.device)
+        if dtype is None:
+            return self.model(images, goals).float()
+        network = self.model if self.training else self._inference_network(dtype)
+        # autocast keeps the precision-sensitive ops (norms, softmax) in float32 around the bf16 matmuls.
+        with torch.autocast(device_type=images.device.type, dtype=dtype):
+            return network(images, goals).float()
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:

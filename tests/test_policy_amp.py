@@ -20,9 +20,13 @@ def test_use_amp_runs_in_bfloat16_and_returns_float32_close_to_fp32():
     fp32, amp = _policy_pair()
     batch = random_batch(fp32.config, batch_size=2, num_slots=5)
     seen_dtypes = set()
-    hook = amp.model.out_proj.register_forward_hook(lambda m, i, o: seen_dtypes.add(o.dtype))
-    reduced = amp.select_action(batch)
-    hook.remove()
+    hook = torch.nn.modules.module.register_module_forward_hook(
+        lambda m, i, o: seen_dtypes.add(o.dtype) if isinstance(m, torch.nn.Linear) else None
+    )
+    try:
+        reduced = amp.select_action(batch)
+    finally:
+        hook.remove()
     reference = fp32.select_action(batch)
     assert seen_dtypes == {torch.bfloat16}, "use_amp did not run the network in bfloat16"
     assert reduced.dtype == torch.float32 and reduced.shape == reference.shape == (2, 5, 50, 3)
@@ -30,6 +34,26 @@ def test_use_amp_runs_in_bfloat16_and_returns_float32_close_to_fp32():
     # bfloat16 keeps ~3 significant digits: paths of a few metres agree to a few cm.
     scale = reference.abs().max()
     assert (reduced - reference).abs().max() <= 0.02 * scale + 0.02
+    assert all(p.dtype == torch.float32 for p in amp.parameters())  # the policy's own weights stay fp32
+    assert amp.state_dict().keys() == fp32.state_dict().keys()
+
+
+def test_use_amp_follows_weight_changes():
+    # The bf16 weights are cached between calls; new weights (load_state_dict, an optimizer step) count.
+    fp32, amp = _policy_pair()
+    batch = random_batch(fp32.config, batch_size=1, num_slots=2)
+    before = amp.select_action(batch)
+    torch.manual_seed(7)
+    other = LimoPolicy(tiny_config(num_slots=5)).eval()
+    amp.load_state_dict(other.state_dict())
+    after = amp.select_action(batch)
+    expected = other.select_action(batch)
+    assert (after - expected).abs().max() < (before - expected).abs().max()
+    assert (after - expected).abs().max() <= 0.02 * expected.abs().max() + 0.02
+    with torch.no_grad():
+        amp.model.out_proj.bias.add_(1.0)  # an in-place update, as an optimizer step makes
+    shifted = amp.select_action(batch)
+    assert torch.allclose(shifted - after, torch.ones_like(after), atol=0.02)
 
 
 def test_without_use_amp_inference_is_fp32():
