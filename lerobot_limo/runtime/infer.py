@@ -281,7 +281,7 @@ def run_inference(config: InferConfig) -> dict:
         summary = {
             "policy": config.policy.path,
             "backend": backend.name,
-            "use_amp": bool(policy.config.use_amp),
+            "use_amp": bool(policy.config.use_amp) and backend.name == "torch",  # ONNX Runtime runs fp32
             "images": config.images,
             "topic": bag.topic if bag is not None else None,
             "camera": None
