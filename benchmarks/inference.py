@@ -42,17 +42,22 @@ from lerobot_limo.runtime.backends import OnnxPaths, TorchPaths
 from lerobot_limo.runtime.export import export_onnx, quantize_dynamic_int8
 
 
-def interleaved_medians_ms(cases: dict, repeats: int, warmup: int) -> dict[str, float]:
-    """Median wall time of each case, timed round-robin so that load from other processes hits all alike."""
+def interleaved_medians_ms(
+    cases: dict, repeats: int, warmup: int, clock=time.perf_counter
+) -> dict[str, float]:
+    """Median time of each case, timed round-robin so that load from other processes hits all alike.
+
+    ``clock``: wall time (``time.perf_counter``) or the process's CPU time (``time.process_time``: on a
+    machine shared with other jobs, CPU time counts only this process's work)."""
     for fn in cases.values():
         for _ in range(warmup):
             fn()
     times: dict[str, list[float]] = {name: [] for name in cases}
     for _ in range(repeats):
         for name, fn in cases.items():
-            start = time.perf_counter()
+            start = clock()
             fn()
-            times[name].append((time.perf_counter() - start) * 1e3)
+            times[name].append((clock() - start) * 1e3)
     return {name: statistics.median(t) for name, t in times.items()}
 
 
@@ -105,7 +110,8 @@ def speed(args) -> None:
             cases[("torch fp32, re-encode per goal (reference loop)", args.goals)] = lambda: [
                 fp32([image], goals[g : g + 1]) for g in range(args.goals)
             ]
-        medians = interleaved_medians_ms(cases, args.repeats, args.warmup)
+        clock = time.process_time if args.cpu_time else time.perf_counter
+        medians = interleaved_medians_ms(cases, args.repeats, args.warmup, clock)
         reference = backends["torch fp32"]([image], goals)
         one_by_one = np.concatenate(
             [backends["torch fp32"]([image], goals[g : g + 1]) for g in range(args.goals)]
@@ -117,7 +123,7 @@ def speed(args) -> None:
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
         f"{args.threads} threads, 1-min load average {load:.1f} at the end; default LiMo architecture, random "
         f"weights; uint8 image {args.source_hw[0]}x{args.source_hw[1]} -> {config.image_size[0]}x{config.image_size[1]}; "
-        f"{args.repeats} rounds, medians"
+        f"{args.repeats} rounds, medians of {'process CPU time' if args.cpu_time else 'wall time'}"
     )
     g = args.goals
     one_fp32 = medians[("torch fp32", 1)]
@@ -234,6 +240,9 @@ def main() -> None:
     )
     parser.add_argument("--reference_loop", action="store_true", help="also the re-encode-per-goal loop")
     parser.add_argument("--skip_speed", action="store_true")
+    parser.add_argument(
+        "--cpu_time", action="store_true", help="time with the process's CPU time (a shared machine)"
+    )
     parser.add_argument("--checkpoint", help="trained pretrained_model folder for the quality check")
     parser.add_argument("--dataset_root", help="its LiMo dataset (held-out = test split in meta/limo.json)")
     parser.add_argument("--frame_stride", type=int, default=1, help="every n-th held-out frame")

@@ -92,7 +92,15 @@ class Dinov2PatchEncoder(nn.Module):
                 f"image size {height}x{width} is not a multiple of the patch size {self.patch_size}"
             )
         grid = (height // self.patch_size, width // self.patch_size)
-        return interpolate_position_embeddings(self.dinov2.embeddings.position_embeddings, grid)
+        table = self.dinov2.embeddings.position_embeddings
+        if torch.is_grad_enabled():
+            return interpolate_position_embeddings(table, grid)  # training: part of the graph, no cache
+        # At inference the bicubic resize is the same on every call: keep it until the table changes.
+        key = (grid, table.data_ptr(), table._version, table.dtype, table.device)
+        cached = self.__dict__.get("_position_cache")
+        if cached is None or cached[0] != key:
+            self.__dict__["_position_cache"] = cached = (key, interpolate_position_embeddings(table, grid))
+        return cached[1]
 
     def forward(self, images: torch.Tensor, position_embeddings: torch.Tensor | None = None) -> torch.Tensor:
         """``position_embeddings``: precomputed ``position_embeddings(image_hw)`` (the ONNX export bakes
