@@ -337,7 +337,8 @@ class LimoPolicy(PreTrainedPolicy):
         key = (dtype, params[0].device, tuple((id(p), p._version) for p in params))
         cached = self.__dict__.get("_amp_network")
         if cached is None or cached[0] != key:
-            with torch.no_grad():
+            # Normal tensors even when called under inference_mode, so their versions can be tracked.
+            with torch.inference_mode(False), torch.no_grad():
                 network = copy.deepcopy(self.model).to(dtype).eval()
             self.__dict__["_amp_network"] = cached = (key, network)  # not a submodule: no state_dict entry
         return cached[1]

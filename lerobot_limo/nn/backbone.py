@@ -93,8 +93,8 @@ class Dinov2PatchEncoder(nn.Module):
             )
         grid = (height // self.patch_size, width // self.patch_size)
         table = self.dinov2.embeddings.position_embeddings
-        if torch.is_grad_enabled():
-            return interpolate_position_embeddings(table, grid)  # training: part of the graph, no cache
+        if torch.is_grad_enabled() or table.is_inference():  # training (part of the graph), or no version
+            return interpolate_position_embeddings(table, grid)
         # At inference the bicubic resize is the same on every call: keep it until the table changes.
         key = (grid, table.data_ptr(), table._version, table.dtype, table.device)
         cached = self.__dict__.get("_position_cache")
