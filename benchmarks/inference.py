@@ -42,17 +42,22 @@ from lerobot_limo.runtime.backends import OnnxPaths, TorchPaths
 from lerobot_limo.runtime.export import export_onnx, quantize_dynamic_int8
 
 
-def interleaved_medians_ms(cases: dict, repeats: int, warmup: int) -> dict[str, float]:
-    """Median wall time of each case, timed round-robin so that load from other processes hits all alike."""
+def interleaved_medians_ms(
+    cases: dict, repeats: int, warmup: int, clock=time.perf_counter
+) -> dict[str, float]:
+    """Median time of each case, timed round-robin so that load from other processes hits all alike.
+
+    ``clock``: wall time (``time.perf_counter``) or the process's CPU time (``time.process_time``: on a
+    machine shared with other jobs, CPU time counts only this process's work)."""
     for fn in cases.values():
         for _ in range(warmup):
             fn()
     times: dict[str, list[float]] = {name: [] for name in cases}
     for _ in range(repeats):
         for name, fn in cases.items():
-            start = time.perf_counter()
+            start = clock()
             fn()
-            times[name].append((time.perf_counter() - start) * 1e3)
+            times[name].append((clock() - start) * 1e3)
     return {name: statistics.median(t) for name, t in times.items()}
 
 
@@ -93,12 +98,20 @@ def speed(args) -> None:
         for name, backend in backends.items():
             cases[(name, 1)] = lambda b=backend: b([image], goals[:1])
             cases[(name, args.goals)] = lambda b=backend: b([image], goals)
+        fp32_backend = backends["torch fp32"]
+
+        def autocast_only(count):  # what plain autocast costs: every weight cast to bf16 on every call
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                return fp32_backend([image], goals[:count])
+
+        cases[("torch bf16, plain autocast (weights cast every call)", 1)] = lambda: autocast_only(1)
         if args.reference_loop:
             fp32 = backends["torch fp32"]
             cases[("torch fp32, re-encode per goal (reference loop)", args.goals)] = lambda: [
                 fp32([image], goals[g : g + 1]) for g in range(args.goals)
             ]
-        medians = interleaved_medians_ms(cases, args.repeats, args.warmup)
+        clock = time.process_time if args.cpu_time else time.perf_counter
+        medians = interleaved_medians_ms(cases, args.repeats, args.warmup, clock)
         reference = backends["torch fp32"]([image], goals)
         one_by_one = np.concatenate(
             [backends["torch fp32"]([image], goals[g : g + 1]) for g in range(args.goals)]
@@ -110,7 +123,7 @@ def speed(args) -> None:
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
         f"{args.threads} threads, 1-min load average {load:.1f} at the end; default LiMo architecture, random "
         f"weights; uint8 image {args.source_hw[0]}x{args.source_hw[1]} -> {config.image_size[0]}x{config.image_size[1]}; "
-        f"{args.repeats} rounds, medians"
+        f"{args.repeats} rounds, medians of {'process CPU time' if args.cpu_time else 'wall time'}"
     )
     g = args.goals
     one_fp32 = medians[("torch fp32", 1)]
@@ -123,9 +136,9 @@ def speed(args) -> None:
         print(
             f"| {name} | {one:.1f} | {many:.1f} | {many / one:.2f} | {one_fp32 / one:.2f}x | {deviation[name]:.2e} |"
         )
-    for (name, _count), ms in medians.items():
+    for (name, count), ms in medians.items():
         if name not in backends:
-            print(f"| {name} | | {ms:.1f} | {ms / one_fp32:.2f} (to fp32 1 goal) | | |")
+            print(f"| {name}, {count} goal(s) | {ms:.1f} | | | {one_fp32 / ms:.2f}x | |")
     print(f"goal set = one by one (torch fp32): max diff {np.abs(reference - one_by_one).max():.2e} m")
 
 
@@ -229,6 +242,9 @@ def main() -> None:
     )
     parser.add_argument("--reference_loop", action="store_true", help="also the re-encode-per-goal loop")
     parser.add_argument("--skip_speed", action="store_true")
+    parser.add_argument(
+        "--cpu_time", action="store_true", help="time with the process's CPU time (a shared machine)"
+    )
     parser.add_argument("--checkpoint", help="trained pretrained_model folder for the quality check")
     parser.add_argument("--dataset_root", help="its LiMo dataset (held-out = test split in meta/limo.json)")
     parser.add_argument("--frame_stride", type=int, default=1, help="every n-th held-out frame")
