@@ -25,6 +25,7 @@ def _convert(bags, root, *extra):
         "--image_width=48",
         "--progress=false",
         "--teleop.variant=released",
+        "--fps=2",  # the mission's camera rate
         *extra,
     ]
     assert convert_cli.main(args) == 0
