@@ -26,7 +26,6 @@ def _convert(bags, root, *extra):
         "--fps=2",  # the synthetic camera rate below (limo-convert checks it against the camera)
         "--progress=false",
         "--teleop.variant=released",
-        "--fps=2",  # the mission's camera rate
         *extra,
     ]
     assert convert_cli.main(args) == 0
