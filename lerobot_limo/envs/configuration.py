@@ -1,0 +1,159 @@
+"""`--env.type=limo_nav`: the closed-loop navigation environment's LeRobot EnvConfig (docs/DESIGN.md 5, 7).
+
+This module only declares the config (cheap to import, so the plugin can register it at start-up); the
+environment itself (renderer, world generator) is imported when `create_envs` builds it.
+
+Observation keys and what LeRobot's eval loop makes of them (`lerobot.envs.utils.preprocess_observation`):
+
+==============  ==========================  ============================================================
+env key         policy key                  content
+==============  ==========================  ============================================================
+pixels/front    observation.images.front    front fisheye image at the robot's pose, (H, W, 3) uint8 RGB
+agent_pos       observation.state           robot pose in the world [x, y, yaw]
+goal            observation.goal            goal in the current robot frame [x, y, yaw], every step
+elevation       observation.elevation       true robot-centric height map (200, 200), with_elevation
+==============  ==========================  ============================================================
+
+The action is the policy's SE(2) path (50 waypoints, robot frame) flattened to 150 numbers (LeRobot's eval
+loop wants (batch, dim) actions; the env processor flattens LimoPolicy's (batch, 50, 3) paths).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+
+from lerobot_limo.control.follower import FollowerConfig
+from lerobot_limo.dataset_schema import (
+    ACTION_KEY,
+    DEFAULT_IMAGE_HW,
+    ELEVATION_KEY,
+    ELEVATION_SHAPE,
+    GOAL_KEY,
+    NUM_WAYPOINTS,
+    STATE_KEY,
+    image_key,
+)
+
+DIFFICULTIES = ("open", "mixed", "cluttered")
+
+
+@EnvConfig.register_subclass("limo_nav")
+@dataclass
+class LimoNavConfig(EnvConfig):
+    """Closed-loop goal navigation on the synthetic worlds (the world generator and renderer of limo-synth).
+
+    Each episode: a world (new per episode unless ``world_seed`` is set), a collision-free start pose and a
+    goal drawn like the paper's evaluation goals (the D_GEO Gaussian in the start frame, docs/DESIGN.md 4),
+    kept only if it is reachable on the world's true map. Each step the policy's path is tracked for one
+    replanning period by the lookahead follower; the episode ends at success (within ``success_radius_m``
+    of the goal), collision (the footprint over an obstacle of the true map) or after ``episode_time_s``.
+    The reward is the episode's SPL term at its end (l / max(p, l) on success, else 0), so LeRobot's
+    ``avg_sum_reward`` is the closed-loop SPL as a fraction.
+
+    Args:
+        task: gymnasium id of the environment (informational).
+        fps: replanning rate in Hz (paper: 6); one env step is one period. Also the video frame rate.
+        episode_time_s: time limit of an episode (s).
+        control_hz: rate of the follower and of the collision and success checks within a step.
+        image_height / image_width: size of the rendered front image (LiMo's input: 308 x 476).
+        difficulty: world preset: "open" (flat, no obstacles), "mixed" (default) or "cluttered".
+        world_size_m: side of the square world (m).
+        world_seed: None draws a new world per episode from the episode seed; an int keeps that world and
+            draws only start and goal per episode.
+        success_radius_m: success when the robot is this close to the goal (max of Euclidean and
+            geodesic distance, as the open-loop metrics).
+        goal_mean / goal_std: Gaussian of the goal [x, y, yaw] in the start frame (paper: D_GEO goals).
+        min_goal_distance_m: goals closer than this (success at the start) are redrawn.
+        goal_clearance_m: the goal must lie this far from any obstacle.
+        start_clearance_m: the start pose must lie this far from any obstacle (footprint half-diagonal:
+            0.61 m).
+        with_elevation: add the true robot-centric elevation map (for privileged baselines such as
+            limo_planner).
+        bird_view: videos show a bird's-eye panel (map, path, goal, footprint) beside the camera view.
+        follower: the lookahead path follower's limits and gains.
+    """
+
+    task: str | None = "LimoNav-v0"
+    fps: int = 6
+    episode_time_s: float = 30.0
+    control_hz: float = 30.0
+    image_height: int = DEFAULT_IMAGE_HW[0]
+    image_width: int = DEFAULT_IMAGE_HW[1]
+    difficulty: str = "mixed"
+    world_size_m: float = 24.0
+    world_seed: int | None = None
+    success_radius_m: float = 1.0
+    goal_mean: list[float] = field(default_factory=lambda: [5.0, 0.0, 0.0])
+    goal_std: list[float] = field(default_factory=lambda: [2.5, 2.0, math.pi / 4])
+    min_goal_distance_m: float = 1.5
+    goal_clearance_m: float = 0.4
+    start_clearance_m: float = 0.7
+    with_elevation: bool = True
+    bird_view: bool = True
+    follower: FollowerConfig = field(default_factory=FollowerConfig)
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.difficulty not in DIFFICULTIES:
+            raise ValueError(f"env difficulty={self.difficulty!r}; expected one of {DIFFICULTIES}")
+        if self.fps <= 0 or self.control_hz < self.fps:
+            raise ValueError(
+                f"env fps must be > 0 and control_hz >= fps, got {self.fps} and {self.control_hz}"
+            )
+        if self.episode_time_s * self.fps < 1:
+            raise ValueError(f"env episode_time_s={self.episode_time_s} is shorter than one step")
+        if self.image_height < 16 or self.image_width < 16:
+            raise ValueError(
+                f"env image size must be at least 16 x 16, got {self.image_height} x {self.image_width}"
+            )
+        if len(self.goal_mean) != 3 or len(self.goal_std) != 3 or min(self.goal_std) < 0:
+            raise ValueError(
+                f"env goal_mean/goal_std need 3 values [x, y, yaw], got {self.goal_mean}, {self.goal_std}"
+            )
+        if self.world_size_m < 12.0:
+            raise ValueError(f"env world_size_m must be at least 12 m, got {self.world_size_m}")
+        h, w = self.image_height, self.image_width
+        self.features = {
+            ACTION_KEY: PolicyFeature(type=FeatureType.ACTION, shape=(NUM_WAYPOINTS, 3)),
+            "pixels/front": PolicyFeature(type=FeatureType.VISUAL, shape=(h, w, 3)),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(3,)),
+            "goal": PolicyFeature(type=FeatureType.STATE, shape=(3,)),
+        }
+        self.features_map = {
+            ACTION_KEY: ACTION_KEY,
+            "pixels/front": image_key("front"),
+            "agent_pos": STATE_KEY,
+            "goal": GOAL_KEY,
+        }
+        if self.with_elevation:
+            self.features["elevation"] = PolicyFeature(type=FeatureType.ENV, shape=ELEVATION_SHAPE)
+            self.features_map["elevation"] = ELEVATION_KEY
+
+    @property
+    def episode_length(self) -> int:
+        """Steps of an episode at the time limit."""
+        return max(1, round(self.episode_time_s * self.fps))
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {"config": self}
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False):
+        """``{"limo_nav": {0: vector env}}`` of `n_envs` environments, each frozen after its episode ends
+        and wrapped in the recorder of closed-loop metrics (see `lerobot_limo.envs.recorder`)."""
+        from lerobot_limo.envs.recorder import make_vector_env
+
+        return {self.type: {0: make_vector_env(self, n_envs, use_async_envs)}}
+
+    def get_env_processors(self):
+        """Identity on observations; the action processor flattens (B, 50, 3) paths to (B, 150)."""
+        from lerobot.processor import PolicyProcessorPipeline
+
+        from lerobot_limo.envs.processors import FlattenPathActionStep
+
+        return PolicyProcessorPipeline(steps=[]), PolicyProcessorPipeline(steps=[FlattenPathActionStep()])
