@@ -19,6 +19,7 @@ Writes ``<output_dir>/bags/<mission>/``, ``<output_dir>/zarr/<mission>/`` and
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass, field
@@ -49,6 +50,9 @@ class SynthConfig:
         elevation_rate_hz: GridMap rate (GrandTour: about 15 Hz); the elevation bag is by far the largest,
             about 3.7 MB per second of mission at 15 Hz, so lower it for small demos.
         world_size_m: side length of the square procedural world.
+        world: the world generator's other knobs (lerobot_limo.sim.world.WorldConfig):
+            --world.difficulty=open|mixed|cluttered picks a preset; --world.boxes_per_1600m2=[a,b],
+            --world.interior_walls, --world.doorway_width_m, --world.steps, --world.ramps override it.
         bags: write the ROS1 bags.
         zarr: write the Hugging Face zarr layout.
         zarr_packing: "folders" (extracted), "tars" (as on the hub) or "both".
@@ -67,6 +71,7 @@ class SynthConfig:
     camera_rate_hz: float = _MISSION.camera_rate_hz
     elevation_rate_hz: float = _MISSION.elevation_rate_hz
     world_size_m: float = _MISSION.world.size_m
+    world: WorldConfig = field(default_factory=WorldConfig)
     bags: bool = _MISSION.write_bags
     zarr: bool = _MISSION.write_zarr
     zarr_packing: str = _MISSION.zarr_packing
@@ -92,7 +97,7 @@ class SynthConfig:
             cameras=tuple(self.cameras),
             camera_rate_hz=self.camera_rate_hz,
             elevation_rate_hz=self.elevation_rate_hz,
-            world=WorldConfig(size_m=self.world_size_m),
+            world=dataclasses.replace(self.world, size_m=self.world_size_m),
             write_bags=self.bags,
             write_zarr=self.zarr,
             zarr_packing=self.zarr_packing,

@@ -37,8 +37,7 @@ from lerobot_limo.dataset_schema import (
     STATE_KEY,
     image_key,
 )
-
-DIFFICULTIES = ("open", "mixed", "cluttered")
+from lerobot_limo.sim.world import DIFFICULTIES
 
 
 @EnvConfig.register_subclass("limo_nav")

@@ -1,16 +1,16 @@
-"""The environment's view of the world generator and renderer (the same ones limo-synth uses)."""
+"""The environment's view of the simulator: the world generator and renderer limo-synth uses."""
 
 from __future__ import annotations
 
-from converters.synthetic import HeightfieldRenderer, SyntheticWorld, grandtour_camera
-from converters.synthetic import make_world as _make_world
+from lerobot_limo.sim.render import HeightfieldRenderer
+from lerobot_limo.sim.robot import grandtour_camera
+from lerobot_limo.sim.world import SyntheticWorld, WorldConfig
+from lerobot_limo.sim.world import make_world as _make_world
 
 
 def make_world(seed: int, size_m: float, difficulty: str) -> SyntheticWorld:
-    """A seeded world of the given difficulty preset."""
-    if difficulty != "mixed":
-        raise NotImplementedError(f"difficulty {difficulty!r} needs the world presets")
-    return _make_world(seed, size_m=size_m)
+    """A seeded world of the given difficulty preset (`lerobot_limo.sim.world.WorldConfig`)."""
+    return _make_world(seed, WorldConfig(size_m=size_m, difficulty=difficulty))
 
 
 def make_renderer(world: SyntheticWorld, image_hw: tuple[int, int]) -> HeightfieldRenderer:

@@ -38,6 +38,10 @@ class ExpertConfig:
         stop_duration_s: range of pause lengths.
         leg_length_m: straight-line distance range to the next goal.
         start_pause_s: the robot stands still this long at the start.
+        careful_clearance_m: a careful operator slows down where the nearest obstacle is closer than this
+            (doorways, clutter); 0 turns it off.
+        careful_speed_mps: the speed cap right at ``clearance_m`` from an obstacle, rising linearly to the
+            leg's speed at ``careful_clearance_m``.
     """
 
     rate_hz: float = 200.0
@@ -51,6 +55,8 @@ class ExpertConfig:
     stop_duration_s: tuple[float, float] = (1.5, 3.0)
     leg_length_m: tuple[float, float] = (6.0, 18.0)
     start_pause_s: float = 1.0
+    careful_clearance_m: float = 1.4
+    careful_speed_mps: float = 0.4
 
 
 @dataclass
@@ -237,6 +243,13 @@ def drive_expert(
                 else:
                     v_cmd = speed * max(0.3, 1.0 - abs(heading_err) / 1.5)
                     v_cmd = min(v_cmd, max(0.25, remaining))  # ease into the goal
+                    if cfg.careful_clearance_m > cfg.clearance_m:  # slow near obstacles
+                        near = float(planner.clearance_at(np.array([x, y])))
+                        t = (near - cfg.clearance_m) / (cfg.careful_clearance_m - cfg.clearance_m)
+                        cap = cfg.careful_speed_mps + float(np.clip(t, 0.0, 1.0)) * max(
+                            speed - cfg.careful_speed_mps, 0.0
+                        )
+                        v_cmd = min(v_cmd, cap)
                 w_cmd = float(np.clip(2.0 * heading_err, -cfg.max_turn_rate, cfg.max_turn_rate))
                 if remaining < 0.25 or path_i >= len(path) - 1:
                     path = None

@@ -16,40 +16,102 @@ from scipy import ndimage
 
 from lerobot_limo.gridmap import GridMap
 
+# Difficulty presets (docs/DESIGN.md 5). "mixed" is the original world, calibrated so that on held-out
+# 24 m worlds the straight line (<= 5 m) collides on 15-30 % of D_GEO-like goals in closed loop (paper
+# table II: 23.1 % on D_AUG goals); see benchmarks/RESULTS.md, "Closed loop".
+DIFFICULTIES = ("open", "mixed", "cluttered")
+_PRESETS: dict[str, dict] = {
+    "open": {  # flat ground inside the perimeter wall, nothing else
+        "ground_undulation_m": (0.0, 0.0),
+        "interior_walls": (0, 0),
+        "doorway_width_m": (2.0, 2.6),
+        "boxes_per_1600m2": (0, 0),
+        "steps": (0, 0),
+        "ramps": (0, 0),
+    },
+    "mixed": {
+        "ground_undulation_m": (0.02, 0.06),
+        "interior_walls": (3, 5),
+        "doorway_width_m": (2.0, 2.6),
+        "boxes_per_1600m2": (18, 28),
+        "steps": (2, 4),
+        "ramps": (1, 3),
+    },
+    "cluttered": {
+        "ground_undulation_m": (0.02, 0.06),
+        "interior_walls": (5, 8),
+        "doorway_width_m": (1.5, 2.1),
+        "boxes_per_1600m2": (50, 70),
+        "steps": (3, 5),
+        "ramps": (2, 4),
+    },
+}
+
 
 @dataclass
 class WorldConfig:
     """What :func:`make_world` builds.
 
+    ``difficulty`` picks a preset for every knob left unset (None); a knob given explicitly wins over it.
+
     Args:
         size_m: side length of the square world (at least 12 m); the world frame's origin is its centre.
         resolution_m: cell size of the height map.
+        difficulty: "open" (flat ground, no obstacle inside the perimeter wall), "mixed" (walls with
+            doorways, boxes, steps and ramps: the original world) or "cluttered" (more walls with narrower
+            doorways, about 2.5x the boxes, more steps and ramps).
+        ground_undulation_m: range of the amplitude of each of the 4 ground undulations (wavelengths
+            6-20 m); (0, 0) is flat.
         interior_walls: range [low, high) of the number of interior walls (0.3 m thick, 1.2-2.0 m high,
-            one doorway each).
+            one doorway each); (n, n) means exactly n.
+        doorway_width_m: range of the doorway widths (the robot is 0.52 m wide, 1.1 m long).
         boxes_per_1600m2: range [low, high) of boxes (0.3-1.2 m high) per 40 m x 40 m, scaled by area (at
-            least 3).
+            least 3 unless the range is (0, 0)).
         steps: range [low, high) of step platforms (one or two 0.12-0.15 m levels: climbable).
         ramps: range [low, high) of ramps (a 0.3-0.45 m rise over 3 m, a plateau, a descent).
     """
 
     size_m: float = 40.0
     resolution_m: float = 0.04
-    interior_walls: tuple[int, int] = (3, 5)
-    boxes_per_1600m2: tuple[int, int] = (18, 28)
-    steps: tuple[int, int] = (2, 4)
-    ramps: tuple[int, int] = (1, 3)
+    difficulty: str = "mixed"
+    ground_undulation_m: tuple[float, float] | None = None
+    interior_walls: tuple[int, int] | None = None
+    doorway_width_m: tuple[float, float] | None = None
+    boxes_per_1600m2: tuple[int, int] | None = None
+    steps: tuple[int, int] | None = None
+    ramps: tuple[int, int] | None = None
 
     def __post_init__(self):
         if self.size_m < 12.0:
             raise ValueError(f"world size must be at least 12 m, got {self.size_m}")
         if self.resolution_m <= 0:
             raise ValueError(f"world resolution must be positive, got {self.resolution_m}")
-        for name in ("interior_walls", "boxes_per_1600m2", "steps", "ramps"):
+        if self.difficulty not in _PRESETS:
+            raise ValueError(f"world difficulty={self.difficulty!r}; expected one of {DIFFICULTIES}")
+        for name, value in _PRESETS[self.difficulty].items():
+            if getattr(self, name) is None:
+                setattr(self, name, value)
+        for name in (
+            "ground_undulation_m",
+            "interior_walls",
+            "doorway_width_m",
+            "boxes_per_1600m2",
+            "steps",
+            "ramps",
+        ):
             low, high = getattr(self, name)
-            if not 0 <= low < high:
+            if not 0 <= low <= high:
                 raise ValueError(
-                    f"{name} must be a range [low, high) with 0 <= low < high, got {(low, high)}"
+                    f"{name} must be a range [low, high) with 0 <= low <= high, got {(low, high)}"
                 )
+        if self.doorway_width_m[0] <= 0:
+            raise ValueError(f"doorway_width_m must be positive, got {self.doorway_width_m}")
+
+
+def _count(rng: np.random.Generator, bounds: tuple[int, int]) -> int:
+    """A draw from [low, high), or exactly ``low`` when the range is empty (low == high)."""
+    low, high = bounds
+    return int(rng.integers(low, high)) if high > low else int(low)
 
 
 @dataclass
@@ -93,7 +155,8 @@ def _smooth_noise(rng: np.random.Generator, shape: tuple[int, int], cell: int) -
 
 def make_world(seed: int, config: WorldConfig | None = None) -> SyntheticWorld:
     """A seeded procedural world: undulating ground, a perimeter wall, interior walls with doorways,
-    boxes, steps and ramps. The world frame's origin is the map centre."""
+    boxes, steps and ramps, as many as ``config`` (its difficulty preset) asks. The world frame's origin is
+    the map centre."""
     cfg = config or WorldConfig()
     size_m, resolution = cfg.size_m, cfg.resolution_m
     rng = np.random.default_rng(seed)
@@ -106,7 +169,7 @@ def make_world(seed: int, config: WorldConfig | None = None) -> SyntheticWorld:
     for _ in range(4):  # gentle undulation, wavelengths 6-20 m
         k = 2 * np.pi / rng.uniform(6.0, 20.0)
         direction = rng.uniform(0, 2 * np.pi)
-        ground += rng.uniform(0.02, 0.06) * np.sin(
+        ground += rng.uniform(*cfg.ground_undulation_m) * np.sin(
             k * (np.cos(direction) * X + np.sin(direction) * Y) + rng.uniform(0, 2 * np.pi)
         )
     height = ground.copy()
@@ -132,7 +195,7 @@ def make_world(seed: int, config: WorldConfig | None = None) -> SyntheticWorld:
         return math.hypot(cx, cy) < r + 2.5
 
     # Interior walls with a doorway each (axis-aligned, 0.3 m thick, 1.2-2.0 m high).
-    for k in range(int(rng.integers(*cfg.interior_walls))):
+    for k in range(_count(rng, cfg.interior_walls)):
         horizontal = k % 2 == 0
         length = rng.uniform(8.0, min(16.0, size_m * 0.5))
         along = rng.uniform(-half + 2 + length / 2, half - 2 - length / 2)
@@ -142,7 +205,7 @@ def make_world(seed: int, config: WorldConfig | None = None) -> SyntheticWorld:
         cx, cy = (along, across) if horizontal else (across, along)
         hx, hy = (length / 2, 0.15) if horizontal else (0.15, length / 2)
         mask, u, v = rect(cx, cy, hx, hy)
-        door_w = rng.uniform(2.0, 2.6)
+        door_w = rng.uniform(*cfg.doorway_width_m)
         door_at = rng.uniform(-length / 2 + door_w, length / 2 - door_w)
         door = np.abs((u if horizontal else v) - door_at) < door_w / 2
         mask &= ~door
@@ -154,7 +217,8 @@ def make_world(seed: int, config: WorldConfig | None = None) -> SyntheticWorld:
 
     # Boxes (rotated, 0.3-1.2 m high).
     area_scale = (size_m / 40.0) ** 2
-    for _ in range(max(3, int(rng.integers(*cfg.boxes_per_1600m2) * area_scale))):
+    n_boxes = int(_count(rng, cfg.boxes_per_1600m2) * area_scale)
+    for _ in range(max(3, n_boxes) if cfg.boxes_per_1600m2[1] > 0 else 0):
         cx, cy = rng.uniform(-half + 2, half - 2, size=2)
         hx, hy = rng.uniform(0.25, 0.8, size=2)
         if near_start(cx, cy, max(hx, hy)):
@@ -166,7 +230,7 @@ def make_world(seed: int, config: WorldConfig | None = None) -> SyntheticWorld:
         tint[mask] = rng.uniform(-1, 1)
 
     # Steps: platforms of one or two 0.12-0.15 m levels (climbable).
-    for _ in range(int(rng.integers(*cfg.steps))):
+    for _ in range(_count(rng, cfg.steps)):
         cx, cy = rng.uniform(-half + 4, half - 4, size=2)
         if near_start(cx, cy, 2.5):
             continue
@@ -180,7 +244,7 @@ def make_world(seed: int, config: WorldConfig | None = None) -> SyntheticWorld:
             tint[mask] = level
 
     # Ramps: a rise of 0.3-0.45 m over 3 m, a plateau and a descent (a traversable hill with steep sides).
-    for _ in range(int(rng.integers(*cfg.ramps))):
+    for _ in range(_count(rng, cfg.ramps)):
         cx, cy = rng.uniform(-half + 5, half - 5, size=2)
         if near_start(cx, cy, 4.0):
             continue
