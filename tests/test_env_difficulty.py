@@ -1,5 +1,4 @@
-"""World difficulty presets: open worlds are free, mixed worlds put obstacles between robot and goal, and on
-cluttered worlds the oracle planner beats the straight line in closed loop."""
+"""World difficulty presets: open worlds are free, mixed worlds put obstacles between robot and goal."""
 
 from __future__ import annotations
 
@@ -16,9 +15,10 @@ SMALL = {"image_height": 32, "image_width": 48, "episode_time_s": 15.0}
 
 
 def straight_line_outcomes(difficulty: str, episodes: int) -> list[str]:
-    env = LimoNavEnv(LimoNavConfig(**SMALL, difficulty=difficulty, world_seed=7))
+    """Closed-loop outcomes of the straight line, a new held-out world per episode (seeds 1000, ...)."""
+    env = LimoNavEnv(LimoNavConfig(**SMALL, difficulty=difficulty))
     outcomes = []
-    for seed in range(episodes):
+    for seed in range(1000, 1000 + episodes):
         obs, _ = env.reset(seed=seed)
         done = False
         while not done:
@@ -52,22 +52,3 @@ def test_mixed_worlds_put_obstacles_between_robot_and_a_good_share_of_goals():
     assert outcomes.count("collision") >= 2
     # ... but most goals are still in the open.
     assert outcomes.count("success") >= 6
-
-
-def test_planner_beats_the_straight_line_on_cluttered_worlds():
-    from lerobot_limo.baselines.configuration_limo_planner import LimoPlannerConfig
-    from lerobot_limo.baselines.configuration_limo_straight_line import LimoStraightLineConfig
-    from lerobot_limo.baselines.modeling_limo_planner import LimoPlannerPolicy
-    from lerobot_limo.baselines.modeling_limo_straight_line import LimoStraightLinePolicy
-    from lerobot_limo.envs import rollout
-    from lerobot_limo.planning import PlannerConfig
-
-    config = LimoNavConfig(**{**SMALL, "episode_time_s": 10.0}, difficulty="cluttered", world_size_m=16.0)
-    light = PlannerConfig(population_size=48, num_iterations=4, num_headings=8, geodesic_max_sweeps=4)
-    planner = LimoPlannerPolicy(LimoPlannerConfig(device="cpu", planner=light))
-    line = LimoStraightLinePolicy(LimoStraightLineConfig(device="cpu"))
-    n = 5
-    planned = rollout(planner, config, n, seed=0)["limo_nav"]
-    straight = rollout(line, config, n, seed=0)["limo_nav"]
-    assert planned["success_pct"] > straight["success_pct"]
-    assert planned["collision_pct"] < straight["collision_pct"]

@@ -165,6 +165,7 @@ def _tiny_checkpoint(folder: Path) -> Path:
 
 
 def test_lerobot_eval_runs_a_tiny_limo_checkpoint_and_writes_eval_info(tmp_path):
+    # LeRobot's defaults: two async sub-env processes (forkserver), videos of the episodes.
     checkpoint = _tiny_checkpoint(tmp_path / "ckpt")
     out = tmp_path / "eval"
     command = [
@@ -180,7 +181,6 @@ def test_lerobot_eval_runs_a_tiny_limo_checkpoint_and_writes_eval_info(tmp_path)
         "--env.episode_time_s=2",
         "--eval.n_episodes=2",
         "--eval.batch_size=2",
-        "--eval.use_async_envs=false",
         f"--output_dir={out}",
     ]
     result = subprocess.run(command, capture_output=True, text=True, timeout=600)
