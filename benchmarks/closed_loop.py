@@ -22,7 +22,7 @@ import torch
 
 from lerobot_limo.envs import LimoNavConfig, rollout
 from lerobot_limo.envs.limo_nav import LimoNavEnv
-from lerobot_limo.evaluation.demo_report import straight_line_paths
+from lerobot_limo.evaluation.methods import straight_line_paths
 
 
 def time_env(config: LimoNavConfig, episodes: int, seed: int) -> dict:

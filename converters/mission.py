@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import threading
 from abc import ABC, abstractmethod
 from collections import Counter, deque
 from collections.abc import Callable, Iterator
@@ -34,6 +35,10 @@ from lerobot_limo.gridmap import GridMap
 
 class MissionError(RuntimeError):
     """A mission cannot be read: missing topic, corrupt file, no usable data. The message says which."""
+
+
+class UndecodableMessage(ValueError):
+    """One message (a map, an image) cannot be decoded: it is dropped and counted, the mission goes on."""
 
 
 @dataclass
@@ -148,6 +153,30 @@ class MapRecord:
 
 Record = ImageRecord | MapRecord
 
+#: times listed per reason in a report (the count is always complete)
+MAX_LISTED_TIMES = 20
+
+
+class ReadLog:
+    """What a reader dropped or noticed while reading, by human-readable reason, with the times involved.
+
+    Thread-safe: a mission's pose tracks are read in the writer's thread while its records stream in the
+    reader thread. The writer copies the counts into the mission's report (notes) and summary.
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self.counts: Counter = Counter()
+        self.times: dict[str, list[float]] = {}
+
+    def add(self, reason: str, n: int = 1, times=()) -> None:
+        with self._lock:
+            self.counts[reason] += int(n)
+            listed = self.times.setdefault(reason, []) if len(times) else None
+            if listed is not None:
+                room = MAX_LISTED_TIMES - len(listed)
+                listed.extend(round(float(t), 3) for t in list(times)[: max(room, 0)])
+
 
 class Mission(ABC):
     """A recorded mission as the converter needs it. Subclasses: the readers in ``converters/``."""
@@ -178,6 +207,10 @@ class Mission(ABC):
     def has_elevation(self) -> bool:
         return True
 
+    def elevation_problem(self) -> str:
+        """Why :meth:`has_elevation` is False (names what is missing), for the error message."""
+        return "the mission has no elevation maps"
+
     def expected_frames(self, camera: str = "front") -> int | None:
         """Number of images of ``camera`` if cheaply known (for progress bars), else None."""
         return None
@@ -188,6 +221,14 @@ class Mission(ABC):
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release open files."""
+
+    @property
+    def read_log(self) -> ReadLog:
+        """Messages and samples the reader dropped (undecodable, invalid poses, lost to a damaged file)."""
+        log = self.__dict__.get("_read_log")
+        if log is None:
+            log = self.__dict__["_read_log"] = ReadLog()
+        return log
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -209,6 +250,7 @@ class Frame:
     index: int
     images: dict[str, bytes | np.ndarray]
     elevation: MapRecord | None
+    elevation_undecodable: bool = False  # the nearest map could not be decoded (counted by the writer)
 
 
 @dataclass
@@ -377,9 +419,14 @@ def decode_image(payload: bytes | np.ndarray, target_hw: tuple[int, int], reduct
         rgb = payload
     else:
         buf = np.frombuffer(payload, dtype=np.uint8)
-        bgr = cv2.imdecode(buf, _REDUCED_FLAGS[reduction])
+        try:
+            bgr = cv2.imdecode(buf, _REDUCED_FLAGS[reduction])
+        except cv2.error as err:  # damaged headers can make OpenCV raise instead of returning None
+            raise ValueError(f"image payload of {len(payload)} bytes could not be decoded: {err}") from None
         if bgr is None:
             raise ValueError(f"image payload of {len(payload)} bytes could not be decoded")
+        if bgr.ndim != 3 or bgr.shape[2] != 3:
+            raise ValueError(f"image payload decodes to shape {bgr.shape}, not a colour image")
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     h, w = target_hw
     if rgb.shape[:2] != (h, w):
@@ -393,7 +440,10 @@ def image_size(payload: bytes | np.ndarray) -> tuple[int, int]:
     """``(H, W)`` of an image payload (a full decode for encoded bytes: call it once per camera)."""
     if isinstance(payload, np.ndarray):
         return payload.shape[:2]
-    img = cv2.imdecode(np.frombuffer(payload, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    try:
+        img = cv2.imdecode(np.frombuffer(payload, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        img = None
     if img is None:
         raise ValueError(f"image payload of {len(payload)} bytes could not be decoded")
     return img.shape[:2]

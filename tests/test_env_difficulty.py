@@ -8,7 +8,7 @@ import torch
 
 from lerobot_limo.envs import LimoNavConfig
 from lerobot_limo.envs.limo_nav import LimoNavEnv
-from lerobot_limo.evaluation.demo_report import straight_line_paths
+from lerobot_limo.evaluation.methods import straight_line_paths
 from lerobot_limo.sim.world import WorldConfig, make_world
 
 SMALL = {"image_height": 32, "image_width": 48, "episode_time_s": 15.0}

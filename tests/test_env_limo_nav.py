@@ -16,7 +16,7 @@ import torch
 from lerobot_limo import se2
 from lerobot_limo.envs import LimoNavConfig
 from lerobot_limo.envs.limo_nav import LimoNavEnv
-from lerobot_limo.evaluation.demo_report import straight_line_paths
+from lerobot_limo.evaluation.methods import straight_line_paths
 
 SMALL = {"image_height": 32, "image_width": 48, "world_size_m": 16.0, "episode_time_s": 12.0}
 

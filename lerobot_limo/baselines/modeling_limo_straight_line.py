@@ -6,7 +6,7 @@ import torch
 
 from lerobot_limo.baselines._policy import BaselinePolicy
 from lerobot_limo.baselines.configuration_limo_straight_line import LimoStraightLineConfig
-from lerobot_limo.evaluation.demo_report import straight_line_paths
+from lerobot_limo.evaluation.methods import straight_line_paths
 
 
 class LimoStraightLinePolicy(BaselinePolicy):
