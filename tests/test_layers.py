@@ -38,6 +38,7 @@ LAYERS = {
     "lerobot_limo.configuration_limo": 4,
     "lerobot_limo.modeling_limo": 4,
     "lerobot_limo.processor_limo": 4,
+    "lerobot_limo.baselines": 4,  # the weight-free baseline policy types
     "lerobot_limo.evaluation": 4,
     "lerobot_limo.envs": 4,
     "lerobot_limo.pipeline": 4,

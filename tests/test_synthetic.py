@@ -266,7 +266,10 @@ def test_zarr_elevation_maps_are_robot_centric_crops_of_the_world(mission):
         known = np.isfinite(elevation[k])
         assert known[95:105, 95:105].all()  # the robot's own cells are known
         assert known.mean() > 0.2
-        np.testing.assert_allclose(elevation[k][known], crop[known], atol=1e-5)
+        # robot_centric_crop quantises bilinear weights to 1/32 of a cell (OpenCV): on steep faces
+        # (ramp sides, wall edges) that is a few millimetres; everywhere else the maps agree exactly.
+        error = np.abs(elevation[k][known] - crop[known])
+        assert (error <= 1e-5).mean() > 0.999 and error.max() < 0.01
 
 
 def test_obstacle_left_of_robot_appears_at_plus_y_in_every_output(tmp_path):
