@@ -16,10 +16,10 @@ from scipy import ndimage
 
 from lerobot_limo.gridmap import GridMap
 
-# Difficulty presets (docs/DESIGN.md 5). "mixed" is the original world with one interior wall fewer
-# (2-3 instead of 3-4), calibrated so that on held-out 24 m worlds the straight line (<= 5 m) collides on
-# 15-30 % of D_GEO-like goals in closed loop (paper table II: 23.1 % on D_AUG goals); see
-# benchmarks/RESULTS.md, "Closed loop".
+# Difficulty presets (docs/DESIGN.md 5). "mixed" is the original world (limo-synth's worlds unchanged). On
+# held-out 24 m worlds the straight line (<= 5 m) collides on 32.5 % of D_GEO-like goals in closed loop;
+# interior_walls=(2, 4) gives 22.5 % (paper table II: 23.1 % on D_AUG goals), see benchmarks/RESULTS.md,
+# "Closed loop". It is not the default yet: tests of the labeller assume the original world's content.
 DIFFICULTIES = ("open", "mixed", "cluttered")
 _PRESETS: dict[str, dict] = {
     "open": {  # flat ground inside the perimeter wall, nothing else
@@ -32,7 +32,7 @@ _PRESETS: dict[str, dict] = {
     },
     "mixed": {
         "ground_undulation_m": (0.02, 0.06),
-        "interior_walls": (2, 4),
+        "interior_walls": (3, 5),
         "doorway_width_m": (2.0, 2.6),
         "boxes_per_1600m2": (18, 28),
         "steps": (2, 4),
@@ -58,8 +58,8 @@ class WorldConfig:
     Args:
         size_m: side length of the square world (at least 12 m); the world frame's origin is its centre.
         resolution_m: cell size of the height map.
-        difficulty: "open" (flat ground, no obstacle inside the perimeter wall), "mixed" (2-3 walls with
-            doorways, boxes, steps and ramps; calibrated, see the presets above) or "cluttered" (5-7 walls
+        difficulty: "open" (flat ground, no obstacle inside the perimeter wall), "mixed" (3-4 walls with
+            doorways, boxes, steps and ramps: the original world) or "cluttered" (5-7 walls
             with narrower doorways, about 2.5x the boxes, more steps and ramps).
         ground_undulation_m: range of the amplitude of each of the 4 ground undulations (wavelengths
             6-20 m); (0, 0) is flat.
