@@ -2,10 +2,10 @@
 
 Problems: procedural robot-centric scenes (walls with doorways, boxes, steps, ramps, unknown patches;
 `lerobot_limo.planning.scenes`), frames failing the D_GEO validity rules skipped, K goals per frame drawn
-from the D_GEO Gaussian (SPEC section 4) -- a fixed, seeded set. Timing covers the whole labelling work per
+from the D_GEO Gaussian (docs/DESIGN.md section 4) -- a fixed, seeded set. Timing covers the whole labelling work per
 problem (traversability, cost maps, footprint tables, geodesic field, MPPI) with the default parameters.
 
-Quality (SPEC section 5) on the same problems for both modes: success = final waypoint within 1 m
+Quality (docs/DESIGN.md section 5) on the same problems for both modes: success = final waypoint within 1 m
 (geodesic) of the goal and no collision; collision = a waypoint centre on an obstacle cell; SPL with the
 geodesic start-to-goal distance. The exact mode is slow, so it runs on the first ``--exact-frames`` frames
 and the fast mode is scored on that same subset too.

@@ -1,4 +1,4 @@
-# The GrandTour mission split used by the LiMo paper (SPEC section 6). Missions not listed are "train".
+# The GrandTour mission split used by the LiMo paper (docs/DESIGN.md section 6). Missions not listed are "train".
 # 2024-11-04-16-52-38 has no front HDR images and is excluded.
 default: train
 test:

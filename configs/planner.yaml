@@ -1,5 +1,5 @@
 # Geometric MPPI planner preset (lerobot_limo.planning.PlannerConfig): the released LiMo values
-# (dataset_builder/configs/build.yaml, SPEC section 4). Load with
+# (dataset_builder/configs/build.yaml, docs/DESIGN.md section 4). Load with
 #   PlannerConfig(**yaml.safe_load(open("configs/planner.yaml")))
 # or pass single fields as flags where a CLI exposes the config (e.g. --geometric.planner.mode=exact).
 

@@ -1,4 +1,4 @@
-"""GrandTour ROS1 bags: a mission folder of ``<mission>_<name>.bag`` files (SPEC section 6).
+"""GrandTour ROS1 bags: a mission folder of ``<mission>_<name>.bag`` files (docs/DESIGN.md section 6).
 
 The topics, types and frames are those of the GrandTour release; the mapping is the generic reader's
 (:mod:`converters.generic_bags`) with the preset below, which ``configs/grandtour_topics.yaml`` spells out

@@ -1,4 +1,4 @@
-"""The GrandTour Hugging Face zarr release as a :class:`~converters.mission.Mission` (SPEC section 6).
+"""The GrandTour Hugging Face zarr release as a :class:`~converters.mission.Mission` (docs/DESIGN.md section 6).
 
 Layout of one mission folder::
 

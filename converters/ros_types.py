@@ -6,7 +6,7 @@ GrandTour (``/anymal/elevation_mapping/elevation_map_raw``) need it. :func:`ros1
 ``grid_map_msgs/msg/GridMap`` registered (ROS1 and ROS2 layouts differ: in ROS1 the header lives in
 ``info.header``, in ROS2 in ``header``).
 
-grid_map convention (SPEC section 6). A layer is an Eigen matrix of ``rows = length_x / res`` by
+grid_map convention (docs/DESIGN.md section 6). A layer is an Eigen matrix of ``rows = length_x / res`` by
 ``cols = length_y / res``; logical cell ``(i, j)`` has its centre at
 ``(pose.x + length_x/2 - res/2 - i res, pose.y + length_y/2 - res/2 - j res)`` in ``header.frame_id``, so the
 index grows towards -x and -y. The matrix is a circular buffer: logical cell ``(i, j)`` is stored at buffer

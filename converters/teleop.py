@@ -1,4 +1,4 @@
-"""Teleoperation samples (D_TEL, SPEC section 3): a goal from the recorded future and the path that led there.
+"""Teleoperation samples (D_TEL, docs/DESIGN.md section 3): a goal from the recorded future and the path that led there.
 
 For a frame at ``t0`` a goal time ``t_g = t0 + |Normal(5 s, 2.5 s)|`` (at least 0.5 s) is drawn; the goal is
 the recorded pose at ``t_g`` in the robot frame at ``t0``. The path has 50 waypoints at equally spaced

@@ -101,7 +101,7 @@ class WriterConfig:
         geometric_goals_per_frame: K geometric goal slots after the teleop slot (G = 1 + K).
         fps: nominal frame rate of the dataset (GrandTour cameras: 10 Hz).
         overwrite: replace an existing dataset at ``root``.
-        teleop: teleop sampling (SPEC section 3).
+        teleop: teleop sampling (docs/DESIGN.md section 3).
         assembly: image / map pairing tolerances and the reorder window.
         max_pose_gap_s: a frame whose pose would be interpolated across a larger odometry gap is dropped.
         max_frame_gap_s: a larger gap between kept frames starts a new episode (contiguous segments).

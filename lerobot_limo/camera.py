@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-# Front HDR camera calibration (SPEC section 6), for 1920 x 1280 images.
+# Front HDR camera calibration (docs/DESIGN.md section 6), for 1920 x 1280 images.
 FRONT_WIDTH, FRONT_HEIGHT = 1920, 1280
 FRONT_K = (984.408, 983.810, 952.392, 638.639)  # fx, fy, cx, cy
 FRONT_D = (-0.061503, 0.0034559, -0.0012335, -1.7708e-7)

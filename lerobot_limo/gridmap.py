@@ -1,6 +1,6 @@
 """Robot-centric grid maps: an array, a resolution and the position of cell (0, 0).
 
-Convention (SPEC section 4): maps are indexed ``[x_idx, y_idx]``; cell ``(i, j)`` covers
+Convention (docs/DESIGN.md section 4): maps are indexed ``[x_idx, y_idx]``; cell ``(i, j)`` covers
 ``[origin_x + i res, origin_x + (i + 1) res) x [origin_y + j res, origin_y + (j + 1) res)``, so the index
 grows with +x (forward) and +y (left). The LiMo map is 200 x 200 cells of 0.04 m with its corner at
 (-4 m, -4 m), i.e. centred on the robot. NaN marks unknown cells.

@@ -1,4 +1,4 @@
-"""Navigation metrics of SPEC section 5, batched over problems (torch tensors, any device).
+"""Navigation metrics of docs/DESIGN.md section 5, batched over problems (torch tensors, any device).
 
 - success: the final waypoint lies within 1 m geodesic distance of the goal and the path has no collision;
 - collision: some waypoint's centre lies on an obstacle cell of the traversability-derived grid;

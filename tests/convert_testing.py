@@ -1,7 +1,7 @@
 """Tiny GrandTour-format recordings for the converter tests (ROS1 and ROS2), with their ground truth.
 
 The robot drives a constant-curvature arc (analytic poses); the world is flat ground with one 0.3 m box.
-Topics, types and frames follow SPEC section 6: DLIO odometry of the LiDAR frame (yaw +90 deg from the base,
+Topics, types and frames follow docs/DESIGN.md section 6: DLIO odometry of the LiDAR frame (yaw +90 deg from the base,
 optionally a lever arm) in ``dlio_map``, state-estimator odometry ``odom -> base``, GridMaps in ``odom`` with
 a non-zero circular-buffer start, JPEG CompressedImages with CameraInfo, and /tf_static.
 """

@@ -1,4 +1,4 @@
-"""Teleop samples (SPEC section 3): paper and released variants on a known trajectory."""
+"""Teleop samples (docs/DESIGN.md section 3): paper and released variants on a known trajectory."""
 
 from __future__ import annotations
 

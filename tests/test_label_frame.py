@@ -31,7 +31,7 @@ def test_fills_k_slots_with_paths_from_the_origin_towards_the_goals():
         start = np.linalg.norm(goals[f, :, :2], axis=-1)
         final = np.linalg.norm(paths[f, :, -1, :2] - goals[f, :, :2], axis=-1)
         assert (final < start - 0.3).all(), (start, final)  # every path made progress towards its goal
-    # The goals are the frame's own draws from the SPEC Gaussian (stream [seed, frame]).
+    # The goals are the frame's own draws from the D_GEO Gaussian of docs/DESIGN.md section 4 (stream [seed, frame]).
     rng = frame_rng(3, 0)
     expected = np.array([5.0, 0.0, 0.0]) + rng.standard_normal((4, 3)) * np.array([2.5, 2.0, np.pi / 4])
     expected[:, 2] = (expected[:, 2] + np.pi) % (2 * np.pi) - np.pi

@@ -53,7 +53,7 @@ def test_gridmap_round_trip_through_serialisation(ros_version):
 
 
 def test_gridmap_wire_layout_follows_grid_map_convention():
-    """Cell centres and storage order of the raw message follow SPEC section 6 independently of the decoder."""
+    """Cell centres and storage order of the raw message follow docs/DESIGN.md section 6 independently of the decoder."""
     store = ros1_typestore()
     nx, ny, res, origin = 6, 4, 0.5, (10.0, 20.0)
     # A layer whose value encodes the metric centre of each cell: 1000 x + y.

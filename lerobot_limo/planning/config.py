@@ -1,4 +1,4 @@
-"""Configuration of the geometric planner (SPEC section 4): traversability, costs, geodesic field, MPPI."""
+"""Configuration of the geometric planner (docs/DESIGN.md section 4): traversability, costs, geodesic field, MPPI."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ class PlannerConfig:
         traversability_weights: path or URL of the CNN weights: a LiMo-layout .npz (conv1_weight,
             conv2_weight, conv3_weight, conv_final_weight) or elevation_mapping_cupy's weights.dat.
         slope_critical_rad / step_critical_m / roughness_critical_m: values at which the geometric method
-            declares a cell untraversable (SPEC: slope 0.6-1.0 rad, step 0.12-0.3 m, roughness
+            declares a cell untraversable (docs/DESIGN.md section 4: slope 0.6-1.0 rad, step 0.12-0.3 m, roughness
             0.05-0.1 m).
         slope_weight / step_weight / roughness_weight: how the three normalised scores add up to the risk
             below their critical values (traversability_estimation style; they should sum to 1).
@@ -33,7 +33,7 @@ class PlannerConfig:
         safe_risk / risky_risk / fatal_risk: risk thresholds; below `safe_risk` a cell costs 0, up to
             `risky_risk` the cost ramps linearly to `risky_cost`, then stays there until `fatal_risk`,
             from which on the cell is an obstacle of cost `fatal_cost`.
-        released_cost_mapping: False maps risk to cost with the SPEC thresholds. True reproduces the
+        released_cost_mapping: False maps risk to cost with the thresholds of docs/DESIGN.md section 4. True reproduces the
             released code, which applies the thresholds one after another to the already-mapped values:
             every risk whose ramp value exceeds risky_risk (r > 0.5 by default) ends up an obstacle, and
             its geodesic field treats any cost >= fatal_risk as a wall.
@@ -45,7 +45,7 @@ class PlannerConfig:
             as soon as a sweep changes nothing, so the field is the exact 8-connected distance unless
             this bound is hit.
         dt / horizon: integration step (s) and number of waypoints.
-        rotate_with_post_step_yaw: False integrates positions with the pre-step yaw as SPEC section 4
+        rotate_with_post_step_yaw: False integrates positions with the pre-step yaw as docs/DESIGN.md section 4
             states; True reproduces the released code, which rotates each step with the updated yaw.
         population_size / num_iterations / gamma / sigma / beta: MPPI sampling and selection; one of the
             `population_size` sequences is the all-zero one when `provide_zero_action`.
@@ -59,7 +59,7 @@ class PlannerConfig:
         heading_cost / max_distance_for_heading_cost: heading term weight and the distance under which it
             acts (weighted by max(limit - d, 0)).
         heading_weight_over_population: False weights each waypoint's heading error by its own distance
-            (SPEC); True takes, per time step, the largest weight over the population (released code).
+            (docs/DESIGN.md section 4); True takes, per time step, the largest weight over the population (released code).
         at_goal_position_tolerance / at_goal_heading_tolerance / at_goal_reward: a waypoint this close to
             the goal scores -at_goal_reward instead of the goal and effort terms.
         effort_vx / effort_vy / effort_wz: weights of |vx|, |vy|, |wz|.

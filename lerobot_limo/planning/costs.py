@@ -1,4 +1,4 @@
-"""Risk -> cost maps, the obstacle grid, and the robot-footprint cost of waypoints (SPEC section 4).
+"""Risk -> cost maps, the obstacle grid, and the robot-footprint cost of waypoints (docs/DESIGN.md section 4).
 
 Cost maps are ``(M, H, W)`` float tensors indexed ``[x_idx, y_idx]`` with NaN for unknown cells. The
 footprint cost of a waypoint is the mean cost of the in-map footprint points plus, separately, the fraction
@@ -24,7 +24,7 @@ from lerobot_limo.planning.traversability import make_traversability, risk_map
 
 
 def risk_to_cost(risk: torch.Tensor, config: PlannerConfig) -> torch.Tensor:
-    """Map risk to cost with the SPEC thresholds; NaN stays NaN.
+    """Map risk to cost with the thresholds of docs/DESIGN.md section 4; NaN stays NaN.
 
     r < safe -> 0; safe <= r <= risky -> linear ramp 0..risky_cost; risky < r < fatal -> risky_cost;
     r >= fatal -> fatal_cost (an obstacle).
@@ -60,7 +60,7 @@ def max_pool_known(grid: torch.Tensor, radius: int) -> torch.Tensor:
 
 
 def cost_map_from_risk(risk: torch.Tensor, config: PlannerConfig) -> torch.Tensor:
-    """Risk ``(M, H, W)`` -> cost map: buffer of fatal cells, unknown border, SPEC thresholds."""
+    """Risk ``(M, H, W)`` -> cost map: buffer of fatal cells, unknown border, the thresholds of docs/DESIGN.md section 4."""
     risk = max_pool_known(risk, config.fatal_cells_buffer)
     b = config.unknown_border_cells
     if b > 0:
@@ -262,7 +262,7 @@ class PlanningMaps:
     Attributes:
         elevation: the input maps (NaN = unknown).
         risk: 1 - traversability (NaN = unknown).
-        cost: per-cell cost (SPEC thresholds, unknown border), NaN = unknown.
+        cost: per-cell cost (thresholds of docs/DESIGN.md section 4, unknown border), NaN = unknown.
         obstacle: cells with cost >= fatal_cost (undilated): what counts as a collision.
         gdf_obstacle: the obstacle grid dilated by gdf_obstacle_buffer, walls of the geodesic field.
         footprint: fast-mode footprint maps, or None in exact mode (computed lazily per chunk otherwise).

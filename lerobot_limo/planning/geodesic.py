@@ -7,7 +7,7 @@ left-right and right-left; all B fields advance together, a whole row of cells p
 Sweeps repeat until one changes nothing, so the result is the exact 8-connected distance (the reference
 runs a fixed 2 sweeps, which is exact only for simple maps).
 
-`goal_distance_field` adds the planner's rules (SPEC section 4): a goal outside the map is first clipped
+`goal_distance_field` adds the planner's rules (docs/DESIGN.md section 4): a goal outside the map is first clipped
 onto the border along the ray from the map centre; if the robot cell is unreachable the field falls back
 to the Euclidean distance (the reference's lambda = 0); unreachable cells take the mean of the finite
 values.

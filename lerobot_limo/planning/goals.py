@@ -1,4 +1,4 @@
-"""D_GEO goal sampling and frame validity (SPEC section 4).
+"""D_GEO goal sampling and frame validity (docs/DESIGN.md section 4).
 
 Per kept frame, K goals are drawn from Normal(mean [5 m, 0 m, 0], std [2.5 m, 2.0 m, pi/4]) in the robot
 frame. A frame is skipped when its elevation map is mostly unknown (more than 75 % NaN, the paper's rule)

@@ -1,4 +1,4 @@
-"""Batched MPPI over B independent (map, start, goal) problems (SPEC section 4).
+"""Batched MPPI over B independent (map, start, goal) problems (docs/DESIGN.md section 4).
 
 All B problems advance together: sampling, rollout, cost and the weighted update are tensor operations
 over ``(B, P, 3, H)`` (action components first, time last, so each component is one contiguous block
@@ -50,7 +50,7 @@ def rollout(
 ) -> torch.Tensor:
     """Integrate body velocities ``(..., H, 3)`` [vx, vy, wz] from ``start (..., 3)`` -> states ``(..., H, 3)``.
 
-    yaw_{i+1} = yaw_i + wz_i dt and [x, y]_{i+1} = [x, y]_i + R(yaw_i) [vx_i, vy_i] dt (pre-step yaw, SPEC);
+    yaw_{i+1} = yaw_i + wz_i dt and [x, y]_{i+1} = [x, y]_i + R(yaw_i) [vx_i, vy_i] dt (pre-step yaw, docs/DESIGN.md section 4);
     ``post_step_yaw`` rotates with yaw_{i+1} instead, as the released code does. State i is the pose after
     action i: the start itself is not part of the output.
     """

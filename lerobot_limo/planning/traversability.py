@@ -4,7 +4,7 @@ Both take elevation maps ``(B, H, W)`` indexed ``[x_idx, y_idx]`` (NaN = unknown
 traversability in [0, 1] of the same shape (1 = flat ground, 0 = untraversable), NaN wherever the filter
 window touches an unknown cell. The planner uses the risk ``1 - traversability``.
 
-- `CnnTraversability`: the small network of elevation_mapping_cupy (SPEC section 4): three dilated 3x3
+- `CnnTraversability`: the small network of elevation_mapping_cupy (docs/DESIGN.md section 4): three dilated 3x3
   convolutions (dilation 1, 2, 3), absolute value, a 1x1 convolution, ``exp(-x)``. Its weights come from a
   LiMo-layout ``.npz`` or elevation_mapping_cupy's ``weights.dat``, from a path or a URL.
 - `GeometricTraversability`: slope, step height and roughness of a local plane fit, each normalised by a
