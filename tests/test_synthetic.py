@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import zarr
 from rosbags.rosbag1 import Reader
+from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
 from converters.ros_types import decode_gridmap_layer, gridmap_header, ros1_typestore, stamp_to_ns
@@ -266,10 +267,13 @@ def test_zarr_elevation_maps_are_robot_centric_crops_of_the_world(mission):
         known = np.isfinite(elevation[k])
         assert known[95:105, 95:105].all()  # the robot's own cells are known
         assert known.mean() > 0.2
-        # robot_centric_crop quantises bilinear weights to 1/32 of a cell (OpenCV): on steep faces
-        # (ramp sides, wall edges) that is a few millimetres; everywhere else the maps agree exactly.
-        error = np.abs(elevation[k][known] - crop[known])
-        assert (error <= 1e-5).mean() > 0.999 and error.max() < 0.01
+        # robot_centric_crop quantises bilinear weights to 1/32 of a cell (OpenCV): a cell may be off by at
+        # most 1/32 of the height range around it (a few millimetres on ramp sides and wall edges); flat
+        # ground agrees exactly.
+        error = np.abs(elevation[k] - crop)
+        local_range = ndimage.maximum_filter(crop, size=3) - ndimage.minimum_filter(crop, size=3)
+        assert (error[known] <= local_range[known] / 32 + 1e-5).all()
+        assert (error[known] <= 1e-5).mean() > 0.99 and error[known].max() < 0.01
 
 
 def test_obstacle_left_of_robot_appears_at_plus_y_in_every_output(tmp_path):
