@@ -13,9 +13,10 @@ once per seed:
 4. ``eval``: `lerobot_limo.evaluation.evaluate` on the held-out missions with every trained policy, the
    straight line, the recorded paths, the dataset labels and the oracle planner, collisions and geodesic
    distances on the worlds' true heightfields (paper IV-C), plus path-shape statistics of every method
-   (length over geodesic distance, waypoint jitter);
-5. ``closed_loop`` (when the simulator's closed-loop rollout is installed): the D_TEL and D_AUG policies
-   driving in the held-out worlds.
+   (length over geodesic distance, waypoint jitter).
+
+Not included yet: the closed-loop benchmark (benchmarks/closed_loop.py, `lerobot_limo.envs.rollout`) on the
+trained checkpoints.
 
 The report (``report.md`` and ``report.json`` in ``--output_dir``) gives mean and spread (sample standard
 deviation, min-max) over the seeds and says, per seed, whether the paper's ordering held: on D_AUG goals
@@ -122,8 +123,6 @@ class PaperEffectConfig:
             (released planner: 512 and 15; lowered for a CPU budget).
         train_steps / batch_size / learning_rate: lerobot-train settings (one-cycle schedule to this peak).
         eval_frame_stride: evaluate every n-th held-out frame.
-        closed_loop: also run the closed-loop benchmark of the D_TEL and D_AUG policies when available.
-        closed_loop_episodes: closed-loop episodes per held-out world and policy.
         device: "cpu" or "cuda" (labelling, training, evaluation).
         backbone: the small network (see `BackboneConfig`).
         progress: progress bars.
@@ -147,8 +146,6 @@ class PaperEffectConfig:
     batch_size: int = 8
     learning_rate: float = 1e-3
     eval_frame_stride: int = 1
-    closed_loop: bool = True
-    closed_loop_episodes: int = 4
     device: str = "cpu"
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     progress: bool = True
@@ -273,12 +270,13 @@ def synthesise(cfg: PaperEffectConfig, seed: int, folder: Path) -> dict:
 
 
 def _set_difficulty(mission_cfg, difficulty: str) -> None:
-    """Select the world difficulty preset on the simulator's mission config (where it has one)."""
+    """Build the mission's world from the simulator's ``difficulty`` preset (lerobot_limo.sim.world)."""
     world = getattr(mission_cfg, "world", None)
     if world is not None and hasattr(world, "difficulty"):
-        world.difficulty = difficulty
-    elif hasattr(mission_cfg, "difficulty"):
-        mission_cfg.difficulty = difficulty
+        # The preset fills the knobs in WorldConfig.__post_init__, so make a new config rather than edit one.
+        mission_cfg.world = type(world)(
+            size_m=world.size_m, resolution_m=world.resolution_m, difficulty=difficulty
+        )
     elif difficulty != "mixed":
         raise ValueError(
             f"--difficulty={difficulty!r}: this simulator has no world difficulty presets (only its one "
