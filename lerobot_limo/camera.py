@@ -137,18 +137,7 @@ class FisheyeCamera(_ProjectsBasePoints):
 
     def camera_info(self) -> dict:
         """The ``sensor_msgs/CameraInfo`` fields (also the zarr ``camera_info`` attribute)."""
-        K = self.K_matrix
-        P = np.zeros((3, 4))
-        P[:3, :3] = K
-        return {
-            "width": self.width,
-            "height": self.height,
-            "distortion_model": "equidistant",
-            "D": [float(d) for d in self.D],
-            "K": [float(v) for v in K.reshape(-1)],
-            "R": [float(v) for v in np.eye(3).reshape(-1)],
-            "P": [float(v) for v in P.reshape(-1)],
-        }
+        return _camera_info(self.width, self.height, "equidistant", self.D, self.K_matrix)
 
     def pixel_rays(self) -> np.ndarray:
         """Unit viewing rays ``(height, width, 3)`` of every pixel centre in the optical frame."""
@@ -205,18 +194,9 @@ class PinholeCamera(_ProjectsBasePoints):
 
     def camera_info(self) -> dict:
         """The ``sensor_msgs/CameraInfo`` fields."""
-        K = self.K_matrix
-        P = np.zeros((3, 4))
-        P[:3, :3] = K
-        return {
-            "width": self.width,
-            "height": self.height,
-            "distortion_model": "plumb_bob",
-            "D": [float(d) for d in (tuple(self.D) + (0.0,) * 5)[:5]],
-            "K": [float(v) for v in K.reshape(-1)],
-            "R": [float(v) for v in np.eye(3).reshape(-1)],
-            "P": [float(v) for v in P.reshape(-1)],
-        }
+        return _camera_info(
+            self.width, self.height, "plumb_bob", (tuple(self.D) + (0.0,) * 5)[:5], self.K_matrix
+        )
 
     def project(self, points_optical: np.ndarray) -> np.ndarray:
         """Pixel coordinates ``[..., 2]`` of points ``[..., 3]`` in the optical frame (z > 0)."""
@@ -277,3 +257,18 @@ def camera_from_camera_info(
         f"camera_info distortion_model {model!r} is not supported; expected one of "
         f"{EQUIDISTANT_MODELS + PINHOLE_MODELS[:2]}"
     )
+
+
+def _camera_info(width: int, height: int, distortion_model: str, D, K: np.ndarray) -> dict:
+    """``sensor_msgs/CameraInfo`` fields of an unrectified camera (identity R, P = [K | 0])."""
+    P = np.zeros((3, 4))
+    P[:3, :3] = K
+    return {
+        "width": width,
+        "height": height,
+        "distortion_model": distortion_model,
+        "D": [float(d) for d in D],
+        "K": [float(v) for v in K.reshape(-1)],
+        "R": [float(v) for v in np.eye(3).reshape(-1)],
+        "P": [float(v) for v in P.reshape(-1)],
+    }
