@@ -15,8 +15,9 @@ once per seed:
    distances on the worlds' true heightfields (paper IV-C), plus path-shape statistics of every method
    (length over geodesic distance, waypoint jitter).
 
-Not included yet: the closed-loop benchmark (benchmarks/closed_loop.py, `lerobot_limo.envs.rollout`) on the
-trained checkpoints.
+5. ``closed_loop``: `lerobot_limo.envs.rollout` (lerobot-eval's own loop on ``--env.type=limo_nav``) with the
+   D_TEL- and D_AUG-trained checkpoints, the straight line and the oracle planner, on held-out worlds of the
+   same difficulty (episode seeds from 100000 + 1000 x seed, disjoint from every mission's world seed).
 
 The report (``report.md`` and ``report.json`` in ``--output_dir``) gives mean and spread (sample standard
 deviation, min-max) over the seeds and says, per seed, whether the paper's ordering held: on D_AUG goals
@@ -123,6 +124,11 @@ class PaperEffectConfig:
             (released planner: 512 and 15; lowered for a CPU budget).
         train_steps / batch_size / learning_rate: lerobot-train settings (one-cycle schedule to this peak).
         eval_frame_stride: evaluate every n-th held-out frame.
+        closed_loop_episodes: closed-loop episodes per trained policy and for the straight line (0: skip the
+            stage).
+        closed_loop_planner_episodes: closed-loop episodes of the oracle planner (slow: one MPPI plan per
+            step); 0 leaves it out.
+        closed_loop_world_m: side of the closed-loop worlds (the missions' worlds: 40 m).
         device: "cpu" or "cuda" (labelling, training, evaluation).
         backbone: the small network (see `BackboneConfig`).
         progress: progress bars.
@@ -146,6 +152,9 @@ class PaperEffectConfig:
     batch_size: int = 8
     learning_rate: float = 1e-3
     eval_frame_stride: int = 1
+    closed_loop_episodes: int = 20
+    closed_loop_planner_episodes: int = 10
+    closed_loop_world_m: float = 40.0
     device: str = "cpu"
     backbone: BackboneConfig = field(default_factory=BackboneConfig)
     progress: bool = True
@@ -515,6 +524,49 @@ def evaluate(
     return out
 
 
+# ---- 5. closed loop -------------------------------------------------------------------------------------------
+CLOSED_LOOP_SEED_BASE = 100_000  # mission worlds use seeds 1000 x seed + i; these never meet them
+
+
+def closed_loop(cfg: PaperEffectConfig, seed: int, trained: dict, folder: Path) -> dict:
+    """Closed-loop episodes of the D_TEL/D_AUG checkpoints and the baselines (paper IV-D's setting)."""
+    from lerobot_limo.baselines.configuration_limo_planner import LimoPlannerConfig
+    from lerobot_limo.baselines.configuration_limo_straight_line import LimoStraightLineConfig
+    from lerobot_limo.baselines.modeling_limo_planner import LimoPlannerPolicy
+    from lerobot_limo.baselines.modeling_limo_straight_line import LimoStraightLinePolicy
+    from lerobot_limo.envs import LimoNavConfig, rollout
+    from lerobot_limo.evaluation.methods import load_policy
+
+    env_cfg = LimoNavConfig(
+        difficulty=cfg.difficulty,
+        image_height=cfg.backbone.image_height,
+        image_width=cfg.backbone.image_width,
+        world_size_m=cfg.closed_loop_world_m,
+        bird_view=False,
+    )
+    start_seed = CLOSED_LOOP_SEED_BASE + 1000 * seed
+    runs = []
+    for k in (0, cfg.goals_per_frame):
+        if k in trained:
+            policy, pre, post = load_policy(trained[k]["checkpoint"], cfg.device)
+            runs.append((policy_name(k, cfg), policy, pre, post, cfg.closed_loop_episodes))
+    line = LimoStraightLinePolicy(LimoStraightLineConfig(device=cfg.device))
+    runs.append(("straight_line", line, None, None, cfg.closed_loop_episodes))
+    if cfg.closed_loop_planner_episodes > 0:
+        oracle = LimoPlannerPolicy(LimoPlannerConfig(device=cfg.device, planner=planner_config(cfg)))
+        runs.append(("planner", oracle, None, None, cfg.closed_loop_planner_episodes))
+    out = {"start_seed": start_seed, "methods": {}}
+    for name, policy, pre, post, n in runs:
+        t0 = time.perf_counter()
+        result = rollout(policy, env_cfg, n_episodes=n, seed=start_seed, preprocessor=pre, postprocessor=post)
+        summary = {k: v for k, v in result["limo_nav"].items() if k != "per_episode"}
+        summary["wall_s"] = round(time.perf_counter() - t0, 1)
+        summary["outcomes"] = [e["outcome"] for e in result["limo_nav"]["per_episode"]]
+        out["methods"][name] = summary
+    (folder / "closed_loop.json").write_text(json.dumps(out, indent=2, default=str))
+    return out
+
+
 # ---- report --------------------------------------------------------------------------------------------------
 def spread(values: list[float]) -> dict:
     v = np.asarray([x for x in values if x == x], dtype=np.float64)
@@ -541,6 +593,16 @@ def aggregate(per_seed: dict[int, dict]) -> dict:
         key: {method: {metric: spread(v) for metric, v in ms.items()} for method, ms in methods.items()}
         for key, methods in out.items()
     }
+
+
+def aggregate_closed_loop(per_seed: dict) -> dict:
+    """Mean and spread over seeds of each closed-loop method's success, collision and SPL (percent)."""
+    out: dict = {}
+    for ev in per_seed.values():
+        for method, m in ev.get("closed_loop", {}).get("methods", {}).items():
+            for metric in ("success_pct", "collision_pct", "spl_pct", "timeout_pct", "n_episodes"):
+                out.setdefault(method, {}).setdefault(metric, []).append(m[metric])
+    return {method: {metric: spread(v) for metric, v in ms.items()} for method, ms in out.items()}
 
 
 def hypothesis_checks(ev: dict) -> dict:
@@ -625,6 +687,23 @@ def format_report(cfg: PaperEffectConfig, report: dict) -> str:
             f"| {labels.get(method, method)} | {stats['length_over_geodesic_on_success']['mean']:.2f} | "
             f"{stats['jitter_cm']['mean']:.2f} | {stats['heading_error_rad']['mean']:.2f} |"
         )
+    closed = report.get("closed_loop") or {}
+    if closed:
+        lines += [
+            "",
+            f"## Closed loop (limo_nav, `{cfg.difficulty}` worlds of {cfg.closed_loop_world_m:.0f} m, held-out "
+            "world seeds)",
+            "",
+            "| method | episodes / seed | Col % | Succ % | SPL % | timeout % |",
+            "|---|---|---|---|---|---|",
+        ]
+        for method in order:
+            stats = closed.get(method)
+            if stats is None:
+                continue
+            cells = [_cell(stats, m) for m in ("collision_pct", "success_pct", "spl_pct", "timeout_pct")]
+            n = int(stats["n_episodes"]["mean"])
+            lines.append(f"| {labels.get(method, method)} | {n} | " + " | ".join(cells) + " |")
     lines += ["", "## The paper's ordering on D_AUG goals, per seed", ""]
     checks = report["hypothesis"]
     if checks:
@@ -710,7 +789,24 @@ def run_seed(cfg: PaperEffectConfig, seed: int, bar) -> tuple[dict, dict]:
     )
     times["eval"] = ev["seconds"]
     bar.update()
-    return ev["result"], times
+
+    result = dict(ev["result"])
+    if cfg.closed_loop_episodes > 0:
+        cl_settings = {
+            "trained": {k: trained[k]["fingerprint"] for k in (0, cfg.goals_per_frame) if k in trained},
+            "episodes": [cfg.closed_loop_episodes, cfg.closed_loop_planner_episodes],
+            "world_m": cfg.closed_loop_world_m,
+            "difficulty": cfg.difficulty,
+            "planner": [cfg.planner_population, cfg.planner_iterations],
+        }
+        s_cl = Stage(base / "closed_loop", cl_settings)
+        cl = run_stage(
+            s_cl, functools.partial(closed_loop, cfg, seed, trained), bar, f"seed {seed} closed loop"
+        )
+        times["closed_loop"] = cl["seconds"]
+        result["closed_loop"] = cl["result"]
+    bar.update()
+    return result, times
 
 
 def run(cfg: PaperEffectConfig) -> dict:
@@ -721,7 +817,7 @@ def run(cfg: PaperEffectConfig) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     per_seed, stage_seconds, hypothesis = {}, {}, {}
     start = time.perf_counter()
-    total = (3 + len(cfg.trained_goals)) * len(cfg.seeds)
+    total = (4 + len(cfg.trained_goals)) * len(cfg.seeds)
     with tqdm(total=total, desc="paper effect", unit="stage", disable=not cfg.progress) as bar:
         for seed in cfg.seeds:
             ev, times = run_seed(cfg, seed, bar)
@@ -734,6 +830,7 @@ def run(cfg: PaperEffectConfig) -> dict:
         "labels": next(iter(per_seed.values()))["labels"],
         "per_seed": per_seed,
         "aggregate": aggregate(per_seed),
+        "closed_loop": aggregate_closed_loop(per_seed),
         "hypothesis": hypothesis,
         "stage_seconds": stage_seconds,
         "total_seconds_this_run": round(time.perf_counter() - start, 1),

@@ -121,17 +121,25 @@ def _slots(root):
 def test_convert_with_geometric_slots_fills_them(datasets):
     ds, slots = _slots(datasets["converted"])
     assert ds.features[schema.GOAL_KEY]["shape"] == (1 + K, 3)
-    assert (slots["source"][:, 1:] == schema.SOURCE_GEOMETRIC).all()
+    meta = json.loads((datasets["converted"] / "meta/limo.json").read_text())
+    summary = meta["geometric_labelling"]["summary"]
+    # A frame is labelled whole (all K slots) or skipped whole (its map is unknown near the robot).
+    geometric = slots["source"][:, 1:] == schema.SOURCE_GEOMETRIC
+    labelled = geometric.all(axis=1)
+    assert (labelled | ~geometric.any(axis=1)).all()
+    assert int(labelled.sum()) == summary["frames_labelled"] >= len(ds) // 2
+    assert summary["frames"] == len(ds)
+    assert len(ds) - summary["frames_labelled"] == sum(summary["frames_skipped"].values())
+    assert (slots["source"][~labelled, 1:] == schema.SOURCE_EMPTY).all()  # skipped frames' slots: empty
     assert (slots["source"][:, 0] == schema.SOURCE_TELEOP).any()
-    paths = slots["action"][:, 1:]
+    paths = slots["action"][labelled, 1:]
     assert np.abs(paths[:, :, 0, :2]).max() <= 0.1 + 1e-5  # paths start at the robot
     item = ds[0]
     assert tuple(item[schema.ACTION_KEY].shape) == (1 + K, schema.NUM_WAYPOINTS, 3)
-    meta = json.loads((datasets["converted"] / "meta/limo.json").read_text())
     assert meta["geometric_labelled"] is True and meta["num_goal_slots"] == 1 + K
     geo = meta["geometric_labelling"]  # the labeller's parameters and counts, as limo-label records them
     assert geo["tool"] == "limo-convert" and geo["seed"] == 5 and geo["planner"]["population_size"] == 32
-    assert geo["summary"]["plans"] == K * len(ds)
+    assert geo["summary"]["plans"] == K * summary["frames_labelled"]
 
 
 def test_label_keeps_teleop_columns_and_images_exactly(datasets):
@@ -166,17 +174,20 @@ def test_label_fills_geometric_slots_like_conversion_does(datasets):
     assert ds.features[schema.GOAL_KEY]["shape"] == (1 + K, 3)
     assert ds.features[schema.GOAL_SOURCE_KEY]["shape"] == (1 + K,)
     assert ds.features[schema.ACTION_KEY]["shape"] == (1 + K, schema.NUM_WAYPOINTS, 3)
-    assert (after["source"][:, 1:] == schema.SOURCE_GEOMETRIC).all()
+    labelled = (after["source"][:, 1:] == schema.SOURCE_GEOMETRIC).all(axis=1)
+    assert labelled.sum() >= len(ds) // 2
     # Same seed, same maps, frame ids = dataset index: the labels made during conversion (other batch
     # size) and by limo-label agree.
     _, converted = _slots(datasets["converted"])
+    np.testing.assert_array_equal(after["source"], converted["source"])  # the same frames skipped
     np.testing.assert_allclose(after["goal"][:, 1:], converted["goal"][:, 1:], atol=1e-6)
     np.testing.assert_allclose(after["action"][:, 1:], converted["action"][:, 1:], atol=1e-4)
     meta = json.loads((datasets["labelled"] / "meta/limo.json").read_text())
     geo = meta["geometric_labelling"]
     assert meta["repo_id"] == "test/label_geo" and meta["num_goal_slots"] == 1 + K
     assert geo["goals_per_frame"] == K and geo["seed"] == 5 and geo["planner"]["population_size"] == 32
-    assert geo["summary"]["frames"] == len(ds) and geo["summary"]["plans"] == K * len(ds)
+    assert geo["summary"]["frames"] == len(ds) and geo["summary"]["frames_labelled"] == labelled.sum()
+    assert geo["summary"]["plans"] == K * labelled.sum()
     assert geo["source_dataset"]["repo_id"] == "test/label_src"
 
 

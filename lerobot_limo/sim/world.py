@@ -16,10 +16,10 @@ from scipy import ndimage
 
 from lerobot_limo.gridmap import GridMap
 
-# Difficulty presets (docs/DESIGN.md 5). "mixed" is the original world (limo-synth's worlds unchanged). On
-# held-out 24 m worlds the straight line (<= 5 m) collides on 32.5 % of D_GEO-like goals in closed loop;
-# interior_walls=(2, 4) gives 22.5 % (paper table II: 23.1 % on D_AUG goals), see benchmarks/RESULTS.md,
-# "Closed loop". It is not the default yet: tests of the labeller assume the original world's content.
+# Difficulty presets (docs/DESIGN.md 5). "mixed" is calibrated on the paper's straight-line baseline: on the
+# labeller's D_GEO goals along the teleop expert's drive, kept where the oracle planner reaches them (the
+# open-loop evaluation), a straight line collides on 15-30 % of goals (paper table II: 23.1 % on D_AUG goals);
+# benchmarks/world_calibration.py measures it, benchmarks/RESULTS.md ("World calibration") has the numbers.
 DIFFICULTIES = ("open", "mixed", "cluttered")
 _PRESETS: dict[str, dict] = {
     "open": {  # flat ground inside the perimeter wall, nothing else
@@ -34,7 +34,7 @@ _PRESETS: dict[str, dict] = {
         "ground_undulation_m": (0.02, 0.06),
         "interior_walls": (3, 5),
         "doorway_width_m": (2.0, 2.6),
-        "boxes_per_1600m2": (18, 28),
+        "boxes_per_1600m2": (100, 140),
         "steps": (2, 4),
         "ramps": (1, 3),
     },
@@ -42,7 +42,7 @@ _PRESETS: dict[str, dict] = {
         "ground_undulation_m": (0.02, 0.06),
         "interior_walls": (5, 8),
         "doorway_width_m": (1.5, 2.1),
-        "boxes_per_1600m2": (50, 70),
+        "boxes_per_1600m2": (170, 230),
         "steps": (3, 5),
         "ramps": (2, 4),
     },
@@ -59,8 +59,9 @@ class WorldConfig:
         size_m: side length of the square world (at least 12 m); the world frame's origin is its centre.
         resolution_m: cell size of the height map.
         difficulty: "open" (flat ground, no obstacle inside the perimeter wall), "mixed" (3-4 walls with
-            doorways, boxes, steps and ramps: the original world) or "cluttered" (5-7 walls
-            with narrower doorways, about 2.5x the boxes, more steps and ramps).
+            doorways, about 120 boxes per 40 m x 40 m, steps and ramps: a straight line meets an obstacle on
+            about a fifth of the evaluation's goals, as in the paper) or "cluttered" (5-7 walls with narrower
+            doorways, about twice the boxes, more steps and ramps).
         ground_undulation_m: range of the amplitude of each of the 4 ground undulations (wavelengths
             6-20 m); (0, 0) is flat.
         interior_walls: range [low, high) of the number of interior walls (0.3 m thick, 1.2-2.0 m high,
