@@ -21,7 +21,7 @@ def _maps():
 
 def test_fills_k_slots_with_paths_from_the_origin_towards_the_goals():
     label = make_label_frame(4, seed=3, planner_config=SMALL)
-    goals, paths = label(_maps(), np.random.default_rng(0))
+    goals, paths = label(_maps())
     assert goals.shape == (3, 4, 3) and paths.shape == (3, 4, NUM_WAYPOINTS, 3)
     assert goals.dtype == np.float32 and paths.dtype == np.float32
     for f in (0, 2):
@@ -41,7 +41,7 @@ def test_fills_k_slots_with_paths_from_the_origin_towards_the_goals():
 def test_door_frame_paths_never_cross_the_wall():
     label = make_label_frame(6, seed=0, planner_config=SMALL)
     maps = _maps()[2:]
-    goals, paths = label(maps, None)
+    goals, paths = label(maps)
     wall_x = (paths[0, :, :, 0] >= 1.95) & (paths[0, :, :, 0] <= 2.25)
     assert np.abs(paths[0, :, :, 1][wall_x]).max(initial=0.0) < 0.6  # only through the doorway
 
@@ -80,8 +80,8 @@ def test_reproducible_and_independent_of_batching():
         np.testing.assert_allclose(one.paths[0], a.paths[f], atol=1e-4)
     # The hook numbers frames in call order, so its batch sizes do not matter either.
     hook = make_label_frame(3, seed=7, planner_config=SMALL)
-    g1, p1 = hook(maps[:1], np.random.default_rng(1))
-    g2, p2 = hook(maps[1:], np.random.default_rng(2))
+    g1, p1 = hook(maps[:1])
+    g2, p2 = hook(maps[1:])
     np.testing.assert_allclose(np.concatenate([g1, g2]), a.goals, atol=1e-6)
     np.testing.assert_allclose(np.concatenate([p1, p2]), a.paths, atol=1e-4)
     other = GeometricLabeller(3, seed=8, planner_config=SMALL).label(maps[:1], [0])

@@ -144,9 +144,9 @@ def frame_rng(seed: int, frame_id: int) -> np.random.Generator:
 class GeometricLabeller:
     """Labels frames with K MPPI paths to goals drawn from the D_GEO Gaussian (docs/DESIGN.md section 4).
 
-    Calling it is the `converters.to_lerobot.LabelFrameFn` hook: ``labeller(elevation (B, 200, 200), rng)
+    Calling it is the `converters.to_lerobot.LabelFrameFn` hook: ``labeller(elevation (B, 200, 200))
     -> (goals (B, K, 3), paths (B, K, 50, 3))`` with NaN goal rows for empty slots. Frames are numbered in
-    the order the hook sees them; the ``rng`` argument is not consumed (see the module docstring).
+    the order the hook sees them, and each draws from its own seeded stream (see the module docstring).
     `label` takes explicit frame ids instead (limo-label passes the dataset's global ``index``).
 
     Args:
@@ -185,7 +185,7 @@ class GeometricLabeller:
         self._traversability = make_traversability(self.planner_config)  # CNN weights are read once
         self._next_frame = 0
 
-    def __call__(self, elevation: np.ndarray, rng: np.random.Generator | None = None):
+    def __call__(self, elevation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         frame_ids = range(self._next_frame, self._next_frame + len(elevation))
         self._next_frame += len(elevation)
         batch = self.label(elevation, frame_ids)
@@ -380,7 +380,7 @@ def check_labelable_dataset(root: str | Path) -> LimoDatasetInfo:
     if schema.ELEVATION_KEY not in features:
         raise DatasetSchemaError(
             f"{root} has no {schema.ELEVATION_KEY} feature, which limo-label plans on; convert the missions "
-            "again with limo-convert --with_elevation=true (the default)"
+            "again with limo-convert --writer.with_elevation=true (the default)"
         )
     goal_shape = tuple(features[schema.GOAL_KEY]["shape"])
     g = goal_shape[0] if len(goal_shape) == 2 else -1
