@@ -38,17 +38,13 @@ def _worker(args) -> None:
     rss_imports = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out = Path(args.out)
     cfg = WriterConfig(
-        repo_id="bench/convert",
-        root=out,
-        overwrite=True,
-        show_progress=False,
         with_elevation=args.with_elevation,
         max_episode_frames=args.max_episode_frames,
         decode_workers=args.decode_workers,
         encoder_threads=args.encoder_threads,
     )
     wall, cpu, main_cpu = time.perf_counter(), time.process_time(), time.thread_time()
-    with LimoDatasetWriter(cfg) as writer:
+    with LimoDatasetWriter("bench/convert", out, cfg, overwrite=True, show_progress=False) as writer:
         reader = GrandTourZarrMission if args.source == "zarr" else GrandTourBagMission
         report = writer.add_mission(reader(Path(args.worker)))
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu

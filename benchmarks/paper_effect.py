@@ -292,6 +292,7 @@ def planner_config(cfg: PaperEffectConfig):
 
 
 def convert(cfg: PaperEffectConfig, seed: int, synth: dict, folder: Path) -> dict:
+    from converters.to_lerobot import WriterConfig
     from lerobot_limo.pipeline.convert import ConvertConfig, GeometricConfig, GrandTourBagsSource
     from lerobot_limo.pipeline.convert import convert as run_convert
 
@@ -303,10 +304,12 @@ def convert(cfg: PaperEffectConfig, seed: int, synth: dict, folder: Path) -> dic
             source=GrandTourBagsSource(path=Path(synth["folder"]) / "bags"),
             repo_id=REPO_ID,
             root=folder / "dataset",
-            image_height=cfg.backbone.image_height,
-            image_width=cfg.backbone.image_width,
-            with_elevation=True,
-            fps=cfg.camera_rate_hz,
+            writer=WriterConfig(
+                image_height=cfg.backbone.image_height,
+                image_width=cfg.backbone.image_width,
+                with_elevation=True,
+                fps=cfg.camera_rate_hz,
+            ),
             split_file=split_file,
             geometric=GeometricConfig(goals_per_frame=cfg.goals_per_frame, seed=seed),
             planner=planner_config(cfg),

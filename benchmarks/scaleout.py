@@ -26,6 +26,7 @@ CAMERA_HZ = 10.0
 
 
 def _convert(missions_dir: Path, out: Path, workers: int, tasks: int, image_hw) -> dict:
+    from converters.to_lerobot import WriterConfig
     from lerobot_limo.pipeline.convert import ConvertConfig, GrandTourBagsSource
     from lerobot_limo.scaleout.config import ExecutorConfig
     from lerobot_limo.scaleout.pipeline import convert_scaled
@@ -34,8 +35,7 @@ def _convert(missions_dir: Path, out: Path, workers: int, tasks: int, image_hw) 
         source=GrandTourBagsSource(path=missions_dir),
         repo_id="bench/scaleout",
         root=out,
-        image_height=image_hw[0],
-        image_width=image_hw[1],
+        writer=WriterConfig(image_height=image_hw[0], image_width=image_hw[1]),
         progress=False,
         executor=ExecutorConfig(type="local", tasks=tasks, workers=workers),
     )

@@ -80,7 +80,7 @@ class GrandTourBagMission(BagMission):
         if len(names) > 1:
             raise MissionError(f"{folder} mixes bags of several missions: {sorted(names)}")
         # The preset names all three cameras; a conversion checks the topics it uses (cameras asked for,
-        # their camera_info, the pose source, the maps unless --with_elevation=false).
+        # their camera_info, the pose source, the maps unless --writer.with_elevation=false).
         super().__init__(
             self._needed_bags(bags, topics),
             topics,

@@ -57,6 +57,7 @@ from lerobot_limo import dataset_schema as schema
 from lerobot_limo.gridmap import robot_centric_crop
 from lerobot_limo.io_utils import (
     LEROBOT_INFO_FILE,
+    LIMO_FRAMES_FILE,
     LIMO_META_FILE,
     check_overwritable,
     json_default,
@@ -65,8 +66,6 @@ from lerobot_limo.io_utils import (
 from lerobot_limo.video_backend import video_backend
 
 logger = logging.getLogger(__name__)
-
-LIMO_FRAMES_FILE = "meta/limo_frames.parquet"
 
 #: Signals that end a conversion cleanly (the partial folder is removed, an old dataset stays in place).
 #: SIGINT already raises KeyboardInterrupt; SIGTERM (kill, systemd, a batch scheduler) and SIGHUP (a closed
@@ -90,44 +89,37 @@ LabelFrameFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 @dataclass
 class WriterConfig:
-    """Where and how a LiMo dataset is written.
+    """How frames become a LiMo dataset: stored images and maps, episodes, batching and encoding.
+
+    Set beside it, each in one place: the dataset's identity (``--repo_id``, ``--root``, ``--overwrite``),
+    its geometric goal slots (``--geometric.goals_per_frame``), the teleop sampling (``--teleop.*``) and how
+    records become frames (``--assembly.*``); `LimoDatasetWriter` takes them as arguments.
 
     Args:
-        repo_id: dataset id (``user/name``), recorded in the metadata and used by --push_to_hub.
-        root: target folder; must not exist unless ``overwrite``.
-        image_hw: stored image size (H, W); the policy's input is 308 x 476.
-        cameras: cameras to store; "front" is the key camera that defines frames.
-        with_elevation: store ``observation.elevation`` (limo-label and limo-eval need it).
-        geometric_goals_per_frame: K geometric goal slots after the teleop slot (G = 1 + K).
-        fps: nominal frame rate of the dataset (GrandTour cameras: 10 Hz).
-        overwrite: replace an existing dataset at ``root``.
-        teleop: teleop sampling (docs/DESIGN.md section 3).
-        assembly: image / map pairing tolerances and the reorder window.
+        image_height: stored image height in pixels (the LiMo model's input: 308).
+        image_width: stored image width in pixels (the LiMo model's input: 476).
+        cameras: cameras to store, e.g. ``'[front,left,right]'``; must include the key camera (front),
+            which defines frames.
+        with_elevation: store the robot-centric elevation maps ``observation.elevation`` (limo-label and
+            limo-eval need them).
+        fps: dataset frame rate; the key camera must run at it (GrandTour cameras: 10 Hz).
         max_pose_gap_s: a frame whose pose would be interpolated across a larger odometry gap is dropped.
         max_frame_gap_s: a larger gap between kept frames starts a new episode (contiguous segments).
         min_episode_frames: shorter segments are dropped (LeRobot's stats break on one-frame episodes).
-        max_episode_frames: longer segments are split; bounds the memory of LeRobot's episode buffer.
+        max_episode_frames: longer segments are split into several episodes of the mission; bounds the
+            memory of LeRobot's episode buffer.
         batch_size: frames per labelling / processing batch.
         decode_workers: threads decoding JPEGs (cv2 releases the GIL).
         prefetch_frames: decoded frames the reader thread may hold ahead of the writer.
-        vcodec: video codec for LeRobot's encoder ("libsvtav1", "h264", ...).
-        encoder_threads: threads of each video encoder (SVT-AV1's ``lp``); None lets the codec decide.
-        show_progress: tqdm progress bars.
-        skip_failed_missions: on a read error (corrupt bag, missing topic) record it in the mission's report
-            and go on with the next mission; episodes it completed before the error are kept. Default: raise,
-            so nothing is written at the target.
+        vcodec: video codec of LeRobot's encoder ("libsvtav1", "h264", ...).
+        encoder_threads: threads of each video encoder (SVT-AV1's ``lp``); unset lets the codec decide.
     """
 
-    repo_id: str
-    root: Path
-    image_hw: tuple[int, int] = schema.DEFAULT_IMAGE_HW
-    cameras: tuple[str, ...] = ("front",)
+    image_height: int = schema.DEFAULT_IMAGE_HW[0]
+    image_width: int = schema.DEFAULT_IMAGE_HW[1]
+    cameras: list[str] = field(default_factory=lambda: ["front"])
     with_elevation: bool = True
-    geometric_goals_per_frame: int = 0
     fps: int = 10
-    overwrite: bool = False
-    teleop: TeleopConfig = field(default_factory=TeleopConfig)
-    assembly: AssemblyConfig = field(default_factory=AssemblyConfig)
     max_pose_gap_s: float = 0.5
     max_frame_gap_s: float = 0.5
     min_episode_frames: int = 2
@@ -137,37 +129,33 @@ class WriterConfig:
     prefetch_frames: int = 256
     vcodec: str = "libsvtav1"
     encoder_threads: int | None = None
-    show_progress: bool = True
-    skip_failed_missions: bool = False
 
     def __post_init__(self):
-        self.root = Path(self.root)
-        self.image_hw = tuple(int(v) for v in self.image_hw)
-        self.cameras = tuple(self.cameras)
-        if self.assembly.key_camera not in self.cameras:
-            raise ValueError(
-                f"cameras {self.cameras} must include the key camera {self.assembly.key_camera!r}"
-            )
+        self.cameras = list(self.cameras)
         for cam in self.cameras:
             schema.image_key(cam)  # validates the name
         if min(self.image_hw) < 8:
-            raise ValueError(f"image_hw must be at least 8 x 8 pixels, got {self.image_hw}")
-        if self.geometric_goals_per_frame < 0:
-            raise ValueError(f"geometric_goals_per_frame must be >= 0, got {self.geometric_goals_per_frame}")
+            raise ValueError(
+                f"--writer.image_height / --writer.image_width must be at least 8 pixels, got {self.image_hw}"
+            )
+        for name in ("fps", "batch_size", "prefetch_frames"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--writer.{name} must be >= 1, got {getattr(self, name)}")
         if self.min_episode_frames < 2:
             raise ValueError(
-                f"min_episode_frames must be >= 2 (one-frame episodes break LeRobot's stats), got {self.min_episode_frames}"
+                "--writer.min_episode_frames must be >= 2 (one-frame episodes break LeRobot's stats), "
+                f"got {self.min_episode_frames}"
             )
-        if self.prefetch_frames < 1:
-            raise ValueError(f"prefetch_frames must be >= 1, got {self.prefetch_frames}")
         if self.max_episode_frames < self.min_episode_frames:
             raise ValueError(
-                f"max_episode_frames ({self.max_episode_frames}) < min_episode_frames ({self.min_episode_frames})"
+                f"--writer.max_episode_frames ({self.max_episode_frames}) < --writer.min_episode_frames "
+                f"({self.min_episode_frames})"
             )
 
     @property
-    def num_goal_slots(self) -> int:
-        return 1 + self.geometric_goals_per_frame
+    def image_hw(self) -> tuple[int, int]:
+        """The stored image size (height, width)."""
+        return (int(self.image_height), int(self.image_width))
 
 
 @dataclass
@@ -343,17 +331,57 @@ class LimoDatasetWriter:
 
     Usage::
 
-        with LimoDatasetWriter(WriterConfig(repo_id="me/limo_gt", root=Path("out")), label_frame=None) as w:
+        with LimoDatasetWriter("me/limo_gt", Path("out"), WriterConfig(cameras=["front", "left"])) as w:
             w.add_mission(mission, split="train")
         # leaving the block finalizes and moves the dataset onto the target; an exception discards it.
 
-    ``label_frame`` (see :data:`LabelFrameFn`) fills geometric slots 1..K from each frame's elevation map;
-    it is called once per batch of up to ``batch_size`` frames. With K > 0 and no hook the slots stay empty.
+    Args:
+        repo_id: dataset id (``user/name``), recorded in the metadata and used by --push_to_hub.
+        root: target folder; must not exist unless ``overwrite``.
+        config: how frames become the dataset (`WriterConfig`; default: its defaults).
+        overwrite: replace an existing dataset at ``root`` (only a LeRobot/LiMo dataset or an empty folder).
+        geometric_goals_per_frame: K geometric goal slots after the teleop slot (G = 1 + K), filled by
+            ``label_frame`` (see :data:`LabelFrameFn`) from each frame's elevation map, one call per batch
+            of up to ``config.batch_size`` frames. With K > 0 and no hook the slots stay empty.
+        label_frame: the geometric labeller's hook, or None.
+        teleop: teleop sampling (docs/DESIGN.md section 3).
+        assembly: how records become frames: key camera, pairing tolerances and the reorder window.
+        show_progress: tqdm progress bars.
+        skip_failed_missions: on a read error (corrupt bag, missing topic) record it in the mission's report
+            and go on with the next mission; episodes it completed before the error are kept. Default: raise,
+            so nothing is written at the target.
     """
 
-    def __init__(self, config: WriterConfig, label_frame: LabelFrameFn | None = None):
-        self.config = config
+    def __init__(
+        self,
+        repo_id: str,
+        root: str | Path,
+        config: WriterConfig | None = None,
+        *,
+        overwrite: bool = False,
+        geometric_goals_per_frame: int = 0,
+        label_frame: LabelFrameFn | None = None,
+        teleop: TeleopConfig | None = None,
+        assembly: AssemblyConfig | None = None,
+        show_progress: bool = True,
+        skip_failed_missions: bool = False,
+    ):
+        self.repo_id = repo_id
+        self.root = Path(root)
+        self.config = config if config is not None else WriterConfig()
+        self.overwrite = overwrite
+        if geometric_goals_per_frame < 0:
+            raise ValueError(f"geometric_goals_per_frame must be >= 0, got {geometric_goals_per_frame}")
+        self.geometric_goals_per_frame = int(geometric_goals_per_frame)
         self.label_frame = label_frame
+        self.teleop = teleop if teleop is not None else TeleopConfig()
+        self.assembly = assembly if assembly is not None else AssemblyConfig()
+        self.show_progress = show_progress
+        self.skip_failed_missions = skip_failed_missions
+        if self.assembly.key_camera not in self.config.cameras:
+            raise ValueError(
+                f"cameras {self.config.cameras} must include the key camera {self.assembly.key_camera!r}"
+            )
         self.reports: list[MissionReport] = []
         self.timings: Counter = Counter()
         self._episodes: list[dict] = []
@@ -364,12 +392,12 @@ class LimoDatasetWriter:
         self._missions: dict[str, dict] = {}
         self._dataset = None
         self._finalized = False
-        target = config.root
-        if target.exists() and not config.overwrite:
+        target = self.root
+        if target.exists() and not overwrite:
             raise FileExistsError(
                 f"{target} already exists; pass overwrite=True (CLI: --overwrite=true) to replace it, or pick another --root"
             )
-        if config.overwrite:
+        if overwrite:
             # Only a dataset (or an empty folder) may be replaced: never a folder of someone's own files.
             check_overwritable(target, (LEROBOT_INFO_FILE, LIMO_META_FILE))
         self.partial_root = target.parent / f".{target.name}.partial"
@@ -382,6 +410,11 @@ class LimoDatasetWriter:
         self._segment_rows: list[tuple[float, int, bool]] = []
         self._segment_index = 0
         self._current: tuple[str, str] | None = None
+
+    @property
+    def num_goal_slots(self) -> int:
+        """G = 1 + K: the teleop slot, then the geometric ones."""
+        return 1 + self.geometric_goals_per_frame
 
     # ---- context manager
 
@@ -419,9 +452,9 @@ class LimoDatasetWriter:
         from converters.lerobot_writing import LimoLeRobotDataset
 
         cfg = self.config
-        features = schema.limo_features(cfg.num_goal_slots, cfg.image_hw, cfg.cameras, cfg.with_elevation)
+        features = schema.limo_features(self.num_goal_slots, cfg.image_hw, cfg.cameras, cfg.with_elevation)
         self._dataset = LimoLeRobotDataset.create(
-            repo_id=cfg.repo_id,
+            repo_id=self.repo_id,
             fps=cfg.fps,
             features=features,
             root=self.partial_root,
@@ -452,9 +485,9 @@ class LimoDatasetWriter:
         read_notes = Counter()  # likewise
         progress = tqdm(
             desc=f"{mission.name}",
-            total=mission.expected_frames(cfg.assembly.key_camera),
+            total=mission.expected_frames(self.assembly.key_camera),
             unit="frame",
-            disable=not cfg.show_progress,
+            disable=not self.show_progress,
             leave=False,
         )
 
@@ -467,7 +500,7 @@ class LimoDatasetWriter:
             if need_map and not read_maps:  # all-NaN maps would pass for data and label nothing
                 raise MissionError(
                     f"mission {mission.name}: {mission.elevation_problem()}\n(convert with "
-                    "--with_elevation=false and no geometric slots to store no maps)"
+                    "--writer.with_elevation=false and no geometric slots to store no maps)"
                 )
             missing = [c for c in cfg.cameras if c not in mission.cameras]
             if missing:
@@ -481,10 +514,9 @@ class LimoDatasetWriter:
             with ThreadPoolExecutor(max_workers=max(1, cfg.decode_workers)) as pool:
 
                 def decoded_frames():
-                    records = mission.records(cfg.cameras, read_maps)
-                    frames = assemble_frames(
-                        records, cfg.cameras, read_maps, cfg.assembly, read_drops, on_read
-                    )
+                    cameras = tuple(cfg.cameras)
+                    records = mission.records(cameras, read_maps)
+                    frames = assemble_frames(records, cameras, read_maps, self.assembly, read_drops, on_read)
                     return self._decoded(frames, pool, mission, read_drops, read_notes)
 
                 # Reading, assembling and decoding run in a thread ahead of this one: they go on while this
@@ -511,7 +543,7 @@ class LimoDatasetWriter:
                     self.timings["wait_reader_s"] += reader.wait_s
             self._close_segment(report, drops)
         except MissionError as err:
-            if not cfg.skip_failed_missions:
+            if not self.skip_failed_missions:
                 raise
             logger.error("skipping the rest of mission %s: %s", mission.name, err)
             report.error = str(err)
@@ -526,11 +558,11 @@ class LimoDatasetWriter:
         log = mission.read_log
         report.notes.update(log.counts)
         report.times.update({k: list(v) for k, v in log.times.items()})
-        expected = mission.expected_frames(cfg.assembly.key_camera)
+        expected = mission.expected_frames(self.assembly.key_camera)
         if report.error is None and expected is not None and report.frames_read != expected:
             # Never fewer frames than the recording holds with nothing said (the reader names its reasons).
             report.notes[
-                f"{cfg.assembly.key_camera} images listed by the recording's index: {expected}, read: "
+                f"{self.assembly.key_camera} images listed by the recording's index: {expected}, read: "
                 f"{report.frames_read}"
             ] += 1
         if report.frames_read == 0 and report.error is None:
@@ -637,7 +669,7 @@ class LimoDatasetWriter:
         if not batch:
             return
         self._check_frame_rate(stamps, mission)
-        teleop = teleop_samples(track, stamps, ids, mission.name, cfg.teleop, cfg.max_pose_gap_s)
+        teleop = teleop_samples(track, stamps, ids, mission.name, self.teleop, cfg.max_pose_gap_s)
         for reason in teleop.reasons:
             if reason is not None:
                 report.notes[f"teleop slot empty: {reason}"] += 1
@@ -645,14 +677,14 @@ class LimoDatasetWriter:
         elevation = None
         if cfg.with_elevation or self.label_frame is not None:
             elevation = self._elevation_batch(batch, stamps, map_track, report)
-        n, slots = len(batch), cfg.num_goal_slots
+        n, slots = len(batch), self.num_goal_slots
         goals = np.zeros((n, slots, 3), dtype=np.float32)
         sources = np.full((n, slots), schema.SOURCE_EMPTY, dtype=np.int64)
         paths = np.zeros((n, slots, schema.NUM_WAYPOINTS, 3), dtype=np.float32)
         goals[:, schema.TELEOP_SLOT] = teleop.goals
         paths[:, schema.TELEOP_SLOT] = teleop.paths
         sources[teleop.valid, schema.TELEOP_SLOT] = schema.SOURCE_TELEOP
-        if cfg.geometric_goals_per_frame > 0 and self.label_frame is not None:
+        if self.geometric_goals_per_frame > 0 and self.label_frame is not None:
             self._label(elevation, goals, sources, paths, report)
         self.timings["labels_and_maps_s"] += time.perf_counter() - t_start
 
@@ -685,8 +717,8 @@ class LimoDatasetWriter:
         fps = self.config.fps
         if abs(period * fps - 1.0) > 0.25:
             raise MissionError(
-                f"mission {mission.name}: the {self.config.assembly.key_camera} camera runs at about "
-                f"{1.0 / period:.2f} Hz but the dataset fps is {fps}; pass --fps={round(1.0 / period)} "
+                f"mission {mission.name}: the {self.assembly.key_camera} camera runs at about "
+                f"{1.0 / period:.2f} Hz but the dataset fps is {fps}; pass --writer.fps={round(1.0 / period)} "
                 "(LeRobot's timestamps are frame_index / fps)"
             )
 
@@ -723,7 +755,7 @@ class LimoDatasetWriter:
         return out
 
     def _label(self, elevation, goals, sources, paths, report) -> None:
-        k_geo = self.config.geometric_goals_per_frame
+        k_geo = self.geometric_goals_per_frame
         t = time.perf_counter()
         geo_goals, geo_paths = self.label_frame(elevation)
         self.timings["label_frame_s"] += time.perf_counter() - t
@@ -834,23 +866,23 @@ class LimoDatasetWriter:
                 names.append(episode["mission"])
         return {
             "schema_version": schema.SCHEMA_VERSION,
-            "repo_id": cfg.repo_id,
-            "num_goal_slots": cfg.num_goal_slots,
-            "geometric_goals_per_frame": cfg.geometric_goals_per_frame,
-            "geometric_labelled": self.label_frame is not None and cfg.geometric_goals_per_frame > 0,
+            "repo_id": self.repo_id,
+            "num_goal_slots": self.num_goal_slots,
+            "geometric_goals_per_frame": self.geometric_goals_per_frame,
+            "geometric_labelled": self.label_frame is not None and self.geometric_goals_per_frame > 0,
             # A labeller that can describe itself (lerobot_limo.planning.labeller) records its parameters
             # and counts, as limo-label does.
             **(
                 {"geometric_labelling": {**self.label_frame.metadata(), "tool": "limo-convert"}}
-                if hasattr(self.label_frame, "metadata") and cfg.geometric_goals_per_frame > 0
+                if hasattr(self.label_frame, "metadata") and self.geometric_goals_per_frame > 0
                 else {}
             ),
             "cameras": list(cfg.cameras),
             "image_hw": list(cfg.image_hw),
             "with_elevation": cfg.with_elevation,
             "fps": cfg.fps,
-            "teleop": asdict(cfg.teleop),
-            "assembly": asdict(cfg.assembly),
+            "teleop": asdict(self.teleop),
+            "assembly": asdict(self.assembly),
             "frames": {
                 "state": "base pose [x, y, yaw] in the mission's odometry frame (m, rad)",
                 "goal": "robot frame at the image time: x forward, y left, yaw counter-clockwise (m, rad)",
@@ -865,7 +897,7 @@ class LimoDatasetWriter:
     def finalize(self) -> Path:
         """Finish the dataset and move it onto the target. Raises if no frame was kept (nothing written)."""
         if self._finalized:
-            return self.config.root
+            return self.root
         self._finalized = True
         if self._dataset is None or not self._episodes:
             self._discard()
@@ -880,7 +912,7 @@ class LimoDatasetWriter:
         except BaseException:
             self._discard()
             raise
-        target = self.config.root
+        target = self.root
         if target.exists():  # overwrite was asked for and allowed (checked at construction)
             check_overwritable(target, (LEROBOT_INFO_FILE, LIMO_META_FILE))  # it may have changed since
         # The two renames of a replacement must not be split by a signal (it would leave only the old copy

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 LIMO_META_FILE = "meta/limo.json"
+LIMO_FRAMES_FILE = "meta/limo_frames.parquet"  # per frame: episode, source time and image index
 LEROBOT_INFO_FILE = "meta/info.json"
 
 

@@ -76,8 +76,8 @@ def convert_args(source: Path, topics: Path, root: Path, *more: str) -> list[str
         f"--source.topics={topics}",
         "--repo_id=test/bad",
         f"--root={root}",
-        "--image_height=32",
-        "--image_width=48",
+        "--writer.image_height=32",
+        "--writer.image_width=48",
         "--progress=false",
         *more,
     ]

@@ -200,9 +200,9 @@ def test_every_named_topic_must_be_in_the_bag(tmp_path, capsys, fmt):
     # No elevation section: an error unless maps are turned off (all-NaN maps would pass for data).
     topics = write_yaml(tmp_path / "no_maps.yaml", mapping(elevation=None))
     code, _, err = _convert(capsys, bag, topics, tmp_path / "ds")
-    assert code == 1 and "has no 'elevation' section" in err and "--with_elevation=false" in err
+    assert code == 1 and "has no 'elevation' section" in err and "--writer.with_elevation=false" in err
     assert not (tmp_path / "ds").exists()
-    code, out, _ = _convert(capsys, bag, topics, tmp_path / "ds", "--with_elevation=false")
+    code, out, _ = _convert(capsys, bag, topics, tmp_path / "ds", "--writer.with_elevation=false")
     assert code == 0 and "kept 30" in out
 
 
@@ -304,8 +304,8 @@ def test_invalid_poses_are_dropped_and_counted(tmp_path, fmt):
     rec = small_recording()
     rec.extra["edit"] = broken_odometry(rules)
     bag = write_bag(tmp_path / "bags", fmt, rec)
-    cfg = WriterConfig(repo_id="test/bad", root=tmp_path / "ds", image_hw=(32, 48), show_progress=False)
-    with LimoDatasetWriter(cfg) as writer:
+    small = WriterConfig(image_height=32, image_width=48)
+    with LimoDatasetWriter("test/bad", tmp_path / "ds", small, show_progress=False) as writer:
         report = writer.add_mission(BagMission(bag, TopicConfig.from_dict(mapping(), "t.yaml")))
     prefix = f"pose samples dropped (pose source 'odom', {STATE}): "
     assert report.notes[prefix + "NaN or infinite quaternion"] == 1
@@ -352,8 +352,8 @@ def test_camera_rate_other_than_fps_is_an_error(tmp_path, capsys):
     bag = write_bag(tmp_path / "bags", "mcap", small_recording(image_hz=5.0))
     topics = write_yaml(tmp_path / "topics.yaml", mapping())
     code, _, err = _convert(capsys, bag, topics, tmp_path / "ds")
-    assert code == 1 and "runs at about 5.00 Hz but the dataset fps is 10; pass --fps=5" in err
-    code, out, _ = _convert(capsys, bag, topics, tmp_path / "ds", "--fps=5")
+    assert code == 1 and "runs at about 5.00 Hz but the dataset fps is 10; pass --writer.fps=5" in err
+    code, out, _ = _convert(capsys, bag, topics, tmp_path / "ds", "--writer.fps=5")
     assert code == 0 and "kept 15, 1 episode(s)" in out
 
 

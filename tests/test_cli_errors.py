@@ -15,6 +15,11 @@ from lerobot_limo.cli import convert, demo, import_official, label, plan_viz, sy
             ["--source.type=grandtour_bags", "--source.path=somewhere", "--geometric.goals_per_frame=-1"],
             "goals_per_frame must be >= 0",
         ),
+        (
+            convert.main,
+            ["--source.type=grandtour_bags", "--source.path=somewhere", "--writer.cameras=[left]"],
+            "--writer.cameras=['left'] must include the key camera --assembly.key_camera=front",
+        ),
         (synth.main, ["--duration_s=not_a_number"], "duration_s"),
         (label.main, ["--root=x", "--geometric.goals_per_frame=0"], "goals_per_frame must be >= 1"),
         (plan_viz.main, [], "give the dataset: --root=<folder> or --repo_id=<user/name>"),
@@ -27,6 +32,7 @@ from lerobot_limo.cli import convert, demo, import_official, label, plan_viz, sy
     ],
     ids=[
         "convert-value",
+        "convert-writer-value",
         "synth-type",
         "label-value",
         "plan-viz-missing",

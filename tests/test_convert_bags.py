@@ -61,10 +61,10 @@ def converted(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("gt_bags")
     rec = Recording(lever_arm=0.38)  # exact chain via /tf_static, lever arm included
     write_ros1_mission(tmp / MISSION, rec)
-    cfg = WriterConfig(repo_id="test/limo", root=tmp / "ds", image_hw=(32, 48), show_progress=False)
-    with LimoDatasetWriter(cfg) as writer:
+    small = WriterConfig(image_height=32, image_width=48)
+    with LimoDatasetWriter("test/limo", tmp / "ds", small, show_progress=False) as writer:
         writer.add_mission(GrandTourBagMission(tmp / MISSION), split="test")
-    return rec, cfg.root, writer
+    return rec, writer.root, writer
 
 
 def test_poses_match_ground_truth(converted):
@@ -172,29 +172,18 @@ def test_side_cameras(tmp_path):
     write_ros1_mission(tmp_path / MISSION, rec)
     mission = GrandTourBagMission(tmp_path / MISSION)
     assert mission.cameras == ("front", "left")
-    cfg = WriterConfig(
-        repo_id="test/limo",
-        root=tmp_path / "ds",
-        image_hw=(32, 48),
-        cameras=("front", "left"),
-        with_elevation=False,
-        show_progress=False,
-    )
-    with LimoDatasetWriter(cfg) as writer:
+    left = WriterConfig(image_height=32, image_width=48, cameras=["front", "left"], with_elevation=False)
+    with LimoDatasetWriter("test/limo", tmp_path / "ds", left, show_progress=False) as writer:
         writer.add_mission(mission)
-    ds, _, _ = _columns(cfg.root)
+    ds, _, _ = _columns(tmp_path / "ds")
     assert tuple(ds[0]["observation.images.left"].shape) == (3, 32, 48)
-    cfg = WriterConfig(
-        repo_id="test/limo",
-        root=tmp_path / "ds2",
-        image_hw=(32, 48),
-        cameras=("front", "right"),
-        with_elevation=False,
-        show_progress=False,
-    )
-    with _pytest.raises(MissionError, match=r"has no \['right'\] camera"), LimoDatasetWriter(cfg) as writer:
+    right = WriterConfig(image_height=32, image_width=48, cameras=["front", "right"], with_elevation=False)
+    with (
+        _pytest.raises(MissionError, match=r"has no \['right'\] camera"),
+        LimoDatasetWriter("test/limo", tmp_path / "ds2", right, show_progress=False) as writer,
+    ):
         writer.add_mission(GrandTourBagMission(tmp_path / MISSION))
-    assert not cfg.root.exists()
+    assert not (tmp_path / "ds2").exists()
 
 
 def test_push_to_hub_sends_card(converted, monkeypatch):

@@ -29,8 +29,8 @@ def _args(missions_dir, out, *extra):
         f"--source.path={missions_dir}",
         "--repo_id=test/cli",
         f"--root={out}",
-        "--image_height=32",
-        "--image_width=48",
+        "--writer.image_height=32",
+        "--writer.image_width=48",
         "--progress=false",
         *extra,
     ]
@@ -76,21 +76,19 @@ def test_label_frame_hook_fills_geometric_slots(missions_dir, tmp_path):
         paths[:, 0, :, 0] = np.linspace(0, 2, NUM_WAYPOINTS)
         return goals, paths
 
-    cfg = WriterConfig(
-        repo_id="test/geo",
-        root=tmp_path / "ds",
-        image_hw=(32, 48),
+    with LimoDatasetWriter(
+        "test/geo",
+        tmp_path / "ds",
+        WriterConfig(image_height=32, image_width=48, with_elevation=False, batch_size=8),
         geometric_goals_per_frame=2,
-        with_elevation=False,
+        label_frame=label_frame,
         show_progress=False,
-        batch_size=8,
-    )
-    with LimoDatasetWriter(cfg, label_frame=label_frame) as writer:
+    ) as writer:
         writer.add_mission(GrandTourBagMission(missions_dir / MISSIONS[0]))
     assert calls and all(c[1:] == (200, 200) and c[0] <= 8 for c in calls)
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    ds = LeRobotDataset("test/geo", root=cfg.root)
+    ds = LeRobotDataset("test/geo", root=writer.root)
     assert "observation.elevation" not in ds.features
     hf = ds.hf_dataset.with_format("numpy")
     src = np.asarray(hf["observation.goal_source"])
@@ -98,7 +96,7 @@ def test_label_frame_hook_fills_geometric_slots(missions_dir, tmp_path):
     assert src.shape == (40, 3)
     assert (src[:, 1] == SOURCE_GEOMETRIC).all() and (src[:, 2] == SOURCE_EMPTY).all()
     np.testing.assert_allclose(goals[:, 1], [[2.0, 0.5, 0.1]] * 40)
-    assert load_limo_metadata(cfg.root)["geometric_labelled"] is True
+    assert load_limo_metadata(writer.root)["geometric_labelled"] is True
 
 
 def test_split_file_parsing(tmp_path):

@@ -53,8 +53,8 @@ def test_ros1_tf_chain_pose_via_yaml_cli(tmp_path):
         f"--source.topics={topics}",
         "--repo_id=test/g",
         f"--root={out}",
-        "--image_height=32",
-        "--image_width=48",
+        "--writer.image_height=32",
+        "--writer.image_width=48",
         "--progress=false",
     ]
     assert cli.main(args) == 0
@@ -72,10 +72,10 @@ def test_ros2_bag_with_grandtour_preset(tmp_path, storage):
     assert find_bag_missions(tmp_path) == [[bag]]
     mission = BagMission(bag, TopicConfig.from_yaml(REPO_ROOT / "configs" / "grandtour_topics.yaml"))
     assert mission.is_ros2 and mission.cameras == ("front", "left", "right")
-    cfg = WriterConfig(repo_id="test/g", root=tmp_path / "ds", image_hw=(32, 48), show_progress=False)
-    with LimoDatasetWriter(cfg) as writer:
+    small = WriterConfig(image_height=32, image_width=48)
+    with LimoDatasetWriter("test/g", tmp_path / "ds", small, show_progress=False) as writer:
         writer.add_mission(mission)
-    t, states, elev = _states(cfg.root)
+    t, states, elev = _states(writer.root)
     assert len(t) == len(rec.frame_times())
     gt = se2.compose(np.broadcast_to(ODOM_IN_DLIO, (len(t), 3)), base_pose_odom(t - rec.t0))
     err = se2.relative(gt, states.astype(np.float64))

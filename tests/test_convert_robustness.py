@@ -15,8 +15,9 @@ from lerobot_limo.cli import convert as cli
 MISSION = "2024-11-18-13-22-14"
 
 
-def _cfg(root, **kw):
-    return WriterConfig(repo_id="test/r", root=root, image_hw=(32, 48), show_progress=False, **kw)
+def _writer(root, label_frame=None, batch_size=16, **kw):
+    small = WriterConfig(image_height=32, image_width=48, batch_size=batch_size)
+    return LimoDatasetWriter("test/r", root, small, label_frame=label_frame, show_progress=False, **kw)
 
 
 def _write(tmp_path, name="m", **rec_kw):
@@ -47,7 +48,7 @@ def test_truncated_bag(tmp_path):
 
 def test_corrupt_image_is_dropped_with_reason(tmp_path):
     rec, folder = _write(tmp_path, corrupt_images=(5, 6))
-    with LimoDatasetWriter(_cfg(tmp_path / "ds")) as writer:
+    with _writer(tmp_path / "ds") as writer:
         report = writer.add_mission(GrandTourBagMission(folder))
     assert report.dropped == {"undecodable image": 2}
     assert report.frames_kept == len(rec.frame_times()) - 2
@@ -76,7 +77,7 @@ def test_clock_jumps_and_out_of_order(tmp_path):
     rec, folder = _write(
         tmp_path, duration_s=8.0, image_times=times, image_stamp_offsets=offsets, shuffle_odometry=True
     )
-    with LimoDatasetWriter(_cfg(tmp_path / "ds")) as writer:
+    with _writer(tmp_path / "ds") as writer:
         report = writer.add_mission(GrandTourBagMission(folder))
     assert report.frames_read == len(times)
     late = [r for r in report.dropped if "earlier than the reorder window" in r]
@@ -108,7 +109,7 @@ def test_clock_jumps_and_out_of_order(tmp_path):
 
 def test_odometry_gap_drops_frames(tmp_path):
     rec, folder = _write(tmp_path, duration_s=5.0, odometry_gap=(2.0, 3.0))
-    with LimoDatasetWriter(_cfg(tmp_path / "ds")) as writer:
+    with _writer(tmp_path / "ds") as writer:
         report = writer.add_mission(GrandTourBagMission(folder, pose_source="state_estimator"))
     n_gap = report.dropped["no pose at the image time (outside the odometry or across a gap)"]
     assert 8 <= n_gap <= 11
@@ -136,7 +137,7 @@ def test_empty_mission_writes_nothing(tmp_path):
     out = tmp_path / "ds"
     with (
         pytest.raises(MissionError, match="no frames kept in any mission"),
-        LimoDatasetWriter(_cfg(out)) as writer,
+        _writer(out) as writer,
     ):
         report = writer.add_mission(GrandTourBagMission(folder))
         assert report.error == "no key-camera images in the mission"
@@ -157,7 +158,7 @@ def test_interrupted_conversion_leaves_no_dataset(tmp_path):
 
     with (
         pytest.raises(KeyboardInterrupt),
-        LimoDatasetWriter(_cfg(out, geometric_goals_per_frame=1, batch_size=8), label_frame) as w,
+        _writer(out, label_frame, batch_size=8, geometric_goals_per_frame=1) as w,
     ):
         w.add_mission(GrandTourBagMission(folder))
     _no_dataset_left(out)
@@ -165,7 +166,7 @@ def test_interrupted_conversion_leaves_no_dataset(tmp_path):
     stale = out.parent / f".{out.name}.partial"
     stale.mkdir()
     (stale / "junk").write_text("x")
-    with LimoDatasetWriter(_cfg(out)) as w:
+    with _writer(out) as w:
         w.add_mission(GrandTourBagMission(folder))
     assert out.is_dir() and not stale.exists() and not (out / "junk").exists()
 
@@ -175,10 +176,10 @@ def test_skip_failed_missions(tmp_path):
     _, bad = _write(tmp_path, name="bad")
     (bad / f"{MISSION}_dlio.bag").unlink()
     out = tmp_path / "ds"
-    with pytest.raises(MissionError, match="lidar_map_odometry"), LimoDatasetWriter(_cfg(out)) as w:
+    with pytest.raises(MissionError, match="lidar_map_odometry"), _writer(out) as w:
         w.add_mission(GrandTourBagMission(bad))
     _no_dataset_left(out)
-    with LimoDatasetWriter(_cfg(out, skip_failed_missions=True)) as w:
+    with _writer(out, skip_failed_missions=True) as w:
         bad_report = w.add_mission(GrandTourBagMission(bad))
         w.add_mission(_renamed(GrandTourBagMission(good), "2024-11-18-17-31-36"))
     assert "lidar_map_odometry" in bad_report.error

@@ -28,8 +28,8 @@ def _convert(mission, root):
     import pyarrow.parquet as pq
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    cfg = WriterConfig(repo_id="test/syn", root=root, image_hw=(32, 48), show_progress=False)
-    with LimoDatasetWriter(cfg) as writer:
+    small = WriterConfig(image_height=32, image_width=48)
+    with LimoDatasetWriter("test/syn", root, small, show_progress=False) as writer:
         writer.add_mission(mission, split="test")
     ds = LeRobotDataset("test/syn", root=root)
     hf = ds.hf_dataset.with_format("numpy")

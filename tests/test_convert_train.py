@@ -31,15 +31,15 @@ def _straight_ahead_labeller(elevation):
 def test_lerobot_train_on_converted_dataset(tmp_path, geometric_goals):
     mission = write_ros1_mission(tmp_path / "m", Recording(duration_s=8.0, map_hz=2.0))
     root = tmp_path / "ds"
-    cfg = WriterConfig(
-        repo_id="local/limo_converted",
-        root=root,
-        image_hw=(40, 60),
-        geometric_goals_per_frame=geometric_goals,
-        show_progress=False,
-    )
     labeller = _straight_ahead_labeller if geometric_goals else None
-    with LimoDatasetWriter(cfg, labeller) as writer:
+    with LimoDatasetWriter(
+        "local/limo_converted",
+        root,
+        WriterConfig(image_height=40, image_width=60),
+        geometric_goals_per_frame=geometric_goals,
+        label_frame=labeller,
+        show_progress=False,
+    ) as writer:
         writer.add_mission(GrandTourBagMission(mission))
     flags = [f"--policy.{k}={v}" for k, v in {**TINY_BACKBONE, **TINY_DECODER}.items()]
     command = [

@@ -15,8 +15,8 @@ MISSION = "2024-11-03-07-57-34"
 
 
 def _convert(mission, root):
-    cfg = WriterConfig(repo_id="test/z", root=root, image_hw=(32, 48), show_progress=False)
-    with LimoDatasetWriter(cfg) as writer:
+    small = WriterConfig(image_height=32, image_width=48)
+    with LimoDatasetWriter("test/z", root, small, show_progress=False) as writer:
         writer.add_mission(mission)
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 

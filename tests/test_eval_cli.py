@@ -21,9 +21,9 @@ def _convert(bags, root, *extra):
         f"--source.path={bags}",
         "--repo_id=test/eval_src",
         f"--root={root}",
-        "--image_height=32",
-        "--image_width=48",
-        "--fps=2",  # the synthetic camera rate below (limo-convert checks it against the camera)
+        "--writer.image_height=32",
+        "--writer.image_width=48",
+        "--writer.fps=2",  # the synthetic camera rate below (limo-convert checks it against the camera)
         "--progress=false",
         "--teleop.variant=released",
         *extra,
@@ -47,7 +47,7 @@ def setup(tmp_path_factory):
     root = out / "dataset"
     _convert(bags, root, "--geometric.goals_per_frame=2", "--geometric.seed=1", *PLANNER_FLAGS)
     plain = out / "no_elevation"
-    _convert(bags, plain, "--with_elevation=false")
+    _convert(bags, plain, "--writer.with_elevation=false")
 
     from lerobot_limo.modeling_limo import LimoPolicy
     from lerobot_limo.processor_limo import make_limo_pre_post_processors

@@ -36,11 +36,11 @@ def _convert(bags, root, *extra):
         f"--source.path={bags}",
         "--repo_id=test/label_src",
         f"--root={root}",
-        "--image_height=32",
-        "--image_width=48",
+        "--writer.image_height=32",
+        "--writer.image_width=48",
         "--progress=false",
         "--teleop.variant=released",  # shorter goal times: most frames get a teleop sample
-        "--fps=2",  # the synthetic camera rate below
+        "--writer.fps=2",  # the synthetic camera rate below
         *extra,
     ]
     assert convert_cli.main(args) == 0
@@ -274,7 +274,7 @@ def test_label_refuses_bad_inputs_and_existing_output(datasets, tmp_path, capsys
 
     no_elevation = broken("no_elev", lambda info: info["features"].pop(schema.ELEVATION_KEY))
     code, err = run(f"--root={no_elevation}", f"--new_root={tmp_path / 'o'}")
-    assert code == 1 and "has no observation.elevation" in err and "--with_elevation=true" in err
+    assert code == 1 and "has no observation.elevation" in err and "--writer.with_elevation=true" in err
     not_limo = broken("not_limo", lambda info: info["features"].pop(schema.GOAL_KEY))
     code, err = run(f"--root={not_limo}", f"--new_root={tmp_path / 'o'}")
     assert code == 1 and "is not a LiMo dataset" in err and "observation.goal" in err

@@ -37,8 +37,8 @@ def _args(missions, out, *extra):
         f"--source.path={missions}",
         "--repo_id=test/scaleout",
         f"--root={out}",
-        "--image_height=32",
-        "--image_width=48",
+        "--writer.image_height=32",
+        "--writer.image_width=48",
         "--progress=false",
         *extra,
     ]
@@ -125,8 +125,9 @@ def test_rerun_skips_finished_shards(runs):
     layout = ShardLayout(base / ".scaled.scaleout")
     converted, labelled = _mtimes(layout, CONVERT), _mtimes(layout, LABEL)
     info = (scaled / "meta/info.json").stat().st_mtime_ns
-    # After completion: nothing is redone, the dataset is left as it is, exit 0.
-    assert cli.main(_labelled(base / "missions", scaled, *LOCAL)) == 0
+    # After completion: nothing is redone, the dataset is left as it is, exit 0 (also with other decoding
+    # threads: they set how fast a shard is made, not what it holds).
+    assert cli.main(_labelled(base / "missions", scaled, *LOCAL, "--writer.decode_workers=1")) == 0
     assert _mtimes(layout, CONVERT) == converted and _mtimes(layout, LABEL) == labelled
     assert (scaled / "meta/info.json").stat().st_mtime_ns == info
     # An interruption during the second mission's labelling: its shard never got its marker.
@@ -141,7 +142,7 @@ def test_rerun_skips_finished_shards(runs):
 
 def test_changed_settings_are_refused_for_the_same_work_dir(runs, capsys):
     base, _, scaled = runs
-    assert cli.main(_labelled(base / "missions", scaled, *LOCAL, "--fps=5")) == 1
+    assert cli.main(_labelled(base / "missions", scaled, *LOCAL, "--writer.fps=5")) == 1
     err = capsys.readouterr().err
     assert "other convert/label settings" in err and "--overwrite=true" in err
 

@@ -31,8 +31,8 @@ def _free_port() -> int:
 
 def test_accelerate_two_cpu_processes_train_limo(tmp_path):
     root = tmp_path / "ds"
-    cfg = WriterConfig(repo_id="local/limo_accel", root=root, image_hw=(40, 60), show_progress=False)
-    with LimoDatasetWriter(cfg) as writer:
+    small = WriterConfig(image_height=40, image_width=60)
+    with LimoDatasetWriter("local/limo_accel", root, small, show_progress=False) as writer:
         writer.add_mission(GrandTourBagMission(write_ros1_mission(tmp_path / "m", Recording(duration_s=6.0))))
     flags = [f"--policy.{k}={v}" for k, v in {**TINY_BACKBONE, **TINY_DECODER}.items()]
     command = [

@@ -236,7 +236,7 @@ def planner_config(cfg: DemoConfig) -> PlannerConfig:
 
 
 def convert_missions(cfg: DemoConfig, out: Path, missions):
-    from converters.to_lerobot import format_summary
+    from converters.to_lerobot import WriterConfig, format_summary
     from lerobot_limo.pipeline.convert import ConvertConfig, GeometricConfig, GrandTourBagsSource, convert
 
     split_file = out / "split.yaml"
@@ -247,10 +247,12 @@ def convert_missions(cfg: DemoConfig, out: Path, missions):
         source=GrandTourBagsSource(path=out / "synthetic" / "bags"),
         repo_id="local/limo_demo",
         root=out / "dataset",
-        image_height=cfg.policy.image_size[0],
-        image_width=cfg.policy.image_size[1],
-        with_elevation=True,
-        fps=cfg.camera_rate_hz,
+        writer=WriterConfig(
+            image_height=cfg.policy.image_size[0],
+            image_width=cfg.policy.image_size[1],
+            with_elevation=True,
+            fps=cfg.camera_rate_hz,
+        ),
         split_file=split_file,
         geometric=GeometricConfig(**asdict(cfg.geometric)),
         planner=cfg.planner,

@@ -102,7 +102,7 @@ def load_frame(cfg: PlanVizConfig) -> FrameLabels:
     if missing:
         raise ValueError(
             f"{dataset.root} lacks the LiMo feature(s) {missing}; limo-plan-viz needs a LiMo dataset with "
-            "observation.elevation (limo-convert --with_elevation=true)"
+            "observation.elevation (limo-convert --writer.with_elevation=true)"
         )
     if cfg.index is not None:
         if not 0 <= cfg.index < dataset.meta.total_frames:

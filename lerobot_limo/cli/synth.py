@@ -47,7 +47,7 @@ class SynthConfig:
         duration_s: length of each mission.
         image_height, image_width: camera image size; the 1920 x 1280 calibration is scaled to it.
         cameras: cameras to render, among front, left, right (front required): the names limo-convert's
-            --cameras and the policy's cameras use; recorded as GrandTour's hdr_front, hdr_left, hdr_right.
+            --writer.cameras and the policy's cameras use; recorded as GrandTour's hdr_front, hdr_left, hdr_right.
         camera_rate_hz: image rate (GrandTour: 10 Hz).
         elevation_rate_hz: GridMap rate (GrandTour: about 15 Hz); the elevation bag is by far the largest,
             about 3.7 MB per second of mission at 15 Hz, so lower it for small demos.

@@ -77,7 +77,7 @@ def check_evaluable(dataset, elevation_fn: ElevationFn | None = None) -> None:
     if schema.ELEVATION_KEY not in features and elevation_fn is None:
         raise EvaluationSetError(
             f"{dataset.root}: the dataset stores no elevation maps ({schema.ELEVATION_KEY!r}), which the "
-            "metrics need; convert with --with_elevation=true (the default)"
+            "metrics need; convert with --writer.with_elevation=true (the default)"
         )
     if not dataset.meta.camera_keys:
         raise EvaluationSetError(f"{dataset.root}: the dataset has no camera images")

@@ -1,7 +1,8 @@
 """The conversion pipeline: mission sources -> a LiMo LeRobotDataset, with geometric labels if asked.
 
 The library behind ``limo-convert`` (and the demo's conversion stage): :class:`ConvertConfig` holds every
-option (the command's flags are its fields), :func:`convert` runs it. It sits above both the converters
+option (the command's flags are its fields; the writer's own `WriterConfig` is nested as ``--writer.*``,
+not copied), :func:`convert` runs it. It sits above both the converters
 (readers and the dataset writer, layer 2) and planning (the MPPI labeller, layer 3), and joins them: the
 writer gets the labeller's ``label_frame`` hook, so ``converters/`` never imports planning
 (docs/ARCHITECTURE.md).
@@ -26,7 +27,6 @@ from converters.to_lerobot import (
     MissionSplit,
     WriterConfig,
 )
-from lerobot_limo.dataset_schema import DEFAULT_IMAGE_HW
 from lerobot_limo.planning.config import PlannerConfig
 from lerobot_limo.planning.labeller import GeometricLabelConfig, GeometricLabeller, check_device
 from lerobot_limo.scaleout.config import ExecutorConfig
@@ -158,10 +158,9 @@ class ConvertConfig:
         private: create the hub repository private.
         overwrite: replace an existing dataset at ``root`` (only a LeRobot/LiMo dataset or an empty folder;
             anything else is refused).
-        image_height / image_width: stored image size (the LiMo model uses 308 x 476).
-        cameras: cameras to store; front is required, left/right add the side views.
-        with_elevation: store the robot-centric elevation maps (needed by limo-label and limo-eval).
-        fps: dataset frame rate (GrandTour cameras: 10 Hz).
+        writer: how frames become the dataset (``--writer.image_height``, ``--writer.image_width``,
+            ``--writer.cameras='[front,left,right]'``, ``--writer.with_elevation``, ``--writer.fps``,
+            ``--writer.max_episode_frames``, ``--writer.decode_workers``, ``--writer.vcodec``, ...).
         assembly: how records become frames (``--assembly.elevation_tolerance_s``: the nearest map within
             this time of an image is used, else the map is unknown; ``--assembly.reorder_window_s``:
             messages whose header stamps run up to this far behind the recording order are put back in
@@ -176,9 +175,6 @@ class ConvertConfig:
             the MPPI labeller during conversion.
         planner: MPPI and traversability parameters of the labeller (as limo-label's ``--planner.*``).
         device: where the labeller plans: "cpu" or "cuda" (or "cuda:N").
-        max_episode_frames: longer contiguous segments are split into several episodes (bounds memory).
-        decode_workers: JPEG decoding threads.
-        vcodec: video codec.
         progress: show progress bars.
         executor: scale-out over datatrove tasks (``--executor.type=local|slurm``, ``--executor.tasks``,
             ``--executor.workers``, slurm fields): one shard per mission, then one merge into ``root``;
@@ -191,11 +187,7 @@ class ConvertConfig:
     push_to_hub: bool = False
     private: bool = False
     overwrite: bool = False
-    image_height: int = DEFAULT_IMAGE_HW[0]
-    image_width: int = DEFAULT_IMAGE_HW[1]
-    cameras: list[str] = field(default_factory=lambda: ["front"])
-    with_elevation: bool = True
-    fps: int = 10
+    writer: WriterConfig = field(default_factory=WriterConfig)
     assembly: AssemblyConfig = field(default_factory=AssemblyConfig)
     split_file: Path | None = None
     split: str | None = None
@@ -205,15 +197,17 @@ class ConvertConfig:
     geometric: GeometricConfig = field(default_factory=GeometricConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     device: str = "cpu"
-    max_episode_frames: int = 500
-    decode_workers: int = 2
-    vcodec: str = "libsvtav1"
     progress: bool = True
     executor: ExecutorConfig = field(default_factory=ExecutorConfig)
 
     def __post_init__(self):
         if self.source.path is None:
             raise ValueError("--source.path is required (a mission, or a folder of missions)")
+        if self.assembly.key_camera not in self.writer.cameras:
+            raise ValueError(
+                f"--writer.cameras={self.writer.cameras} must include the key camera "
+                f"--assembly.key_camera={self.assembly.key_camera}"
+            )
         if self.geometric.goals_per_frame < 0:
             raise ValueError(
                 f"--geometric.goals_per_frame must be >= 0, got {self.geometric.goals_per_frame}"
@@ -234,10 +228,10 @@ def make_labeller(cfg: ConvertConfig) -> GeometricLabeller | None:
     return cfg.geometric.make_labeller(cfg.planner, check_device(cfg.device))
 
 
-def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tuple[Path, list[MissionReport]]:
-    """Run a conversion; returns the dataset folder and the per-mission reports."""
-    if label_frame is None:
-        label_frame = make_labeller(cfg)
+def select_missions(cfg: ConvertConfig) -> list[tuple[str, str, Callable[[], Mission]]]:
+    """``(name, split, opener)`` of every mission to convert, in dataset order: the source's missions, only
+    those of ``--missions`` if given, each with its split (``--split``, else ``--split_file``); missions the
+    split file excludes are left out. The scale-out plans its shards from the same selection."""
     splits = MissionSplit.from_yaml(cfg.split_file) if cfg.split_file else MissionSplit()
     if cfg.split:
         splits = MissionSplit(default=cfg.split)
@@ -251,33 +245,39 @@ def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tupl
                 f"found {[name for name, _ in missions]}"
             )
         missions = [(name, opener) for name, opener in missions if name in wanted]
-    writer_cfg = WriterConfig(
-        repo_id=cfg.repo_id,
-        root=cfg.output_root(),
-        image_hw=(cfg.image_height, cfg.image_width),
-        cameras=tuple(cfg.cameras),
-        with_elevation=cfg.with_elevation,
-        geometric_goals_per_frame=cfg.geometric.goals_per_frame,
-        fps=cfg.fps,
-        overwrite=cfg.overwrite,
-        teleop=cfg.teleop,
-        assembly=cfg.assembly,
-        max_episode_frames=cfg.max_episode_frames,
-        decode_workers=cfg.decode_workers,
-        vcodec=cfg.vcodec,
-        show_progress=cfg.progress,
-        skip_failed_missions=cfg.skip_failed_missions,
-    )
+    selected = []
+    for name, opener in missions:
+        split = splits.split_of(name)
+        if split is None:
+            logger.info("mission %s is excluded by %s", name, cfg.split_file)
+            continue
+        selected.append((name, split, opener))
+    return selected
+
+
+def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tuple[Path, list[MissionReport]]:
+    """Run a conversion; returns the dataset folder and the per-mission reports."""
+    if label_frame is None:
+        label_frame = make_labeller(cfg)
+    missions = select_missions(cfg)
     from tqdm import tqdm
 
-    with LimoDatasetWriter(writer_cfg, label_frame=label_frame) as writer:
-        for name, open_mission in tqdm(
+    root = cfg.output_root()
+    with LimoDatasetWriter(
+        cfg.repo_id,
+        root,
+        cfg.writer,
+        overwrite=cfg.overwrite,
+        geometric_goals_per_frame=cfg.geometric.goals_per_frame,
+        label_frame=label_frame,
+        teleop=cfg.teleop,
+        assembly=cfg.assembly,
+        show_progress=cfg.progress,
+        skip_failed_missions=cfg.skip_failed_missions,
+    ) as writer:
+        for name, split, open_mission in tqdm(
             missions, desc="missions", unit="mission", disable=not cfg.progress or len(missions) < 2
         ):
-            split = splits.split_of(name)
-            if split is None:
-                logger.info("mission %s is excluded by %s", name, cfg.split_file)
-                continue
             try:
                 mission = open_mission()
             except MissionError as err:
@@ -288,4 +288,4 @@ def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tupl
             writer.add_mission(mission, split)
     if isinstance(label_frame, GeometricLabeller):
         logger.info("geometric labelling:\n%s", label_frame.summary.format())
-    return writer_cfg.root, writer.reports
+    return root, writer.reports

@@ -32,11 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_limo.io_utils import LIMO_META_FILE, replace_folder, write_json
+from lerobot_limo.io_utils import LIMO_FRAMES_FILE, LIMO_META_FILE, replace_folder, write_json
 
 logger = logging.getLogger(__name__)
 
-LIMO_FRAMES_FILE = "meta/limo_frames.parquet"
 _SHIFTED_STATS = ("min", "max", "mean", "q01", "q10", "q50", "q90", "q99")
 
 

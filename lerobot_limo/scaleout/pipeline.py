@@ -22,8 +22,9 @@ from collections import Counter
 from pathlib import Path
 
 from converters.mission import MissionError
-from converters.to_lerobot import MissionReport, MissionSplit
+from converters.to_lerobot import MissionReport
 from lerobot_limo.io_utils import LIMO_META_FILE, check_overwritable
+from lerobot_limo.pipeline.convert import select_missions
 from lerobot_limo.scaleout.aggregate import Shard, aggregate_limo_shards
 from lerobot_limo.scaleout.shards import (
     CONVERT,
@@ -41,24 +42,7 @@ logger = logging.getLogger("limo-convert")
 
 def plan_missions(cfg) -> list[PlannedMission]:
     """The missions to convert, in dataset order, with their splits (the same selection as one process)."""
-    splits = MissionSplit.from_yaml(cfg.split_file) if cfg.split_file else MissionSplit()
-    if cfg.split:
-        splits = MissionSplit(default=cfg.split)
-    names = [name for name, _ in cfg.source.missions()]
-    if cfg.missions:
-        unknown = set(cfg.missions) - set(names)
-        if unknown:
-            raise MissionError(
-                f"--missions {sorted(unknown)} not found under {cfg.source.path}; found {names}"
-            )
-        names = [n for n in names if n in set(cfg.missions)]
-    planned = []
-    for name in names:
-        split = splits.split_of(name)
-        if split is None:
-            logger.info("mission %s is excluded by %s", name, cfg.split_file)
-            continue
-        planned.append(PlannedMission(name, split))
+    planned = [PlannedMission(name, split) for name, split, _ in select_missions(cfg)]
     if not planned:
         raise MissionError(f"no missions to convert under {cfg.source.path}")
     return planned
@@ -325,10 +309,10 @@ def _submit_slurm(cfg, layout: ShardLayout, missions: list[PlannedMission], task
 
 def convert_scaled(cfg) -> tuple[Path, list[MissionReport]]:
     """Run (local) or submit (slurm) a scaled-out conversion; returns the dataset folder and the reports."""
-    if cfg.geometric.goals_per_frame > 0 and not cfg.with_elevation:
+    if cfg.geometric.goals_per_frame > 0 and not cfg.writer.with_elevation:
         raise ValueError(
             "--executor with --geometric.goals_per_frame > 0 labels the converted shards from their stored maps; "
-            "it needs --with_elevation=true"
+            "it needs --writer.with_elevation=true"
         )
     target = cfg.output_root()
     layout = ShardLayout(cfg.executor.work_dir_for(target))

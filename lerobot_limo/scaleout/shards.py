@@ -32,13 +32,12 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_limo.io_utils import LIMO_META_FILE, json_default, write_json
+from lerobot_limo.io_utils import LIMO_FRAMES_FILE, LIMO_META_FILE, json_default, write_json
 
 logger = logging.getLogger(__name__)
 
 CONVERT, LABEL = "convert", "label"
 STAGES = (CONVERT, LABEL)
-LIMO_FRAMES_FILE = "meta/limo_frames.parquet"
 
 # ConvertConfig fields that do not change what a shard holds (where it goes, how it is shown or run).
 _NOT_IN_SHARD = {
@@ -53,11 +52,12 @@ _NOT_IN_SHARD = {
     "missions",
     "split",
     "split_file",
-    "decode_workers",
     "geometric",
     "planner",
     "device",
 }
+# WriterConfig (``--writer.*``) fields that set only how fast a shard is made, not what it holds.
+_WRITER_NOT_IN_SHARD = {"decode_workers", "prefetch_frames"}
 
 
 class ShardError(RuntimeError):
@@ -71,6 +71,7 @@ def _digest(data) -> str:
 def convert_fingerprint(cfg) -> str:
     """What a conversion shard depends on: the source reader and every conversion setting."""
     settings = {k: v for k, v in asdict(cfg).items() if k not in _NOT_IN_SHARD}
+    settings["writer"] = {k: v for k, v in settings["writer"].items() if k not in _WRITER_NOT_IN_SHARD}
     settings["source_type"] = type(cfg.source).__name__
     return _digest(settings)
 
