@@ -59,10 +59,10 @@ def measure_world(
     maps = prepare_maps(elevation[valid], planner)
     map_index = torch.arange(len(valid)).repeat_interleave(k)
     oracle = plan_paths(maps, goals, planner, seed=seeds, map_index=map_index).paths.float()
-    field = goal_distance_field(maps.gdf_obstacle[map_index], goals[:, :2], torch.zeros(len(goals), 2), planner)
-    footprint = metrics.footprint_points(
-        planner.footprint_x, planner.footprint_y, planner.map_resolution_m
+    field = goal_distance_field(
+        maps.gdf_obstacle[map_index], goals[:, :2], torch.zeros(len(goals), 2), planner
     )
+    footprint = metrics.footprint_points(planner.footprint_x, planner.footprint_y, planner.map_resolution_m)
 
     def score(paths):
         return metrics.score_paths(
@@ -98,14 +98,18 @@ def main() -> None:
     parser.add_argument("--goals_per_frame", type=int, default=10)
     parser.add_argument("--population", type=int, default=128, help="oracle MPPI samples (paper_effect's)")
     parser.add_argument("--iterations", type=int, default=8, help="oracle MPPI iterations")
-    parser.add_argument("--override", default="{}", help="JSON of WorldConfig knobs, e.g. '{\"interior_walls\": [2, 4]}'")
+    parser.add_argument(
+        "--override", default="{}", help="JSON of WorldConfig knobs, e.g. '{\"interior_walls\": [2, 4]}'"
+    )
     parser.add_argument("--json", default=None, help="also write the table as JSON here")
     args = parser.parse_args()
     torch.manual_seed(0)
     planner = PlannerConfig(population_size=args.population, num_iterations=args.iterations)
     override = {k: tuple(v) for k, v in json.loads(args.override).items()}
     rows = []
-    print(f"| difficulty | seeds | frames (kept) | goals kept / sampled | straight line Col % | Succ % | oracle Succ % | Col % | s |")
+    print(
+        f"| difficulty | seeds | frames (kept) | goals kept / sampled | straight line Col % | Succ % | oracle Succ % | Col % | s |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for difficulty in args.difficulty:
         start = time.perf_counter()

@@ -15,7 +15,7 @@ from lerobot_limo.planning import PlannerConfig
 CLUTTERED = LimoNavConfig(
     image_height=32, image_width=48, world_size_m=16.0, episode_time_s=20.0, difficulty="cluttered", fps=2
 )
-EPISODES = 3
+EPISODES = 6
 
 
 def test_planner_beats_the_straight_line_on_cluttered_worlds():

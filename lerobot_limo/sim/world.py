@@ -42,7 +42,7 @@ _PRESETS: dict[str, dict] = {
         "ground_undulation_m": (0.02, 0.06),
         "interior_walls": (5, 8),
         "doorway_width_m": (1.5, 2.1),
-        "boxes_per_1600m2": (170, 230),
+        "boxes_per_1600m2": (150, 200),
         "steps": (3, 5),
         "ramps": (2, 4),
     },
