@@ -441,23 +441,6 @@ class ShapeRecorder:
         return {k: torch.cat(v).numpy() for k, v in self.stats.items()}
 
 
-def ground_truth_elevation_fn(dataset_meta: dict, gt_files: dict[str, str]):
-    """Evaluation maps from the synthetic worlds' true heightfields, cropped at each frame's pose."""
-    from lerobot_limo.gridmap import robot_centric_crop
-    from lerobot_limo.sim.ground_truth import load_ground_truth
-
-    episode_mission = {e["episode_index"]: e["mission"] for e in dataset_meta["episodes"]}
-    cache: dict[str, object] = {}
-
-    def fn(episode: int, state: np.ndarray, stored) -> np.ndarray:
-        mission = episode_mission[int(episode)]
-        if mission not in cache:
-            cache[mission] = load_ground_truth(gt_files[mission]).world
-        return robot_centric_crop(cache[mission], state).astype(np.float32)
-
-    return fn
-
-
 def evaluate(
     cfg: PaperEffectConfig, seed: int, synth: dict, dataset: dict, trained: dict, folder: Path
 ) -> dict:
@@ -468,6 +451,7 @@ def evaluate(
     from lerobot_limo.evaluation import EvalConfig, Method, policy_method
     from lerobot_limo.evaluation import evaluate as run_evaluation
     from lerobot_limo.evaluation.methods import resolve_methods
+    from lerobot_limo.sim.ground_truth import true_elevation_fn
 
     ds = LeRobotDataset(REPO_ID, root=dataset["root"], video_backend=video_backend())
     meta = json.loads((Path(dataset["root"]) / "meta" / "limo.json").read_text())
@@ -496,7 +480,7 @@ def evaluate(
             gallery_frames=0,
             progress=cfg.progress,
         ),
-        elevation_fn=ground_truth_elevation_fn(meta, gt),
+        elevation_fn=true_elevation_fn(meta, gt),
     )
     out = {"num_frames": results.num_frames, "goal_sets": {}, "labels": results.method_labels}
     rec = results.records

@@ -108,7 +108,7 @@ def main() -> None:
     override = {k: tuple(v) for k, v in json.loads(args.override).items()}
     rows = []
     print(
-        f"| difficulty | seeds | frames (kept) | goals kept / sampled | straight line Col % | Succ % | oracle Succ % | Col % | s |"
+        "| difficulty | seeds | frames (kept) | goals kept / sampled | straight line Col % | Succ % | oracle Succ % | Col % | s |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
     for difficulty in args.difficulty:

@@ -345,23 +345,6 @@ def _run_logged(command: list[str], env: dict, log_path: Path, steps: int, desc:
 
 
 # ---- stage 4 ----------------------------------------------------------------------------------------------
-def ground_truth_elevation_fn(meta: dict, gt_files: dict[str, Path]):
-    """Evaluation maps from the synthetic world's true heightfield, cropped at each frame's pose."""
-    from lerobot_limo.gridmap import robot_centric_crop
-    from lerobot_limo.sim.ground_truth import load_ground_truth
-
-    episode_mission = {e["episode_index"]: e["mission"] for e in meta["episodes"]}
-    cache = {}
-
-    def fn(episode: int, state: np.ndarray, stored) -> np.ndarray:
-        mission = episode_mission[episode]
-        if mission not in cache:
-            cache[mission] = load_ground_truth(gt_files[mission]).world
-        return robot_centric_crop(cache[mission], state).astype(np.float32)
-
-    return fn
-
-
 def demo_cameras(meta: dict, gt_files: dict[str, Path], episodes) -> dict:
     """The front camera of each held-out episode: intrinsics from meta/limo.json, pose from the ground truth."""
     from lerobot_limo.evaluation.projection import CameraProjection
@@ -385,6 +368,7 @@ def evaluate(cfg: DemoConfig, dataset_root: Path, meta: dict, checkpoints: dict,
 
     from lerobot_limo.evaluation import EvalConfig, policy_method
     from lerobot_limo.evaluation import evaluate as evaluate_methods
+    from lerobot_limo.sim.ground_truth import true_elevation_fn
 
     dataset = LeRobotDataset("local/limo_demo", root=dataset_root, video_backend=video_backend())
     policies = [
@@ -408,7 +392,7 @@ def evaluate(cfg: DemoConfig, dataset_root: Path, meta: dict, checkpoints: dict,
         dataset,
         [*policies, "straight_line", "labels", "planner"],
         config,
-        elevation_fn=ground_truth_elevation_fn(meta, gt_files),
+        elevation_fn=true_elevation_fn(meta, gt_files),
     )
 
 

@@ -205,3 +205,26 @@ def load_ground_truth(path: str | Path) -> GroundTruth:
         cameras=cameras,
         image_times={k.removeprefix("image_times_"): v for k, v in d.items() if k.startswith("image_times_")},
     )
+
+
+def true_elevation_fn(dataset_meta: dict, ground_truth_files: dict[str, str | Path]):
+    """Ground-truth evaluation maps of a dataset converted from synthetic missions.
+
+    Returns ``fn(episode_index, state [x, y, yaw], stored map) -> (200, 200)``, the `ElevationFn` of
+    ``lerobot_limo.evaluation``: the mission's true heightfield cropped robot-centric at the frame's pose, in
+    place of the robot's own (noisy, partly unknown) map. ``dataset_meta`` is the dataset's meta/limo.json
+    (its ``episodes`` name each episode's mission); ``ground_truth_files`` maps a mission name to its npz.
+    Worlds are loaded once per mission, on first use.
+    """
+    from lerobot_limo.gridmap import robot_centric_crop
+
+    episode_mission = {int(e["episode_index"]): e["mission"] for e in dataset_meta["episodes"]}
+    worlds: dict[str, SyntheticWorld] = {}
+
+    def fn(episode: int, state: np.ndarray, stored) -> np.ndarray:
+        mission = episode_mission[int(episode)]
+        if mission not in worlds:
+            worlds[mission] = load_ground_truth(ground_truth_files[mission]).world
+        return robot_centric_crop(worlds[mission], state).astype(np.float32)
+
+    return fn

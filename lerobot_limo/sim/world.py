@@ -60,8 +60,8 @@ class WorldConfig:
         resolution_m: cell size of the height map.
         difficulty: "open" (flat ground, no obstacle inside the perimeter wall), "mixed" (3-4 walls with
             doorways, about 120 boxes per 40 m x 40 m, steps and ramps: a straight line meets an obstacle on
-            about a fifth of the evaluation's goals, as in the paper) or "cluttered" (5-7 walls with narrower
-            doorways, about twice the boxes, more steps and ramps).
+            about a quarter of the evaluation's goals, as in the paper) or "cluttered" (5-7 walls with narrower
+            doorways, about 1.5x the boxes, more steps and ramps).
         ground_undulation_m: range of the amplitude of each of the 4 ground undulations (wavelengths
             6-20 m); (0, 0) is flat.
         interior_walls: range [low, high) of the number of interior walls (0.3 m thick, 1.2-2.0 m high,
