@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 test: $(STAMP)
 	HF_HUB_OFFLINE=1 $(VENV)/bin/python -m pytest -q tests
 
-# The zero-download demo (about 10 minutes on a 2-core CPU); pass flags with DEMO_ARGS="--device=cuda ...".
+# The zero-download demo (about 5 minutes on a quiet 2-core CPU); pass flags with DEMO_ARGS="--device=cuda ...".
 demo: $(STAMP)
 	HF_HUB_OFFLINE=1 $(VENV)/bin/limo-demo --overwrite=true $(DEMO_ARGS)
 
