@@ -93,7 +93,11 @@ _SIGNAL_SCRIPT = textwrap.dedent(
     def blocking_labeller(cfg):
         def label_frame(elevation):
             print("LABELLING", flush=True)  # the partial dataset exists now
-            time.sleep(120)
+            # Short sleeps, as a labeller computing in Python steps: the kernel may hand a process-directed
+            # signal to another thread, and then Python's handler runs at the main thread's next bytecode
+            # (one long sleep would not wake up for it).
+            for _ in range(1200):
+                time.sleep(0.1)
             n = len(elevation)
             return np.zeros((n, 1, 3), np.float32), np.zeros((n, 1, 50, 3), np.float32)
         return label_frame
