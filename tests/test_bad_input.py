@@ -85,7 +85,7 @@ def test_overwrite_refuses_a_folder_that_is_not_a_dataset(tmp_path, capsys, fmt)
 
 _SIGNAL_SCRIPT = textwrap.dedent(
     """
-    import sys, time
+    import signal, sys, time
     import numpy as np
     from lerobot_limo.cli import convert as cli
     from lerobot_limo.pipeline import convert as pipeline
@@ -93,15 +93,14 @@ _SIGNAL_SCRIPT = textwrap.dedent(
     def blocking_labeller(cfg):
         def label_frame(elevation):
             print("LABELLING", flush=True)  # the partial dataset exists now
-            # Short sleeps, as a labeller computing in Python steps: the kernel may hand a process-directed
-            # signal to another thread, and then Python's handler runs at the main thread's next bytecode
-            # (one long sleep would not wake up for it).
-            for _ in range(1200):
-                time.sleep(0.1)
+            time.sleep(120)
             n = len(elevation)
             return np.zeros((n, 1, 3), np.float32), np.zeros((n, 1, 50, 3), np.float32)
         return label_frame
 
+    # Ctrl-C as in a terminal: a test run started in the background (`make test &`, a CI runner) inherits
+    # SIGINT ignored, and Python then installs no KeyboardInterrupt handler of its own.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     pipeline.make_labeller = blocking_labeller
     sys.exit(cli.main(sys.argv[1:]))
     """
