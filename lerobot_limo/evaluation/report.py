@@ -60,35 +60,37 @@ def _fmt(value: float | None) -> str:
     return "n/a" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:5.1f}"
 
 
-def format_table(results: EvalResults) -> str:
-    """Markdown table like the paper's table II: a row per method, per goal set Col % / Succ % / SPL %."""
+def _method_table(results: EvalResults, column: str, cell) -> str:
+    """A row per method, a column per goal set headed ``"<goal set>: <column>"``; ``cell(scores)`` fills
+    it ("-" where the method has no scores on that set)."""
     sets = [results.goal_sets[s.key] for s in GOAL_SETS]
-    header = "| method | " + " | ".join(f"{g.label}: Col % / Succ % / SPL %" for g in sets) + " |"
+    header = "| method | " + " | ".join(f"{g.label}: {column}" for g in sets) + " |"
     lines = [header, "|---|" + "---|" * len(sets)]
     for name, label in results.method_labels.items():
-        cells = []
-        for g in sets:
-            m = g.methods.get(name)
-            cells.append("-" if m is None else " / ".join(_fmt(getattr(m, k)) for k in TABLE_KEYS))
+        cells = ["-" if g.methods.get(name) is None else cell(g.methods[name]) for g in sets]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    counts = ", ".join(
-        f"{g.label}: {g.num_goals} of {g.num_goals_before_filter} goals reached by the oracle" for g in sets
+    return "\n".join(lines)
+
+
+def format_table(results: EvalResults) -> str:
+    """Markdown table like the paper's table II: a row per method, per goal set Col % / Succ % / SPL %."""
+    table = _method_table(
+        results, "Col % / Succ % / SPL %", lambda m: " / ".join(_fmt(getattr(m, k)) for k in TABLE_KEYS)
     )
-    return "\n".join(lines) + f"\n\nEvaluated goals ({counts})."
+    counts = ", ".join(
+        f"{g.label}: {g.num_goals} of {g.num_goals_before_filter} goals reached by the oracle"
+        for g in (results.goal_sets[s.key] for s in GOAL_SETS)
+    )
+    return table + f"\n\nEvaluated goals ({counts})."
 
 
 def format_secondary_table(results: EvalResults) -> str:
     """Open-loop success (closest waypoint within the radius, no collision) and mean final distance."""
-    sets = [results.goal_sets[s.key] for s in GOAL_SETS]
-    header = "| method | " + " | ".join(f"{g.label}: open-loop Succ % / final dist. m" for g in sets) + " |"
-    lines = [header, "|---|" + "---|" * len(sets)]
-    for name, label in results.method_labels.items():
-        cells = []
-        for g in sets:
-            m = g.methods.get(name)
-            cells.append("-" if m is None else f"{_fmt(m.success_closest)} / {m.mean_final_distance_m:.2f}")
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return _method_table(
+        results,
+        "open-loop Succ % / final dist. m",
+        lambda m: f"{_fmt(m.success_closest)} / {m.mean_final_distance_m:.2f}",
+    )
 
 
 def format_throughput(results: EvalResults) -> str:
