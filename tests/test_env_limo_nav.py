@@ -148,25 +148,11 @@ def test_rollout_api_runs_the_baselines_and_reports_closed_loop_metrics():
         rollout(planner, LimoNavConfig(**{**SMALL, "episode_time_s": 1.0, "with_elevation": False}), 1)
 
 
-def _tiny_checkpoint(folder: Path) -> Path:
-    from lerobot.policies.factory import make_pre_post_processors
-    from limo_policy_helpers import tiny_config
-
-    from lerobot_limo.modeling_limo import LimoPolicy
-
-    torch.manual_seed(0)
-    config = tiny_config(num_slots=1)
-    policy = LimoPolicy(config)
-    policy.save_pretrained(folder)
-    pre, post = make_pre_post_processors(config)
-    pre.save_pretrained(folder)
-    post.save_pretrained(folder)
-    return folder
-
-
 def test_lerobot_eval_runs_a_tiny_limo_checkpoint_and_writes_eval_info(tmp_path):
     # LeRobot's defaults: two async sub-env processes (forkserver), videos of the episodes.
-    checkpoint = _tiny_checkpoint(tmp_path / "ckpt")
+    from limo_policy_helpers import save_tiny_checkpoint
+
+    checkpoint = save_tiny_checkpoint(tmp_path / "ckpt", num_slots=1)
     out = tmp_path / "eval"
     command = [
         sys.executable,
