@@ -21,14 +21,12 @@ import numpy as np
 import torch
 
 from lerobot_limo import metrics
+from lerobot_limo.evaluation.core import goal_scorer, ground_truth_maps
 from lerobot_limo.evaluation.methods import straight_line_paths
 from lerobot_limo.gridmap import robot_centric_crop
-from lerobot_limo.planning import PlannerConfig
-from lerobot_limo.planning.costs import prepare_maps
-from lerobot_limo.planning.geodesic import goal_distance_field
-from lerobot_limo.planning.goals import GoalSamplingConfig, check_frames, sample_goals
-from lerobot_limo.planning.labeller import frame_rng
-from lerobot_limo.planning.mppi import plan_paths
+from lerobot_limo.planning import PlannerConfig, plan_paths
+from lerobot_limo.planning.goals import GoalSamplingConfig, check_frames
+from lerobot_limo.planning.labeller import frame_goals_and_seeds
 from lerobot_limo.sim.expert import drive_expert
 from lerobot_limo.sim.world import WorldConfig, make_world
 
@@ -49,32 +47,15 @@ def measure_world(
     elevation = torch.from_numpy(np.stack([robot_centric_crop(world, p) for p in poses]).astype(np.float32))
     sampling = GoalSamplingConfig(goals_per_frame=goals_per_frame)
     valid = [i for i, reason in enumerate(check_frames(elevation, sampling)) if reason is None]
-    goals, seeds = [], []
-    for i in valid:
-        rng = frame_rng(seed, i)
-        goals.append(sample_goals(rng, goals_per_frame, config=sampling))
-        seeds.extend(rng.integers(0, 2**31 - 1, size=goals_per_frame).tolist())
-    k = goals_per_frame
-    goals = torch.stack(goals).view(-1, 3)
-    maps = prepare_maps(elevation[valid], planner)
-    map_index = torch.arange(len(valid)).repeat_interleave(k)
+    # The labeller's goals and planner seeds of each frame (frame id = its position in the drive).
+    drawn = [frame_goals_and_seeds(seed, i, goals_per_frame, sampling) for i in valid]
+    goals = torch.cat([g for g, _ in drawn])
+    seeds = [s for _, frame_seeds in drawn for s in frame_seeds]
+    maps = ground_truth_maps(elevation[valid], planner)
+    map_index = torch.arange(len(valid)).repeat_interleave(goals_per_frame)
     oracle = plan_paths(maps, goals, planner, seed=seeds, map_index=map_index).paths.float()
-    field = goal_distance_field(
-        maps.gdf_obstacle[map_index], goals[:, :2], torch.zeros(len(goals), 2), planner
-    )
     footprint = metrics.footprint_points(planner.footprint_x, planner.footprint_y, planner.map_resolution_m)
-
-    def score(paths):
-        return metrics.score_paths(
-            paths,
-            goal_xy=goals[:, :2],
-            distance_field=field.field,
-            obstacle=maps.obstacle[map_index],
-            resolution=planner.map_resolution_m,
-            footprint=footprint,
-            radius_m=planner.success_radius_m,
-        )
-
+    score = goal_scorer(maps, goals, map_index, planner, footprint)
     o = score(oracle)
     s = score(straight_line_paths(goals))
     kept = (o.final_distance <= planner.success_radius_m).numpy()

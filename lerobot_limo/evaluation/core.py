@@ -226,6 +226,23 @@ def ground_truth_maps(elevation: torch.Tensor, config: PlannerConfig):
     return prepare_maps(elevation, config)
 
 
+def goal_scorer(maps, goals: torch.Tensor, map_index: torch.Tensor, config: PlannerConfig, footprint):
+    """``score(paths (P, N, 3)) -> PathScores`` for P problems: goal ``goals[i]`` on map ``map_index[i]``
+    of ``maps`` (`ground_truth_maps`), the robot at the origin; geodesic distances to each goal, footprint
+    collisions and success within the config's radius (docs/DESIGN.md section 5)."""
+    origin = torch.zeros(len(goals), 2, device=goals.device)
+    field = goal_distance_field(maps.gdf_obstacle[map_index], goals[:, :2], origin, config).field
+    return functools.partial(
+        metrics.score_paths,
+        goal_xy=goals[:, :2],
+        distance_field=field,
+        obstacle=maps.obstacle[map_index],
+        resolution=config.map_resolution_m,
+        footprint=footprint,
+        radius_m=config.success_radius_m,
+    )
+
+
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
@@ -320,20 +337,7 @@ def evaluate(
             indices=raw["index"],
             episodes=raw["episode_index"],
         )
-        origin = torch.zeros(p, 2, device=device)
-        field = goal_distance_field(maps.gdf_obstacle[frame_of], used_goals[:, :2], origin, pc).field
-        obstacle = maps.obstacle[frame_of]
-
-        score = functools.partial(
-            metrics.score_paths,
-            goal_xy=used_goals[:, :2],
-            distance_field=field,
-            obstacle=obstacle,
-            resolution=res,
-            footprint=footprint,
-            radius_m=pc.success_radius_m,
-        )
-
+        score = goal_scorer(maps, used_goals, frame_of, pc, footprint)
         oracle = score(oracle_paths[used])
         columns["index"].append(index[frame_of].cpu())
         columns["slot"].append(slot_of.cpu())

@@ -141,6 +141,15 @@ def frame_rng(seed: int, frame_id: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), int(frame_id)])
 
 
+def frame_goals_and_seeds(
+    seed: int, frame_id: int, goals_per_frame: int, config: GoalSamplingConfig | None = None
+) -> tuple[torch.Tensor, list[int]]:
+    """One frame's K D_GEO goals ``(K, 3)`` and K planner seeds, drawn from its stream (`frame_rng`)."""
+    rng = frame_rng(seed, frame_id)
+    goals = sample_goals(rng, goals_per_frame, config=config)
+    return goals, rng.integers(0, _SEED_BOUND, size=goals_per_frame).tolist()
+
+
 class GeometricLabeller:
     """Labels frames with K MPPI paths to goals drawn from the D_GEO Gaussian (docs/DESIGN.md section 4).
 
@@ -215,9 +224,9 @@ class GeometricLabeller:
         if valid:
             frame_goals, frame_seeds = [], []
             for i in valid:
-                rng = frame_rng(self.seed, frame_ids[i])
-                frame_goals.append(sample_goals(rng, k, config=self.goal_config))
-                frame_seeds.extend(rng.integers(0, _SEED_BOUND, size=k).tolist())
+                goals_i, seeds_i = frame_goals_and_seeds(self.seed, frame_ids[i], k, self.goal_config)
+                frame_goals.append(goals_i)
+                frame_seeds.extend(seeds_i)
             goal_tensor = torch.stack(frame_goals).to(self.device)  # (V, K, 3)
             maps = prepare_maps(z[valid].to(self.device), self.planner_config, self._traversability)
             map_index = torch.arange(len(valid), device=self.device).repeat_interleave(k)
