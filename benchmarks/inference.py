@@ -33,9 +33,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+# The bf16 column measures bf16 itself, also where the CPU only emulates it (use_amp alone falls back to fp32
+# there: lerobot_limo/cpu_features.py); the report names the CPU's bf16 flags beside the numbers.
+os.environ.setdefault("LIMO_CPU_BF16", "force")
 from lerobot.configs import FeatureType, PolicyFeature
 
 from lerobot_limo.configuration_limo import LimoConfig
+from lerobot_limo.cpu_features import cpu_bf16_description
 from lerobot_limo.dataset_schema import GOAL_KEY, GOAL_SOURCE_KEY
 from lerobot_limo.modeling_limo import LimoPolicy
 from lerobot_limo.runtime.backends import OnnxPaths, TorchPaths
@@ -123,7 +128,8 @@ def speed(args) -> None:
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
         f"{args.threads} threads, 1-min load average {load:.1f} at the end; default LiMo architecture, random "
         f"weights; uint8 image {args.source_hw[0]}x{args.source_hw[1]} -> {config.image_size[0]}x{config.image_size[1]}; "
-        f"{args.repeats} rounds, medians of {'process CPU time' if args.cpu_time else 'wall time'}"
+        f"{args.repeats} rounds, medians of {'process CPU time' if args.cpu_time else 'wall time'}; "
+        f"CPU bf16 flags: {cpu_bf16_description()}"
     )
     g = args.goals
     one_fp32 = medians[("torch fp32", 1)]

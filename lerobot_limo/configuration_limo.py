@@ -8,6 +8,7 @@ import torch
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig, LRSchedulerConfig
 
+from lerobot_limo.cpu_features import cpu_bf16_allowed
 from lerobot_limo.dataset_schema import (
     ACTION_KEY,
     CAMERAS,
@@ -144,7 +145,9 @@ class LimoConfig(PreTrainedConfig):
         scheduler_pct_start: Fraction of the run spent warming up (0.3: the first 30 percent).
         use_amp: (LeRobot's own field) reduced precision: at inference select_action runs under bfloat16
             autocast on CPU (bf16, else fp16, on CUDA) and returns float32 paths; lerobot-train trains with
-            Accelerate's mixed precision. Paths stay within a few cm of fp32 (benchmarks/RESULTS.md).
+            Accelerate's mixed precision. Paths stay within a few cm of fp32 (benchmarks/RESULTS.md). On a
+            CPU without native bf16 (no amx_bf16 / avx512_bf16) it falls back to fp32 with one warning, since
+            emulated bf16 is slower there; LIMO_CPU_BF16=force keeps bf16 (lerobot_limo/cpu_features.py).
     """
 
     normalization_mapping: dict[str, NormalizationMode] = field(
@@ -194,6 +197,8 @@ class LimoConfig(PreTrainedConfig):
     # Validation: a bad value is a ValueError naming the field and what was expected.
     def __post_init__(self):
         super().__post_init__()
+        if self.use_amp and self.device == "cpu" and not cpu_bf16_allowed("--policy.use_amp=true"):
+            self.use_amp = False  # emulated bf16 is slower than fp32 (lerobot_limo/cpu_features.py)
         self.cameras = tuple(self.cameras)
         self.image_size = tuple(self.image_size)
         self.train_goal_sources = tuple(self.train_goal_sources)

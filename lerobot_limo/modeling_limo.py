@@ -21,6 +21,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
 from lerobot_limo.configuration_limo import LimoConfig
+from lerobot_limo.cpu_features import cpu_bf16_allowed
 from lerobot_limo.dataset_schema import (
     ACTION_KEY,
     GOAL_KEY,
@@ -315,12 +316,16 @@ class LimoPolicy(PreTrainedPolicy):
     def amp_dtype(self, device: torch.device | str) -> torch.dtype | None:
         """The reduced precision of ``--policy.use_amp=true`` at inference on ``device``, None without it.
 
-        CPU: bfloat16 (AMX / AVX-512 bf16 make DINOv2 about 2.5x faster than fp32). CUDA: bfloat16 where
+        CPU: bfloat16 (AMX / AVX-512 bf16 make DINOv2 about 2.5x faster than fp32); None, with one warning,
+        on a CPU without native bf16, where emulated bf16 would be slower than fp32. CUDA: bfloat16 where
         the GPU has it, else float16. Training is unaffected: lerobot-train wraps ``forward`` in its own
         autocast (Accelerate mixed precision) when use_amp is set.
         """
         device = torch.device(device)
         if not self.config.use_amp or device.type not in ("cpu", "cuda"):
+            return None
+        if device.type == "cpu" and not cpu_bf16_allowed("--policy.use_amp=true"):
+            self.config.use_amp = False  # what runs is fp32: reports read this flag
             return None
         if device.type == "cuda" and not torch.cuda.is_bf16_supported():
             return torch.float16

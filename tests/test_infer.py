@@ -87,7 +87,8 @@ def test_folder_of_images_gives_paths_csv_and_pictures(tmp_path, checkpoint, cap
 
 
 @pytest.mark.parametrize("bag_kind", ["ros1", "ros2_mcap"])
-def test_bag_image_topic_uses_its_camera_info(tmp_path, checkpoint, capsys, bag_kind):
+def test_bag_image_topic_uses_its_camera_info(tmp_path, checkpoint, capsys, bag_kind, monkeypatch):
+    monkeypatch.setenv("LIMO_CPU_BF16", "force")  # --policy.use_amp=true runs bf16 even where emulated
     recording = Recording(duration_s=0.5, with_maps=False, image_hw=(64, 96))
     if bag_kind == "ros1":
         bag = (

@@ -79,7 +79,8 @@ def trained_checkpoint(tmp_path_factory) -> Path:
     return _train(tmp)
 
 
-def test_training_with_use_amp(trained_checkpoint):
+def test_training_with_use_amp(trained_checkpoint, monkeypatch):
+    monkeypatch.setenv("LIMO_CPU_BF16", "force")  # the bf16 path itself, even on a CPU that emulates it
     # --policy.use_amp=true: lerobot-train trains under Accelerate's bf16 autocast (CPU); the checkpoint
     # keeps the flag, so select_action of the loaded policy runs in bfloat16 and returns float32.
     from lerobot_limo.modeling_limo import LimoPolicy
