@@ -32,9 +32,10 @@ from bad_input_testing import (
 )
 from convert_testing import ODOM_IN_DLIO, T_BASE_HESAI_YAW, base_pose_odom
 
-from converters.generic_bags import BagMission, TopicConfig
+from converters.generic_bags import BagMission
 from converters.mission import MissionError
 from converters.to_lerobot import LimoDatasetWriter, WriterConfig
+from converters.topic_config import TopicConfig
 from lerobot_limo import se2
 from lerobot_limo.cli import convert as cli
 

@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 from bad_input_testing import FORMATS, convert_args, mapping, small_recording, write_bag, write_yaml
 
-from converters.generic_bags import BagMission, TopicConfig
+from converters.generic_bags import BagMission
 from converters.mission import ImageRecord, MissionError, UndecodableMessage, decode_image
+from converters.topic_config import TopicConfig
 from lerobot_limo.cli import convert as cli
 
 SEED = 14

@@ -7,8 +7,9 @@ import pytest
 import yaml
 from convert_testing import ODOM_IN_DLIO, Recording, base_pose_odom, write_ros1_mission, write_ros2_mission
 
-from converters.generic_bags import BagMission, TopicConfig, find_bag_missions
+from converters.generic_bags import BagMission, find_bag_missions
 from converters.to_lerobot import LimoDatasetWriter, WriterConfig
+from converters.topic_config import TopicConfig
 from lerobot_limo import se2
 from lerobot_limo.cli import convert as cli
 
