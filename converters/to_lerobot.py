@@ -5,9 +5,10 @@ the image time (``observation.state``, interpolated), the teleop sample in goal 
 goals in slots 1..K (filled by a ``label_frame`` hook, batched over frames), and the robot-centric elevation
 map (nearest map within the tolerance, else all NaN).
 
-Streaming and memory: records are read once, in time order, with bounded buffers, by a reader thread that
-runs up to ``prefetch_frames`` frames ahead of the writer; JPEGs are decoded at reduced size in a thread
-pool; video is encoded while frames are added, by :mod:`converters.lerobot_writing` (LeRobot's writer with a
+Streaming and memory: records are read once, in time order, with bounded buffers, by a reader thread
+(:class:`converters.prefetch.Prefetch`) that runs up to ``prefetch_frames`` frames ahead of the writer;
+JPEGs are decoded at reduced size in a thread pool and batches become rows in
+:class:`converters.frame_rows.FrameRows`; video is encoded while frames are added, by :mod:`converters.lerobot_writing` (LeRobot's writer with a
 streaming encoder that never drops a frame, and cheaper exact stats). The only per-mission growth is
 LeRobot's episode buffer, capped by ``max_episode_frames`` (a longer segment continues in a new episode of
 the same mission).
@@ -16,6 +17,9 @@ Safety: everything is written to ``.<name>.partial`` beside the target and renam
 after ``finalize()``; an exception or Ctrl-C removes the partial folder, so the target never holds a
 half-written dataset. An existing target is refused unless ``overwrite=True``.
 
+This module owns the episodes and the files; its configuration is :class:`converters.writer_config.WriterConfig`,
+its per-mission reports :mod:`converters.reports`, the upload :mod:`converters.hub`.
+
 Extra metadata: ``meta/limo.json`` (schema version, goal slots, per-episode mission, split, segment and time
 range, per-mission source, topics and counts) and ``meta/limo_frames.parquet`` (per frame: episode, frame
 index, source time and source image index, teleop validity).
@@ -23,38 +27,29 @@ index, source time and source image index, teleop validity).
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
-import queue
 import shutil
 import signal
 import threading
 import time
-from collections import Counter, deque
-from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from converters.mission import (
-    AssemblyConfig,
-    DropCounter,
-    Frame,
-    Mission,
-    MissionError,
-    UndecodableMessage,
-    assemble_frames,
-    decode_image,
-    image_size,
-    reduction_factor,
-)
-from converters.teleop import TeleopConfig, teleop_samples
+from converters.frame_rows import FrameRow, FrameRows
+from converters.hub import dataset_card_text, load_limo_metadata, push_limo_dataset
+from converters.mission import AssemblyConfig, DropCounter, Frame, Mission, MissionError, assemble_frames
+from converters.mission_split import MissionSplit
+from converters.prefetch import Prefetch
+from converters.reports import MissionReport, format_summary
+from converters.teleop import TeleopConfig
+from converters.writer_config import LabelFrameFn, WriterConfig
 from lerobot_limo import dataset_schema as schema
-from lerobot_limo.gridmap import robot_centric_crop
 from lerobot_limo.io_utils import (
     LEROBOT_INFO_FILE,
     LIMO_FRAMES_FILE,
@@ -65,7 +60,24 @@ from lerobot_limo.io_utils import (
 )
 from lerobot_limo.video_backend import video_backend
 
+#: The writer's public names, with those of its configuration, reports and upload that callers import from
+#: here (``from converters.to_lerobot import LimoDatasetWriter, WriterConfig``).
+__all__ = [
+    "TERMINATION_SIGNALS",
+    "ConversionInterrupted",
+    "LabelFrameFn",
+    "LimoDatasetWriter",
+    "MissionReport",
+    "MissionSplit",
+    "WriterConfig",
+    "dataset_card_text",
+    "format_summary",
+    "load_limo_metadata",
+    "push_limo_dataset",
+]
+
 logger = logging.getLogger(__name__)
+
 
 #: Signals that end a conversion cleanly (the partial folder is removed, an old dataset stays in place).
 #: SIGINT already raises KeyboardInterrupt; SIGTERM (kill, systemd, a batch scheduler) and SIGHUP (a closed
@@ -79,251 +91,6 @@ class ConversionInterrupted(KeyboardInterrupt):
     def __init__(self, signum: int):
         self.signum = signum
         super().__init__(f"interrupted by {signal.Signals(signum).name}; nothing was written")
-
-
-#: ``label_frame(elevation (B, 200, 200) float32 NaN = unknown) -> (goals (B, K, 3), paths (B, K, 50, 3))``
-#: in the robot frame. A goal row containing NaN marks a slot the labeller could not fill (left empty).
-#: The labeller owns its randomness (its own seed), so the writer passes none.
-LabelFrameFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
-
-
-@dataclass
-class WriterConfig:
-    """How frames become a LiMo dataset: stored images and maps, episodes, batching and encoding.
-
-    Set beside it, each in one place: the dataset's identity (``--repo_id``, ``--root``, ``--overwrite``),
-    its geometric goal slots (``--geometric.goals_per_frame``), the teleop sampling (``--teleop.*``) and how
-    records become frames (``--assembly.*``); `LimoDatasetWriter` takes them as arguments.
-
-    Args:
-        image_height: stored image height in pixels (the LiMo model's input: 308).
-        image_width: stored image width in pixels (the LiMo model's input: 476).
-        cameras: cameras to store, e.g. ``'[front,left,right]'``; must include the key camera (front),
-            which defines frames.
-        with_elevation: store the robot-centric elevation maps ``observation.elevation`` (limo-label and
-            limo-eval need them).
-        fps: dataset frame rate; the key camera must run at it (GrandTour cameras: 10 Hz).
-        max_pose_gap_s: a frame whose pose would be interpolated across a larger odometry gap is dropped.
-        max_frame_gap_s: a larger gap between kept frames starts a new episode (contiguous segments).
-        min_episode_frames: shorter segments are dropped (LeRobot's stats break on one-frame episodes).
-        max_episode_frames: longer segments are split into several episodes of the mission; bounds the
-            memory of LeRobot's episode buffer.
-        batch_size: frames per labelling / processing batch.
-        decode_workers: threads decoding JPEGs (cv2 releases the GIL).
-        prefetch_frames: decoded frames the reader thread may hold ahead of the writer.
-        vcodec: video codec of LeRobot's encoder ("libsvtav1", "h264", ...).
-        encoder_threads: threads of each video encoder (SVT-AV1's ``lp``); unset lets the codec decide.
-    """
-
-    image_height: int = schema.DEFAULT_IMAGE_HW[0]
-    image_width: int = schema.DEFAULT_IMAGE_HW[1]
-    cameras: list[str] = field(default_factory=lambda: ["front"])
-    with_elevation: bool = True
-    fps: int = 10
-    max_pose_gap_s: float = 0.5
-    max_frame_gap_s: float = 0.5
-    min_episode_frames: int = 2
-    max_episode_frames: int = 500
-    batch_size: int = 16
-    decode_workers: int = 2
-    prefetch_frames: int = 256
-    vcodec: str = "libsvtav1"
-    encoder_threads: int | None = None
-
-    def __post_init__(self):
-        self.cameras = list(self.cameras)
-        for cam in self.cameras:
-            schema.image_key(cam)  # validates the name
-        if min(self.image_hw) < 8:
-            raise ValueError(
-                f"--writer.image_height / --writer.image_width must be at least 8 pixels, got {self.image_hw}"
-            )
-        for name in ("fps", "batch_size", "prefetch_frames"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"--writer.{name} must be >= 1, got {getattr(self, name)}")
-        if self.min_episode_frames < 2:
-            raise ValueError(
-                "--writer.min_episode_frames must be >= 2 (one-frame episodes break LeRobot's stats), "
-                f"got {self.min_episode_frames}"
-            )
-        if self.max_episode_frames < self.min_episode_frames:
-            raise ValueError(
-                f"--writer.max_episode_frames ({self.max_episode_frames}) < --writer.min_episode_frames "
-                f"({self.min_episode_frames})"
-            )
-
-    @property
-    def image_hw(self) -> tuple[int, int]:
-        """The stored image size (height, width)."""
-        return (int(self.image_height), int(self.image_width))
-
-
-@dataclass
-class MissionReport:
-    """What happened to one mission: frames read, kept, and drops / notes by reason."""
-
-    mission: str
-    split: str
-    frames_read: int = 0
-    frames_kept: int = 0
-    episodes: int = 0
-    dropped: Counter = field(default_factory=Counter)
-    notes: Counter = field(default_factory=Counter)
-    #: source times (s) of what a note counts, where the reader knows them (the first few per reason)
-    times: dict[str, list[float]] = field(default_factory=dict)
-    error: str | None = None
-
-    def to_dict(self) -> dict:
-        return {
-            "mission": self.mission,
-            "split": self.split,
-            "frames_read": self.frames_read,
-            "frames_kept": self.frames_kept,
-            "episodes": self.episodes,
-            "dropped": dict(self.dropped),
-            "notes": dict(self.notes),
-            "times": {k: list(v) for k, v in self.times.items()},
-            "error": self.error,
-        }
-
-
-@dataclass
-class MissionSplit:
-    """Which split each mission belongs to (a split YAML: ``default``, ``<split>: [missions]``, ``exclude``)."""
-
-    default: str = "train"
-    assignments: dict[str, str] = field(default_factory=dict)
-    exclude: set[str] = field(default_factory=set)
-
-    @classmethod
-    def from_yaml(cls, path: str | Path) -> MissionSplit:
-        import yaml
-
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"split file {path} does not exist")
-        raw = yaml.safe_load(path.read_text()) or {}
-        if not isinstance(raw, dict):
-            raise ValueError(f"split file {path}: expected a mapping of split name -> list of missions")
-        default = str(raw.pop("default", "train"))
-        exclude = {str(m) for m in (raw.pop("exclude", None) or [])}
-        assignments: dict[str, str] = {}
-        for split, missions in raw.items():
-            if not isinstance(missions, list):
-                raise ValueError(f"split file {path}: '{split}' must list mission names, got {missions!r}")
-            for m in missions:
-                if str(m) in assignments:
-                    raise ValueError(
-                        f"split file {path}: mission {m} is in both {assignments[str(m)]} and {split}"
-                    )
-                assignments[str(m)] = str(split)
-        return cls(default, assignments, exclude)
-
-    def split_of(self, mission: str) -> str | None:
-        """The mission's split, or None if it is excluded."""
-        if mission in self.exclude:
-            return None
-        return self.assignments.get(mission, self.default)
-
-
-def format_summary(reports: list[MissionReport]) -> str:
-    """A human-readable table of frames read / kept / dropped (with reasons) per mission."""
-    lines = []
-    total_read = total_kept = 0
-    for r in reports:
-        total_read += r.frames_read
-        total_kept += r.frames_kept
-        status = f"ERROR: {r.error}" if r.error else f"{r.episodes} episode(s)"
-        lines.append(f"{r.mission} [{r.split}]: read {r.frames_read}, kept {r.frames_kept}, {status}")
-        for reason, n in sorted(r.dropped.items(), key=lambda kv: -kv[1]):
-            lines.append(f"    dropped {n:6d}: {reason}")
-        for reason, n in sorted(r.notes.items(), key=lambda kv: -kv[1]):
-            lines.append(f"    note    {n:6d}: {reason}")
-            if r.times.get(reason):
-                shown = ", ".join(f"{t:.3f}" for t in r.times[reason])
-                more = " ..." if n > len(r.times[reason]) else ""
-                lines.append(f"                  at source time {shown}{more} s")
-    lines.append(f"total: read {total_read} frames, kept {total_kept}, dropped {total_read - total_kept}")
-    return "\n".join(lines)
-
-
-@dataclass
-class _Processed:
-    """A frame ready to be added: everything but the LeRobot bookkeeping."""
-
-    stamp: float
-    index: int
-    images: dict[str, np.ndarray]
-    state: np.ndarray
-    elevation: np.ndarray | None
-    goals: np.ndarray
-    sources: np.ndarray
-    paths: np.ndarray
-    teleop_valid: bool
-
-
-class _Prefetch:
-    """Iterates ``make_iterator()`` in a background thread, at most ``maxsize`` items ahead.
-
-    An exception in the thread is raised in the consumer at the point the item would have come; ``close()``
-    stops the thread and closes its iterator (so bag readers are closed in the thread that opened them).
-    """
-
-    def __init__(self, make_iterator: Callable[[], Iterator], maxsize: int, name: str):
-        self._queue: queue.Queue = queue.Queue(maxsize=maxsize)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, args=(make_iterator,), daemon=True, name=name)
-        self.wait_s = 0.0  # time the consumer waited for items
-
-    def _put(self, item) -> bool:
-        while not self._stop.is_set():
-            try:
-                self._queue.put(item, timeout=0.2)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def _run(self, make_iterator) -> None:
-        iterator = None
-        try:
-            iterator = make_iterator()
-            for item in iterator:
-                if not self._put(("item", item)):
-                    return
-            self._put(("end", None))
-        except BaseException as err:  # handed to the consumer
-            self._put(("error", err))
-        finally:
-            close = getattr(iterator, "close", None)
-            if close is not None:
-                with contextlib.suppress(Exception):
-                    close()
-
-    def start(self) -> None:
-        self._thread.start()
-
-    def __iter__(self):
-        if self._thread.ident is None:  # not started yet
-            self._thread.start()
-        while True:
-            t = time.perf_counter()
-            kind, value = self._queue.get()
-            self.wait_s += time.perf_counter() - t
-            if kind == "item":
-                yield value
-            elif kind == "end":
-                return
-            else:
-                raise value
-
-    def close(self) -> None:
-        self._stop.set()
-        with contextlib.suppress(queue.Empty):
-            while True:
-                self._queue.get_nowait()
-        if self._thread.is_alive():
-            self._thread.join()
 
 
 class LimoDatasetWriter:
@@ -410,6 +177,14 @@ class LimoDatasetWriter:
         self._segment_rows: list[tuple[float, int, bool]] = []
         self._segment_index = 0
         self._current: tuple[str, str] | None = None
+        self._rows = FrameRows(
+            self.config,
+            self.teleop,
+            self.assembly.key_camera,
+            self.geometric_goals_per_frame,
+            self.label_frame,
+            self.timings,
+        )
 
     @property
     def num_goal_slots(self) -> int:
@@ -509,20 +284,19 @@ class LimoDatasetWriter:
                 )
             self._current = (mission.name, split)
             self._segment_index = 0
-            self._intervals: list[float] = []
-            self._rate_checked = False
+            self._rows.start_mission()
             with ThreadPoolExecutor(max_workers=max(1, cfg.decode_workers)) as pool:
 
                 def decoded_frames():
                     cameras = tuple(cfg.cameras)
                     records = mission.records(cameras, read_maps)
                     frames = assemble_frames(records, cameras, read_maps, self.assembly, read_drops, on_read)
-                    return self._decoded(frames, pool, mission, read_drops, read_notes)
+                    return self._rows.decoded(frames, pool, mission, read_drops, read_notes)
 
                 # Reading, assembling and decoding run in a thread ahead of this one: they go on while this
                 # thread reads the pose tracks, creates the dataset (LeRobot's imports), adds frames and
                 # saves episodes (LeRobot's stats and parquet writing are single-threaded).
-                reader = _Prefetch(
+                reader = Prefetch(
                     decoded_frames, maxsize=cfg.prefetch_frames, name=f"limo-read-{mission.name}"
                 )
                 reader.start()
@@ -586,6 +360,15 @@ class LimoDatasetWriter:
         logger.error("skipping mission %s: %s", name, error)
         return report
 
+    def _write_batch(
+        self, batch, mission: Mission, track, map_track, report: MissionReport, drops: DropCounter
+    ) -> None:
+        rows = self._rows.rows(batch, mission, track, map_track, report, drops)
+        t_add = time.perf_counter()
+        for row in rows:
+            self._add(row, report, drops)
+        self.timings["add_frame_s"] += time.perf_counter() - t_add
+
     def _camera_infos(self, mission: Mission) -> dict:
         out = {}
         for cam in self.config.cameras:
@@ -596,185 +379,9 @@ class LimoDatasetWriter:
             out[cam] = info.to_dict() if info is not None else None
         return out
 
-    def _decoded(
-        self,
-        frames: Iterator[Frame],
-        pool: ThreadPoolExecutor,
-        mission: Mission,
-        drops: DropCounter,
-        notes: Counter,
-    ):
-        """Decode images ahead of use in the pool; yields ``(frame, {camera: rgb})`` in order."""
-        cfg = self.config
-        reductions: dict[str, int] = {}
-        in_flight: deque[tuple[Frame, dict[str, Future]]] = deque()
-        lookahead = max(8, 8 * cfg.decode_workers * len(cfg.cameras))
-
-        def reduction_for(cam: str, payload) -> int:
-            if cam not in reductions:
-                info = mission.camera_info(cam)
-                hw = (info.height, info.width) if info is not None and info.width > 0 else None
-                if hw is None:
-                    try:
-                        hw = image_size(payload)
-                    except ValueError:
-                        return 1
-                reductions[cam] = reduction_factor(hw, cfg.image_hw)
-            return reductions[cam]
-
-        def pop():
-            frame, futures = in_flight.popleft()
-            t = time.perf_counter()
-            try:
-                images = {c: f.result() for c, f in futures.items()}
-            except ValueError:
-                drops.drop("undecodable image")
-                return None
-            finally:
-                self.timings["wait_decode_s"] += time.perf_counter() - t
-            return frame, images
-
-        for frame in frames:
-            if frame.elevation is not None:
-                try:
-                    frame.elevation.get()  # decode the picked map here, ahead of the writer thread
-                except UndecodableMessage as err:
-                    logger.warning("mission %s: %s", mission.name, err)
-                    notes["elevation unknown: the nearest map is undecodable"] += 1
-                    frame.elevation, frame.elevation_undecodable = None, True
-            futures = {
-                cam: pool.submit(decode_image, payload, cfg.image_hw, reduction_for(cam, payload))
-                for cam, payload in frame.images.items()
-            }
-            in_flight.append((frame, futures))
-            if len(in_flight) > lookahead and (item := pop()) is not None:
-                yield item
-        while in_flight:
-            if (item := pop()) is not None:
-                yield item
-
-    def _write_batch(
-        self, batch, mission: Mission, track, map_track, report: MissionReport, drops: DropCounter
-    ):
-        cfg = self.config
-        t_start = time.perf_counter()
-        stamps = np.array([f.stamp for f, _ in batch])
-        ids = np.array([f.index for f, _ in batch])
-        states, ok = track.at(stamps, max_gap_s=cfg.max_pose_gap_s)
-        if not ok.all():
-            drops.drop("no pose at the image time (outside the odometry or across a gap)", int((~ok).sum()))
-            keep = np.flatnonzero(ok)
-            batch = [batch[k] for k in keep]
-            stamps, ids, states = stamps[keep], ids[keep], states[keep]
-        if not batch:
-            return
-        self._check_frame_rate(stamps, mission)
-        teleop = teleop_samples(track, stamps, ids, mission.name, self.teleop, cfg.max_pose_gap_s)
-        for reason in teleop.reasons:
-            if reason is not None:
-                report.notes[f"teleop slot empty: {reason}"] += 1
-
-        elevation = None
-        if cfg.with_elevation or self.label_frame is not None:
-            elevation = self._elevation_batch(batch, stamps, map_track, report)
-        n, slots = len(batch), self.num_goal_slots
-        goals = np.zeros((n, slots, 3), dtype=np.float32)
-        sources = np.full((n, slots), schema.SOURCE_EMPTY, dtype=np.int64)
-        paths = np.zeros((n, slots, schema.NUM_WAYPOINTS, 3), dtype=np.float32)
-        goals[:, schema.TELEOP_SLOT] = teleop.goals
-        paths[:, schema.TELEOP_SLOT] = teleop.paths
-        sources[teleop.valid, schema.TELEOP_SLOT] = schema.SOURCE_TELEOP
-        if self.geometric_goals_per_frame > 0 and self.label_frame is not None:
-            self._label(elevation, goals, sources, paths, report)
-        self.timings["labels_and_maps_s"] += time.perf_counter() - t_start
-
-        t_add = time.perf_counter()
-        for k, (_frame, images) in enumerate(batch):
-            item = _Processed(
-                stamp=float(stamps[k]),
-                index=int(ids[k]),
-                images=images,
-                state=states[k].astype(np.float32),
-                elevation=elevation[k] if (elevation is not None and cfg.with_elevation) else None,
-                goals=goals[k],
-                sources=sources[k],
-                paths=paths[k],
-                teleop_valid=bool(teleop.valid[k]),
-            )
-            self._add(item, report, drops)
-        self.timings["add_frame_s"] += time.perf_counter() - t_add
-
-    def _check_frame_rate(self, stamps: np.ndarray, mission: Mission) -> None:
-        """A key camera at another rate than ``fps`` would make every frame an episode split (or, before
-        those splits, every LeRobot timestamp wrong): refuse it early, naming the rate to pass."""
-        if self._rate_checked:
-            return
-        self._intervals.extend(np.diff(stamps).tolist())
-        if len(self._intervals) < 8:
-            return
-        self._rate_checked = True
-        period = float(np.median(self._intervals))
-        fps = self.config.fps
-        if abs(period * fps - 1.0) > 0.25:
-            raise MissionError(
-                f"mission {mission.name}: the {self.assembly.key_camera} camera runs at about "
-                f"{1.0 / period:.2f} Hz but the dataset fps is {fps}; pass --writer.fps={round(1.0 / period)} "
-                "(LeRobot's timestamps are frame_index / fps)"
-            )
-
-    def _elevation_batch(self, batch, stamps, map_track, report) -> np.ndarray:
-        n = len(batch)
-        out = np.full((n, *schema.ELEVATION_SHAPE), np.nan, dtype=np.float32)
-        map_poses, map_ok = (None, np.zeros(n, bool))
-        if map_track is not None:
-            map_poses, map_ok = map_track.at(stamps, max_gap_s=self.config.max_pose_gap_s)
-        for k, (frame, _) in enumerate(batch):
-            if frame.elevation is None:
-                if frame.elevation_undecodable:
-                    continue  # counted by the reader
-                report.notes["elevation unknown: no map within the tolerance"] += 1
-                continue
-            emap = frame.elevation.get()
-            if emap.robot_centric:
-                out[k] = emap.grid.data
-                continue
-            if (
-                map_track is not None
-                and emap.frame_id
-                and map_track.frame_id
-                and emap.frame_id != map_track.frame_id
-            ):
-                raise MissionError(
-                    f"elevation map frame {emap.frame_id!r} differs from the frame of the map pose source "
-                    f"{map_track.source!r} ({map_track.frame_id!r}); set elevation.pose to a source in {emap.frame_id!r}"
-                )
-            if not map_ok[k]:
-                report.notes["elevation unknown: no map-frame pose at the image time"] += 1
-                continue
-            out[k] = robot_centric_crop(emap.grid, map_poses[k])
-        return out
-
-    def _label(self, elevation, goals, sources, paths, report) -> None:
-        k_geo = self.geometric_goals_per_frame
-        t = time.perf_counter()
-        geo_goals, geo_paths = self.label_frame(elevation)
-        self.timings["label_frame_s"] += time.perf_counter() - t
-        geo_goals, geo_paths = np.asarray(geo_goals, np.float32), np.asarray(geo_paths, np.float32)
-        n = len(elevation)
-        if geo_goals.shape != (n, k_geo, 3) or geo_paths.shape != (n, k_geo, schema.NUM_WAYPOINTS, 3):
-            raise ValueError(
-                f"label_frame returned goals {geo_goals.shape} and paths {geo_paths.shape}; expected "
-                f"({n}, {k_geo}, 3) and ({n}, {k_geo}, {schema.NUM_WAYPOINTS}, 3)"
-            )
-        filled = np.isfinite(geo_goals).all(-1) & np.isfinite(geo_paths).all((-1, -2))
-        report.notes["geometric slots left empty by the labeller"] += int((~filled).sum())
-        goals[:, 1:] = np.where(filled[..., None], geo_goals, 0.0)
-        paths[:, 1:] = np.where(filled[..., None, None], geo_paths, 0.0)
-        sources[:, 1:] = np.where(filled, schema.SOURCE_GEOMETRIC, schema.SOURCE_EMPTY)
-
     # ---- episodes
 
-    def _add(self, item: _Processed, report: MissionReport, drops: DropCounter) -> None:
+    def _add(self, item: FrameRow, report: MissionReport, drops: DropCounter) -> None:
         cfg = self.config
         if self._segment_size:
             # LeRobot's ``timestamp`` is frame_index / fps. An episode goes on only while that stays within
@@ -955,60 +562,3 @@ class LimoDatasetWriter:
                 logger.debug("finalize during abort failed", exc_info=True)
         if self.partial_root.exists():
             shutil.rmtree(self.partial_root, ignore_errors=True)
-
-
-def load_limo_metadata(root: str | Path) -> dict:
-    """``meta/limo.json`` of a converted dataset."""
-    path = Path(root) / LIMO_META_FILE
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} not found: {root} is not a LiMo dataset written by limo-convert")
-    return json.loads(path.read_text())
-
-
-def dataset_card_text(meta: dict) -> str:
-    """Markdown for the hub dataset card: schema, frames, units, missions and splits."""
-    slots = meta["num_goal_slots"]
-    h, w = meta["image_hw"]
-    split_lines = "\n".join(
-        f"- **{s}**: {len(ms)} mission(s): {', '.join(sorted(ms))}" for s, ms in meta["splits"].items()
-    )
-    cams = ", ".join(f"`observation.images.{c}`" for c in meta["cameras"])
-    n_frames = sum(e["num_frames"] for e in meta["episodes"])
-    return f"""A [LiMo](https://arxiv.org/abs/2601.17815) goal-conditioned navigation dataset (LiMo schema version \
-{meta["schema_version"]}), converted with `limo-convert` from lerobot-limo.
-
-{len(meta["episodes"])} episodes, {n_frames} frames at {meta["fps"]} Hz. One frame is one camera frame carrying \
-{slots} goal slot(s): slot 0 the teleoperation sample (the recorded future), slots 1..{slots - 1} geometric \
-(planner) goals.
-
-| feature | dtype, shape | meaning |
-|---|---|---|
-| {cams} | video ({h}, {w}, 3) | RGB camera images |
-| `observation.state` | float32 (3,) | {meta["frames"]["state"]} |
-| `observation.goal` | float32 ({slots}, 3) | goals [x, y, yaw], {meta["frames"]["goal"]} |
-| `observation.goal_source` | int64 ({slots},) | 0 teleop, 1 geometric, -1 empty slot |
-| `action` | float32 ({slots}, 50, 3) | path per goal: {meta["frames"]["action"]}, robot frame |
-{"| `observation.elevation` | float32 (200, 200) | " + meta["frames"]["elevation"] + " |" if meta["with_elevation"] else ""}
-
-Units: metres, radians, seconds. Teleop sampling: variant `{meta["teleop"]["variant"]}`.
-`meta/limo.json` records the mission, split and time range of every episode and the source topics;
-`meta/limo_frames.parquet` the source time of every frame.
-
-Splits:
-{split_lines}
-"""
-
-
-def push_limo_dataset(root: str | Path, repo_id: str | None = None, private: bool | None = None) -> None:
-    """Upload a converted dataset with a dataset card documenting schema, frames and units."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    meta = load_limo_metadata(root)
-    dataset = LeRobotDataset(repo_id or meta["repo_id"], root=root, video_backend=video_backend())
-    dataset.push_to_hub(
-        tags=["LiMo", "navigation", "GrandTour", "lerobot-limo"],
-        private=private,
-        dataset_description=dataset_card_text(meta),
-        paper="https://arxiv.org/abs/2601.17815",
-        url="https://github.com/leggedrobotics/less-is-more",
-    )

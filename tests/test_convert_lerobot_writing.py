@@ -350,9 +350,9 @@ def test_writer_overrides_fail_loudly_when_lerobot_changes():
 def test_prefetch_keeps_order_raises_in_place_and_closes_its_iterator():
     import threading
 
-    from converters.to_lerobot import _Prefetch
+    from converters.prefetch import Prefetch
 
-    assert list(_Prefetch(lambda: iter(range(100)), maxsize=3, name="t")) == list(range(100))
+    assert list(Prefetch(lambda: iter(range(100)), maxsize=3, name="t")) == list(range(100))
 
     def failing():
         yield from range(5)
@@ -360,7 +360,7 @@ def test_prefetch_keeps_order_raises_in_place_and_closes_its_iterator():
 
     got = []
     with pytest.raises(ValueError, match="message 5"):
-        for item in _Prefetch(failing, maxsize=2, name="t"):
+        for item in Prefetch(failing, maxsize=2, name="t"):
             got.append(item)
     assert got == [0, 1, 2, 3, 4]
 
@@ -375,7 +375,7 @@ def test_prefetch_keeps_order_raises_in_place_and_closes_its_iterator():
         finally:
             closed.set()  # e.g. a bag reader's close(), run in the reader thread
 
-    reader = _Prefetch(endless, maxsize=2, name="t")
+    reader = Prefetch(endless, maxsize=2, name="t")
     for item in reader:
         if item == 3:
             break

@@ -16,10 +16,11 @@ from converters.grandtour_bags import GrandTourBagMission
 from converters.grandtour_zarr import GrandTourZarrMission
 from converters.mission import PoseTrack
 from converters.teleop import TeleopConfig, teleop_samples
-from converters.to_lerobot import LIMO_FRAMES_FILE, LimoDatasetWriter, WriterConfig
+from converters.to_lerobot import LimoDatasetWriter, WriterConfig
 from lerobot_limo import se2
 from lerobot_limo.dataset_schema import SOURCE_TELEOP
 from lerobot_limo.gridmap import robot_centric_crop
+from lerobot_limo.io_utils import LIMO_FRAMES_FILE
 from lerobot_limo.sim.ground_truth import load_ground_truth
 from lerobot_limo.sim.mission import generate_mission
 

@@ -1,0 +1,86 @@
+"""How frames become a LiMo dataset: `WriterConfig` (limo-convert's ``--writer.*``) and the labeller hook's type."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from lerobot_limo import dataset_schema as schema
+
+#: ``label_frame(elevation (B, 200, 200) float32 NaN = unknown) -> (goals (B, K, 3), paths (B, K, 50, 3))``
+#: in the robot frame. A goal row containing NaN marks a slot the labeller could not fill (left empty).
+#: The labeller owns its randomness (its own seed), so the writer passes none.
+LabelFrameFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass
+class WriterConfig:
+    """How frames become a LiMo dataset: stored images and maps, episodes, batching and encoding.
+
+    Set beside it, each in one place: the dataset's identity (``--repo_id``, ``--root``, ``--overwrite``),
+    its geometric goal slots (``--geometric.goals_per_frame``), the teleop sampling (``--teleop.*``) and how
+    records become frames (``--assembly.*``); `LimoDatasetWriter` takes them as arguments.
+
+    Args:
+        image_height: stored image height in pixels (the LiMo model's input: 308).
+        image_width: stored image width in pixels (the LiMo model's input: 476).
+        cameras: cameras to store, e.g. ``'[front,left,right]'``; must include the key camera (front),
+            which defines frames.
+        with_elevation: store the robot-centric elevation maps ``observation.elevation`` (limo-label and
+            limo-eval need them).
+        fps: dataset frame rate; the key camera must run at it (GrandTour cameras: 10 Hz).
+        max_pose_gap_s: a frame whose pose would be interpolated across a larger odometry gap is dropped.
+        max_frame_gap_s: a larger gap between kept frames starts a new episode (contiguous segments).
+        min_episode_frames: shorter segments are dropped (LeRobot's stats break on one-frame episodes).
+        max_episode_frames: longer segments are split into several episodes of the mission; bounds the
+            memory of LeRobot's episode buffer.
+        batch_size: frames per labelling / processing batch.
+        decode_workers: threads decoding JPEGs (cv2 releases the GIL).
+        prefetch_frames: decoded frames the reader thread may hold ahead of the writer.
+        vcodec: video codec of LeRobot's encoder ("libsvtav1", "h264", ...).
+        encoder_threads: threads of each video encoder (SVT-AV1's ``lp``); unset lets the codec decide.
+    """
+
+    image_height: int = schema.DEFAULT_IMAGE_HW[0]
+    image_width: int = schema.DEFAULT_IMAGE_HW[1]
+    cameras: list[str] = field(default_factory=lambda: ["front"])
+    with_elevation: bool = True
+    fps: int = 10
+    max_pose_gap_s: float = 0.5
+    max_frame_gap_s: float = 0.5
+    min_episode_frames: int = 2
+    max_episode_frames: int = 500
+    batch_size: int = 16
+    decode_workers: int = 2
+    prefetch_frames: int = 256
+    vcodec: str = "libsvtav1"
+    encoder_threads: int | None = None
+
+    def __post_init__(self):
+        self.cameras = list(self.cameras)
+        for cam in self.cameras:
+            schema.image_key(cam)  # validates the name
+        if min(self.image_hw) < 8:
+            raise ValueError(
+                f"--writer.image_height / --writer.image_width must be at least 8 pixels, got {self.image_hw}"
+            )
+        for name in ("fps", "batch_size", "prefetch_frames"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--writer.{name} must be >= 1, got {getattr(self, name)}")
+        if self.min_episode_frames < 2:
+            raise ValueError(
+                "--writer.min_episode_frames must be >= 2 (one-frame episodes break LeRobot's stats), "
+                f"got {self.min_episode_frames}"
+            )
+        if self.max_episode_frames < self.min_episode_frames:
+            raise ValueError(
+                f"--writer.max_episode_frames ({self.max_episode_frames}) < --writer.min_episode_frames "
+                f"({self.min_episode_frames})"
+            )
+
+    @property
+    def image_hw(self) -> tuple[int, int]:
+        """The stored image size (height, width)."""
+        return (int(self.image_height), int(self.image_width))
