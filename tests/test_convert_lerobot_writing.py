@@ -1,4 +1,5 @@
-"""converters/lerobot_writing.py: the conversion-tuned LeRobotDataset writes what LeRobot writes, drops no frame."""
+"""converters/lerobot_writing.py (with episode_stats.py, video_encoding.py): the conversion-tuned
+LeRobotDataset writes what LeRobot writes, drops no frame."""
 
 from __future__ import annotations
 
@@ -8,14 +9,10 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from converters import lerobot_writing
-from converters.lerobot_writing import (
-    BlockingVideoEncoder,
-    ImageHistogramStats,
-    LimoLeRobotDataset,
-    nan_aware_feature_stats,
-    slotted_feature_stats,
-)
+from converters import episode_stats, lerobot_writing
+from converters.episode_stats import ImageHistogramStats, nan_aware_feature_stats, slotted_feature_stats
+from converters.lerobot_writing import LimoLeRobotDataset
+from converters.video_encoding import BlockingVideoEncoder
 from lerobot_limo import dataset_schema as schema
 
 QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
@@ -290,7 +287,7 @@ def test_an_ordinary_dataset_written_during_a_conversion_gets_lerobots_own_stats
     maps, images = _inputs()
     goals, sources = _slotted_goals()
     inside_save, other_done = threading.Event(), threading.Event()
-    nan_aware = lerobot_writing.nan_aware_feature_stats
+    nan_aware = episode_stats.nan_aware_feature_stats
 
     conversion = threading.current_thread()
 
@@ -300,7 +297,7 @@ def test_an_ordinary_dataset_written_during_a_conversion_gets_lerobots_own_stats
             assert other_done.wait(timeout=120), "the ordinary dataset was not written"
         return nan_aware(*args, **kwargs)
 
-    monkeypatch.setattr(lerobot_writing, "nan_aware_feature_stats", paused_nan_aware_stats)
+    monkeypatch.setattr(episode_stats, "nan_aware_feature_stats", paused_nan_aware_stats)
     results, errors = {}, []
 
     def ordinary():
@@ -336,12 +333,11 @@ def test_an_ordinary_dataset_written_during_a_conversion_gets_lerobots_own_stats
         assert json.loads(table.schema.metadata[b"huggingface"])["info"]["features"]
 
 
-def test_writer_overrides_fail_loudly_when_lerobot_changes():
+def test_writer_overrides_run_lerobots_own_code():
     from lerobot.datasets.dataset_writer import DatasetWriter
 
-    with pytest.raises(ImportError, match="no longer refers to"):
-        lerobot_writing._with_globals(DatasetWriter.save_episode, renamed_helper=len)
-    # The subclass runs LeRobot's own code objects.
+    # The subclass runs LeRobot's own code objects (lerobot_limo.lerobot_compat.with_module_steps; what it
+    # relies on is checked in tests/test_lerobot_compat.py).
     writer = lerobot_writing.OfflineDatasetWriter
     assert writer.save_episode.__code__ is DatasetWriter.save_episode.__code__
     assert writer._save_episode_data.__code__ is DatasetWriter._save_episode_data.__code__

@@ -228,7 +228,7 @@ def test_label_stats_match_the_data(datasets):
 
 
 def test_label_exits_non_zero_naming_skip_reasons_when_nothing_is_labelled(datasets, tmp_path, capsys):
-    from converters.lerobot_writing import replace_feature_values
+    from converters.feature_rewrite import replace_feature_values
 
     # The plain dataset with every map unknown (written with the same dataset editor limo-label uses).
     info = json.loads((datasets["plain"] / "meta/info.json").read_text())

@@ -6,7 +6,7 @@ Two ways in, one labeller:
   during conversion (``limo-convert ... --geometric.goals_per_frame=10``);
 - `label_dataset` adds (or replaces) geometric slots in an existing LiMo dataset that stores
   ``observation.elevation``, writing a new dataset (``limo-label``) through
-  `converters.lerobot_writing.replace_feature_values`: videos are linked or copied as they are, the goal,
+  `converters.feature_rewrite.replace_feature_values`: videos are linked or copied as they are, the goal,
   source and path columns get ``G' = 1 + K`` slots, and their shapes and stats are updated so that
   `LeRobotDataset` and ``lerobot-train`` read it.
 
@@ -453,7 +453,7 @@ def label_dataset(
     Slot 0 (teleop) and every other column are kept exactly; existing geometric slots are replaced, so the
     result has ``G' = 1 + K`` slots. Videos are hard-linked (``link_videos``; copied across filesystems or
     when False), never re-encoded. The dataset itself is written by
-    `converters.lerobot_writing.replace_feature_values` (new feature shapes in ``meta/info.json``; stats of
+    `converters.feature_rewrite.replace_feature_values` (new feature shapes in ``meta/info.json``; stats of
     the goal, source and path features recomputed per episode and for the dataset with LeRobot's code, over
     the filled slots only); ``meta/limo.json`` records the labelling parameters and counts.
 
@@ -465,7 +465,7 @@ def label_dataset(
     """
     from tqdm import tqdm
 
-    from converters.lerobot_writing import feature_column, replace_feature_values  # imports LeRobot's writer
+    from converters.feature_rewrite import feature_column, replace_feature_values  # imports LeRobot
 
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")

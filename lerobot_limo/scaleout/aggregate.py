@@ -1,12 +1,14 @@
 """Merge LiMo shards into one LiMo dataset: LeRobot's dataset aggregation plus the LiMo metadata.
 
-:func:`aggregate_limo_shards` runs the steps of ``lerobot.datasets.aggregate.aggregate_datasets`` (LeRobot
-0.6.1) with LeRobot's own functions for the metadata checks, videos (concatenated, timestamps shifted),
-per-episode metadata and tasks, with one step replaced: the data files. LeRobot's ``aggregate_data`` round-
-trips every data file through pandas, which fails for any multi-dimensional feature once ``datasets`` is
-imported (pyarrow ``ArrowTypeError: Did not pass numpy.dtype object`` for ``observation.goal``, shape (G, 3),
-and ``action``, (G, 50, 3)); :func:`_aggregate_data_arrow` shifts ``index`` and ``episode_index`` and maps
-``task_index`` in Arrow instead, one destination file per source file, one row group per episode.
+:func:`aggregate_limo_shards` runs LeRobot's own ``lerobot.datasets.aggregate.aggregate_datasets`` (metadata
+checks, videos concatenated with shifted timestamps, per-episode metadata, tasks, info) with one step
+replaced: the data files. LeRobot's ``aggregate_data`` round-trips every data file through pandas, which
+fails for any multi-dimensional feature once ``datasets`` is imported (pyarrow ``ArrowTypeError: Did not pass
+numpy.dtype object`` for ``observation.goal``, shape (G, 3), and ``action``, (G, 50, 3));
+:func:`aggregate_data_arrow` shifts ``index`` and ``episode_index`` and maps ``task_index`` in Arrow instead,
+one destination file per source file (LeRobot's ``concatenate_data=False``), one row group per episode. The
+step is bound for that one call (:func:`lerobot_limo.lerobot_compat.with_module_steps`); nothing of LeRobot
+is copied or changed for anyone else.
 
 Two more things it leaves to us:
 
@@ -33,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_limo.io_utils import LIMO_FRAMES_FILE, LIMO_META_FILE, replace_folder, write_json
+from lerobot_limo.lerobot_compat import with_module_steps
 
 logger = logging.getLogger(__name__)
 
@@ -135,8 +138,19 @@ def _merged_frames_table(shards: list[Shard], episode_offsets: list[int]):
     return pa.concat_tables(tables)
 
 
-def _aggregate_data_arrow(src_meta, dst_meta, data_idx: dict, chunk_size: int) -> dict:
-    """LeRobot's ``aggregate_data`` without the pandas round trip (see the module docstring)."""
+def aggregate_data_arrow(
+    src_meta,
+    dst_meta,
+    data_idx: dict,
+    data_files_size_in_mb: float,
+    chunk_size: int,
+    concatenate_data: bool = True,
+) -> dict:
+    """LeRobot's ``aggregate_data`` step, in Arrow (see the module docstring), with its parameters.
+
+    Each source file becomes one destination file, as LeRobot's ``concatenate_data=False`` does; the file size
+    limit is not used (a shard's files are already within it).
+    """
     import pyarrow as pa
     import pyarrow.compute as pc
     import pyarrow.parquet as pq
@@ -180,51 +194,11 @@ def _aggregate_data_arrow(src_meta, dst_meta, data_idx: dict, chunk_size: int) -
 
 
 def _lerobot_aggregate(repo_id: str, roots: list[Path], aggr_root: Path) -> None:
-    """``aggregate_datasets(roots -> aggr_root)`` of LeRobot 0.6.1, data step in Arrow."""
-    import pandas as pd
-    from lerobot.datasets import aggregate as lr
-    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
-    from lerobot.datasets.utils import (
-        DEFAULT_CHUNK_SIZE,
-        DEFAULT_DATA_FILE_SIZE_IN_MB,
-        DEFAULT_VIDEO_FILE_SIZE_IN_MB,
-    )
+    """LeRobot's ``aggregate_datasets(roots -> aggr_root)`` with :func:`aggregate_data_arrow` as its data step."""
+    from lerobot.datasets.aggregate import aggregate_datasets
 
-    all_metadata = [LeRobotDatasetMetadata(repo_id, root=root) for root in roots]
-    fps, robot_type, _ = lr.validate_all_metadata(all_metadata)
-    features = lr.merge_video_feature_info_for_aggregate(all_metadata)
-    video_keys = [key for key in features if features[key]["dtype"] == "video"]
-    dst_meta = LeRobotDatasetMetadata.create(
-        repo_id=repo_id,
-        fps=fps,
-        robot_type=robot_type,
-        features=features,
-        root=aggr_root,
-        use_videos=bool(video_keys),
-        chunks_size=DEFAULT_CHUNK_SIZE,
-        data_files_size_in_mb=DEFAULT_DATA_FILE_SIZE_IN_MB,
-        video_files_size_in_mb=DEFAULT_VIDEO_FILE_SIZE_IN_MB,
-    )
-    unique_tasks = pd.concat([m.tasks for m in all_metadata]).index.unique()
-    dst_meta.tasks = pd.DataFrame(
-        {"task_index": range(len(unique_tasks))}, index=pd.Index(unique_tasks, name="task")
-    )
-    meta_idx = {"chunk": 0, "file": 0}
-    data_idx = {"chunk": 0, "file": 0}
-    videos_idx = {
-        key: {"chunk": 0, "file": 0, "latest_duration": 0, "episode_duration": 0} for key in video_keys
-    }
-    dst_meta.episodes = {}
-    for src_meta in all_metadata:
-        videos_idx = lr.aggregate_videos(
-            src_meta, dst_meta, videos_idx, DEFAULT_VIDEO_FILE_SIZE_IN_MB, DEFAULT_CHUNK_SIZE, True
-        )
-        data_idx = _aggregate_data_arrow(src_meta, dst_meta, data_idx, DEFAULT_CHUNK_SIZE)
-        meta_idx = lr.aggregate_metadata(src_meta, dst_meta, meta_idx, data_idx, videos_idx)
-        data_idx.pop("src_to_dst", None)
-        dst_meta.info.total_episodes += src_meta.total_episodes
-        dst_meta.info.total_frames += src_meta.total_frames
-    lr.finalize_aggregation(dst_meta, all_metadata)
+    aggregate = with_module_steps(aggregate_datasets, aggregate_data=aggregate_data_arrow)
+    aggregate([repo_id] * len(roots), repo_id, roots=roots, aggr_root=aggr_root, concatenate_data=False)
 
 
 def aggregate_limo_shards(
