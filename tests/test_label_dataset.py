@@ -21,6 +21,7 @@ from lerobot_limo import dataset_schema as schema
 from lerobot_limo.cli import convert as convert_cli
 from lerobot_limo.cli import label as label_cli
 from lerobot_limo.cli import plan_viz
+from lerobot_limo.pipeline.label import label_dataset
 from lerobot_limo.planning import PlannerConfig, labeller
 from lerobot_limo.sim.mission import generate_mission
 
@@ -298,7 +299,7 @@ def test_label_refuses_bad_inputs_and_existing_output(datasets, tmp_path, capsys
 def test_label_overwrite_replaces_and_failure_leaves_target(datasets, tmp_path, monkeypatch):
     target = tmp_path / "geo"
     small = labeller.make_label_frame(1, seed=0, planner_config=PlannerConfig(**SMALL))
-    labeller.label_dataset(datasets["labelled"], target, small, show_progress=False)  # relabel: G 3 -> 2
+    label_dataset(datasets["labelled"], target, small, show_progress=False)  # relabel: G 3 -> 2
     meta = json.loads((target / "meta/limo.json").read_text())
     assert meta["num_goal_slots"] == 2 and meta["geometric_labelling"]["replaced_geometric_slots"] == K
     digest = _tree_digest(target)
@@ -309,7 +310,7 @@ def test_label_overwrite_replaces_and_failure_leaves_target(datasets, tmp_path, 
     again = labeller.make_label_frame(1, seed=1, planner_config=PlannerConfig(**SMALL))
     monkeypatch.setattr(again, "label", fail)
     with pytest.raises(RuntimeError, match="planner exploded"):
-        labeller.label_dataset(datasets["plain"], target, again, overwrite=True, show_progress=False)
+        label_dataset(datasets["plain"], target, again, overwrite=True, show_progress=False)
     assert _tree_digest(target) == digest  # the old dataset is still there, untouched
     assert not (tmp_path / ".geo.partial").exists()
 
@@ -318,11 +319,11 @@ def test_label_overwrite_replaces_and_failure_leaves_target(datasets, tmp_path, 
     thesis.mkdir()
     (thesis / "chapter1.tex").write_text("precious")
     with pytest.raises(FileExistsError, match="refusing to delete"):
-        labeller.label_dataset(datasets["plain"], thesis, small, overwrite=True, show_progress=False)
+        label_dataset(datasets["plain"], thesis, small, overwrite=True, show_progress=False)
     assert (thesis / "chapter1.tex").read_text() == "precious" and len(list(thesis.iterdir())) == 1
     empty = tmp_path / "empty"
     empty.mkdir()
-    labeller.label_dataset(datasets["plain"], empty, small, overwrite=True, show_progress=False)
+    label_dataset(datasets["plain"], empty, small, overwrite=True, show_progress=False)
     assert (empty / "meta/info.json").is_file()
 
 

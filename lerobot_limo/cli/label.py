@@ -117,7 +117,8 @@ def resolve_output(cfg: LabelConfig, input_repo_id: str) -> tuple[Path, str]:
 
 def run(cfg: LabelConfig):
     """Label the dataset; returns the `LabelDatasetReport`."""
-    from lerobot_limo.planning.labeller import check_device, check_labelable_dataset, label_dataset
+    from lerobot_limo.pipeline.label import check_labelable_dataset, label_dataset
+    from lerobot_limo.planning.labeller import check_device
 
     device = check_device(cfg.device)
     input_root = resolve_input_root(cfg)

@@ -317,7 +317,8 @@ def frame_offsets(layout: ShardLayout, missions: list[PlannedMission], cfg) -> d
 
 def label_mission_shard(cfg, layout: ShardLayout, mission: PlannedMission, frame_offset: int) -> dict:
     """Label one converted shard with K geometric goals unless it is finished; returns its marker."""
-    from lerobot_limo.planning.labeller import check_device, label_dataset
+    from lerobot_limo.pipeline.label import label_dataset
+    from lerobot_limo.planning.labeller import check_device
 
     fingerprint = label_fingerprint(cfg)
     if (marker := layout.finished(LABEL, mission.name, fingerprint, frame_offset)) is not None:
