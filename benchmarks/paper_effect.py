@@ -54,54 +54,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lerobot_limo.small_network import SmallNetworkConfig
 from lerobot_limo.video_backend import video_backend
 
 logger = logging.getLogger("paper_effect")
 
 REPO_ID = "local/limo_paper_effect"
 STAGE_FILE = "stage.json"
-
-
-@dataclass
-class BackboneConfig:
-    """The small, randomly initialised LiMo network trained here (``--policy.*`` flags of lerobot-train).
-
-    Args:
-        hidden_size / num_layers / num_heads / mlp_ratio / patch_size: DINOv2 architecture (random weights,
-            nothing downloaded).
-        image_height / image_width: policy input size (multiples of patch_size); also the stored size.
-        decoder_layers / decoder_heads / dim_feedforward / dropout: the waypoint decoder.
-    """
-
-    hidden_size: int = 96
-    num_layers: int = 4
-    num_heads: int = 4
-    mlp_ratio: int = 2
-    patch_size: int = 14
-    image_height: int = 112
-    image_width: int = 168
-    decoder_layers: int = 2
-    decoder_heads: int = 4
-    dim_feedforward: int = 384
-    dropout: float = 0.0
-
-    def policy_flags(self) -> list[str]:
-        flags = {
-            "pretrained_backbone": "",
-            "backbone_hidden_size": self.hidden_size,
-            "backbone_num_layers": self.num_layers,
-            "backbone_num_heads": self.num_heads,
-            "backbone_mlp_ratio": self.mlp_ratio,
-            "backbone_patch_size": self.patch_size,
-            "backbone_image_size": self.image_height,
-            "freeze_backbone": "false",
-            "image_size": f"[{self.image_height}, {self.image_width}]",
-            "n_decoder_layers": self.decoder_layers,
-            "n_heads": self.decoder_heads,
-            "dim_feedforward": self.dim_feedforward,
-            "dropout": self.dropout,
-        }
-        return [f"--policy.{k}={v}" for k, v in flags.items()]
 
 
 @dataclass
@@ -130,7 +89,8 @@ class PaperEffectConfig:
             step); 0 leaves it out.
         closed_loop_world_m: side of the closed-loop worlds (the missions' worlds: 40 m).
         device: "cpu" or "cuda" (labelling, training, evaluation).
-        backbone: the small network (see `BackboneConfig`).
+        backbone: the small network (`lerobot_limo.small_network.SmallNetworkConfig`, LimoConfig's field
+            names: ``--backbone.backbone_hidden_size``, ``--backbone.image_size``, ...).
         progress: progress bars.
     """
 
@@ -156,7 +116,7 @@ class PaperEffectConfig:
     closed_loop_planner_episodes: int = 10
     closed_loop_world_m: float = 40.0
     device: str = "cpu"
-    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    backbone: SmallNetworkConfig = field(default_factory=SmallNetworkConfig)
     progress: bool = True
 
     def __post_init__(self):
@@ -314,8 +274,8 @@ def convert(cfg: PaperEffectConfig, seed: int, synth: dict, folder: Path) -> dic
             repo_id=REPO_ID,
             root=folder / "dataset",
             writer=WriterConfig(
-                image_height=cfg.backbone.image_height,
-                image_width=cfg.backbone.image_width,
+                image_height=cfg.backbone.image_size[0],
+                image_width=cfg.backbone.image_size[1],
                 with_elevation=True,
                 fps=cfg.camera_rate_hz,
             ),
@@ -526,8 +486,8 @@ def closed_loop(cfg: PaperEffectConfig, seed: int, trained: dict, folder: Path) 
 
     env_cfg = LimoNavConfig(
         difficulty=cfg.difficulty,
-        image_height=cfg.backbone.image_height,
-        image_width=cfg.backbone.image_width,
+        image_height=cfg.backbone.image_size[0],
+        image_width=cfg.backbone.image_size[1],
         world_size_m=cfg.closed_loop_world_m,
         bird_view=False,
     )
@@ -624,8 +584,8 @@ def format_report(cfg: PaperEffectConfig, report: dict) -> str:
         f"missions of {cfg.duration_s:.0f} s in `{cfg.difficulty}` worlds, cameras at {cfg.camera_rate_hz} Hz, "
         f"{cfg.goals_per_frame} MPPI goals per frame (population {cfg.planner_population}, "
         f"{cfg.planner_iterations} iterations); lerobot-train {cfg.train_steps} steps, batch {cfg.batch_size}, "
-        f"peak lr {cfg.learning_rate}, random DINOv2 ({cfg.backbone.num_layers} layers, width "
-        f"{cfg.backbone.hidden_size}). Mean ± sample std over seeds.",
+        f"peak lr {cfg.learning_rate}, random DINOv2 ({cfg.backbone.backbone_num_layers} layers, width "
+        f"{cfg.backbone.backbone_hidden_size}). Mean ± sample std over seeds.",
         "",
         "## Collision % / success % / SPL % (held-out missions, goals the oracle reaches)",
         "",
@@ -734,7 +694,7 @@ def run_seed(cfg: PaperEffectConfig, seed: int, bar) -> tuple[dict, dict]:
         "upstream": s_synth.fingerprint,
         "goals_per_frame": cfg.goals_per_frame,
         "planner": [cfg.planner_population, cfg.planner_iterations],
-        "image": [cfg.backbone.image_height, cfg.backbone.image_width],
+        "image": [cfg.backbone.image_size[0], cfg.backbone.image_size[1]],
     }
     s_conv = Stage(base / "convert", conv_settings)
     conv = run_stage(s_conv, lambda f: convert(cfg, seed, synth["result"], f), bar, f"seed {seed} convert")

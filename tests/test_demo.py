@@ -9,7 +9,8 @@ from dataclasses import fields
 
 import pytest
 
-from lerobot_limo.cli.demo import DemoConfig, DemoGeometricConfig, DemoPlannerConfig, main, run_demo
+from lerobot_limo.cli.demo import main
+from lerobot_limo.pipeline.demo import DemoConfig, DemoGeometricConfig, DemoPlannerConfig, run_demo
 
 
 @pytest.mark.parametrize(
@@ -29,8 +30,8 @@ def test_bad_flags_are_clear_errors(tmp_path, capsys, flags, message):
 
 
 def test_policy_flags_are_limo_config_fields_under_their_own_names():
-    from lerobot_limo.cli.demo import DemoPolicyConfig
     from lerobot_limo.configuration_limo import LimoConfig
+    from lerobot_limo.pipeline.demo import DemoPolicyConfig
 
     limo_fields = {f.name for f in fields(LimoConfig)}
     flags = DemoPolicyConfig(image_size=(28, 42), freeze_backbone=True).policy_flags()
@@ -70,7 +71,7 @@ TINY = dict(
 
 
 def test_demo_end_to_end_tiny(tmp_path):
-    from lerobot_limo.cli.demo import DemoPolicyConfig
+    from lerobot_limo.pipeline.demo import DemoPolicyConfig
 
     cfg = DemoConfig(
         output_dir=tmp_path / "demo",

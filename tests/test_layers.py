@@ -39,6 +39,7 @@ LAYERS = {
     "lerobot_limo.configuration_limo": 4,
     "lerobot_limo.modeling_limo": 4,
     "lerobot_limo.processor_limo": 4,
+    "lerobot_limo.small_network": 4,  # the small-network preset of the demo, benchmarks and tests
     "lerobot_limo.baselines": 4,  # the weight-free baseline policy types
     "lerobot_limo.evaluation": 4,
     "lerobot_limo.envs": 4,
