@@ -45,7 +45,7 @@ def measure_world(
     t = np.arange(0.0, float(trajectory.t[-1]), 1.0 / frame_rate_hz)
     poses, _ = trajectory.at(t)
     elevation = torch.from_numpy(np.stack([robot_centric_crop(world, p) for p in poses]).astype(np.float32))
-    sampling = GoalSamplingConfig(goals_per_frame=goals_per_frame)
+    sampling = GoalSamplingConfig()
     valid = [i for i, reason in enumerate(check_frames(elevation, sampling)) if reason is None]
     # The labeller's goals and planner seeds of each frame (frame id = its position in the drive).
     drawn = [frame_goals_and_seeds(seed, i, goals_per_frame, sampling) for i in valid]

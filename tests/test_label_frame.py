@@ -109,3 +109,19 @@ def test_bad_arguments_fail_clearly():
         GeometricLabeller(2, planner_config=PlannerConfig(horizon=20))
     with pytest.raises(ValueError, match=r"elevation must be \(B, 200, 200\)"):
         GeometricLabeller(2, planner_config=SMALL).label(np.zeros((1, 100, 100), np.float32), [0])
+
+
+def test_goal_sampling_is_nested_under_geometric_not_copied():
+    """``--geometric.sampling.*`` is planning's own GoalSamplingConfig, handed to the labeller as it is."""
+    import draccus
+
+    from lerobot_limo.planning.labeller import GeometricLabelConfig
+
+    cfg = draccus.parse(
+        GeometricLabelConfig,
+        args=["--goals_per_frame=3", "--sampling.min_unknown_distance_cells=0", "--sampling.mean=[4, 0, 0]"],
+    )
+    assert cfg.sampling == GoalSamplingConfig(min_unknown_distance_cells=0, mean=[4.0, 0.0, 0.0])
+    labeller = cfg.make_labeller(SMALL)
+    assert labeller.goals_per_frame == 3 and labeller.goal_config is cfg.sampling
+    assert labeller.metadata()["goal_sampling"]["min_unknown_distance_cells"] == 0

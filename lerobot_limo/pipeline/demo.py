@@ -29,7 +29,7 @@ import shutil
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -214,7 +214,7 @@ def convert_missions(cfg: DemoConfig, out: Path, missions):
             fps=cfg.camera_rate_hz,
         ),
         split_file=split_file,
-        geometric=GeometricConfig(**asdict(cfg.geometric)),
+        geometric=GeometricConfig(**{f.name: getattr(cfg.geometric, f.name) for f in fields(cfg.geometric)}),
         planner=cfg.planner,
         device="cuda" if cfg.device.startswith("cuda") else "cpu",
     )

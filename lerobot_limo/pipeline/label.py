@@ -226,8 +226,8 @@ def label_dataset(
             reasons = ", ".join(f"{n} {r}" for r, n in summary.skipped.most_common()) or "no frames"
             raise NothingLabelledError(
                 f"no frame of {input_root} could be labelled ({summary.frames} frames skipped: {reasons}); "
-                "nothing written. The frame-validity rules are --geometric.max_unknown_fraction and "
-                "--geometric.min_unknown_distance_cells"
+                "nothing written. The frame-validity rules are --geometric.sampling.max_unknown_fraction and "
+                "--geometric.sampling.min_unknown_distance_cells"
             )
         limo = dict(source.limo)
         limo.update(

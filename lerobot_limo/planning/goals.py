@@ -24,8 +24,10 @@ SKIP_REASONS = (SKIP_TOO_UNKNOWN, SKIP_UNKNOWN_NEAR_ROBOT)
 class GoalSamplingConfig:
     """How D_GEO goals are drawn and which frames get them.
 
+    K, the number of goals per kept frame, is the labeller's (``--geometric.goals_per_frame``), not part of
+    the distribution.
+
     Args:
-        goals_per_frame: K, goals per kept frame (paper: 10).
         mean / std: Gaussian of the goal [x (m), y (m), yaw (rad)] in the robot frame.
         fold_forward: take |x| (released code), so no goal lies behind the robot; off by default (paper).
         max_unknown_fraction: skip frames with more unknown cells than this (paper: 0.75).
@@ -33,7 +35,6 @@ class GoalSamplingConfig:
             (released code: 10 cells); 0 turns the rule off.
     """
 
-    goals_per_frame: int = 10
     mean: list[float] = field(default_factory=lambda: [5.0, 0.0, 0.0])
     std: list[float] = field(default_factory=lambda: [2.5, 2.0, math.pi / 4])
     fold_forward: bool = False
@@ -41,8 +42,6 @@ class GoalSamplingConfig:
     min_unknown_distance_cells: float = 10.0
 
     def __post_init__(self):
-        if self.goals_per_frame < 1:
-            raise ValueError(f"goals_per_frame must be >= 1, got {self.goals_per_frame}")
         if len(self.mean) != 3 or len(self.std) != 3 or min(self.std) < 0:
             raise ValueError(
                 f"goal mean/std need 3 values [x, y, yaw] (std >= 0), got {self.mean}, {self.std}"

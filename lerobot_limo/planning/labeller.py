@@ -155,7 +155,7 @@ class GeometricLabeller:
         goals_per_frame: K, goal slots filled per valid frame.
         seed: seed of every frame's random stream.
         planner_config: `PlannerConfig` (defaults: released LiMo values, fast mode, geometric traversability).
-        goal_config: `GoalSamplingConfig` (goal Gaussian, frame validity); its goals_per_frame is ignored.
+        goal_config: `GoalSamplingConfig` (goal Gaussian, frame validity).
         device: where maps are prepared and MPPI runs ("cpu", "cuda", ...); default CPU.
         drop_collided: leave a slot empty when its plan touches an obstacle (default: keep all plans, as
             the reference does).
@@ -253,7 +253,7 @@ class GeometricLabeller:
             "device": str(self.device),
             "frame_randomness": "numpy default_rng([seed, frame_id]): K goals, then K planner seeds",
             "planner": asdict(self.planner_config),
-            "goal_sampling": {k: v for k, v in asdict(self.goal_config).items() if k != "goals_per_frame"},
+            "goal_sampling": asdict(self.goal_config),
             "summary": self.summary.to_dict(),
         }
 
@@ -278,9 +278,6 @@ def check_device(device: str) -> str:
     return device
 
 
-_GOALS = GoalSamplingConfig()
-
-
 @dataclass
 class GeometricLabelConfig:
     """Geometric goals per frame (docs/DESIGN.md section 4).
@@ -291,31 +288,16 @@ class GeometricLabelConfig:
             batch size or device chunking.
         drop_collided: leave a slot empty when its plan touches an obstacle. Default: keep every plan of a
             valid frame, best-effort paths to unreachable goals included (what the reference builder does).
-        goal_mean / goal_std: Gaussian of the goal [x (m), y (m), yaw (rad)] in the robot frame.
-        fold_forward: take |x| of the goal (no goals behind the robot).
-        max_unknown_fraction: skip frames whose map has more unknown cells than this (paper: 0.75).
-        min_unknown_distance_cells: skip frames with an unknown cell closer than this to the robot
-            (released code: 10 cells; 0 turns the rule off).
+        sampling: the goal Gaussian and the frame-validity rules (`GoalSamplingConfig`):
+            ``--geometric.sampling.mean`` / ``.std`` (goal [x (m), y (m), yaw (rad)] in the robot frame),
+            ``.fold_forward`` (no goals behind the robot), ``.max_unknown_fraction`` (paper: 0.75),
+            ``.min_unknown_distance_cells`` (released code: 10 cells; 0 turns the rule off).
     """
 
     goals_per_frame: int = 10
     seed: int = 0
     drop_collided: bool = False
-    goal_mean: list[float] = field(default_factory=lambda: list(_GOALS.mean))
-    goal_std: list[float] = field(default_factory=lambda: list(_GOALS.std))
-    fold_forward: bool = _GOALS.fold_forward
-    max_unknown_fraction: float = _GOALS.max_unknown_fraction
-    min_unknown_distance_cells: float = _GOALS.min_unknown_distance_cells
-
-    def sampling(self) -> GoalSamplingConfig:
-        return GoalSamplingConfig(
-            goals_per_frame=self.goals_per_frame,
-            mean=list(self.goal_mean),
-            std=list(self.goal_std),
-            fold_forward=self.fold_forward,
-            max_unknown_fraction=self.max_unknown_fraction,
-            min_unknown_distance_cells=self.min_unknown_distance_cells,
-        )
+    sampling: GoalSamplingConfig = field(default_factory=GoalSamplingConfig)
 
     def make_labeller(
         self, planner_config: PlannerConfig | None = None, device: str | torch.device | None = None
@@ -325,7 +307,7 @@ class GeometricLabelConfig:
             self.goals_per_frame,
             self.seed,
             planner_config=planner_config,
-            goal_config=self.sampling(),
+            goal_config=self.sampling,
             device=device,
             drop_collided=self.drop_collided,
         )
