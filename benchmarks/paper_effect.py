@@ -261,30 +261,20 @@ def planner_config(cfg: PaperEffectConfig):
 
 
 def convert(cfg: PaperEffectConfig, seed: int, synth: dict, folder: Path) -> dict:
-    from converters.to_lerobot import WriterConfig
-    from lerobot_limo.pipeline.convert import ConvertConfig, GeometricConfig, GrandTourBagsSource
-    from lerobot_limo.pipeline.convert import convert as run_convert
+    from lerobot_limo.pipeline.convert import GeometricConfig
+    from lerobot_limo.pipeline.demo import convert_synthetic_missions
 
-    test = [m["name"] for m in synth["missions"] if m["split"] == "test"]
-    split_file = folder / "split.yaml"
-    split_file.write_text("default: train\ntest:\n" + "".join(f"  - '{n}'\n" for n in test))
-    root, _ = run_convert(
-        ConvertConfig(
-            source=GrandTourBagsSource(path=Path(synth["folder"]) / "bags"),
-            repo_id=REPO_ID,
-            root=folder / "dataset",
-            writer=WriterConfig(
-                image_height=cfg.backbone.image_size[0],
-                image_width=cfg.backbone.image_size[1],
-                with_elevation=True,
-                fps=cfg.camera_rate_hz,
-            ),
-            split_file=split_file,
-            geometric=GeometricConfig(goals_per_frame=cfg.goals_per_frame, seed=seed),
-            planner=planner_config(cfg),
-            device="cuda" if cfg.device.startswith("cuda") else "cpu",
-            progress=False,
-        )
+    root, _ = convert_synthetic_missions(
+        Path(synth["folder"]) / "bags",
+        folder,
+        [m["name"] for m in synth["missions"] if m["split"] == "test"],
+        REPO_ID,
+        cfg.backbone.image_size,
+        cfg.camera_rate_hz,
+        GeometricConfig(goals_per_frame=cfg.goals_per_frame, seed=seed),
+        planner_config(cfg),
+        cfg.device,
+        progress=False,
     )
     meta = json.loads((root / "meta" / "limo.json").read_text())
     episodes = {

@@ -11,12 +11,12 @@ What the plugin replaces, and why:
 - ``DatasetWriter.save_episode``'s call of ``compute_episode_stats`` (lerobot.datasets.dataset_writer):
   LiMo's stats skip unknown elevation cells and empty goal slots (LeRobot's are NaN for any map with an
   unknown cell, and average in the zeros of empty slots; docs/DESIGN.md section 7). LeRobot has no stats
-  hook, and computing its stats and then replacing them costs about 0.8 s per 500-frame episode (its
-  5000-bin histograms over every map cell), as much as writing the episode.
+  hook; letting it compute its stats and replacing them afterwards would run its running-histogram
+  quantiles over every map cell of every episode only to discard them.
 - ``DatasetWriter._save_episode_data``'s ``embed_images`` and ``datasets.Dataset``: the per-row
   ``embed_images`` pass changes nothing when no feature is an image (LiMo stores images as video), and the
-  episode's short-lived table is given a random fingerprint instead of a hash of all of its data (about
-  0.7 s per 500 frames with maps). No hook either.
+  episode's short-lived table is given a random fingerprint instead of a hash of all of its data (it only
+  lives until its rows are written). No hook either.
 - ``aggregate_datasets``'s data step ``aggregate_data`` (lerobot.datasets.aggregate): it round-trips every
   data file through pandas, which fails for multi-dimensional features once ``datasets`` is imported
   (pyarrow ``ArrowTypeError: Did not pass numpy.dtype object`` for ``observation.goal``, (G, 3)). The

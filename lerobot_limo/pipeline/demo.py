@@ -195,30 +195,58 @@ def planner_config(cfg: DemoConfig) -> PlannerConfig:
     return cfg.planner
 
 
-def convert_missions(cfg: DemoConfig, out: Path, missions):
-    from converters.to_lerobot import WriterConfig, format_summary
+def convert_synthetic_missions(
+    bags: Path,
+    out: Path,
+    test_missions: list[str],
+    repo_id: str,
+    image_size: tuple[int, int],
+    fps: int,
+    geometric: GeometricLabelConfig,
+    planner: PlannerConfig,
+    device: str,
+    progress: bool = True,
+):
+    """Convert the synthetic missions under ``bags`` into ``out/dataset`` at the network's ``image_size``
+    with elevation maps and ``geometric``'s slots; ``test_missions`` form the test split (``out/split.yaml``),
+    every other mission trains. Returns ``(root, reports)`` of `lerobot_limo.pipeline.convert.convert`.
+    Also used by benchmarks/paper_effect.py."""
+    from converters.to_lerobot import WriterConfig
     from lerobot_limo.pipeline.convert import ConvertConfig, GeometricConfig, GrandTourBagsSource, convert
 
     split_file = out / "split.yaml"
-    split_file.write_text(
-        "default: train\ntest:\n" + "".join(f"  - '{name}'\n" for name, role, _ in missions if role == "test")
+    split_file.write_text("default: train\ntest:\n" + "".join(f"  - '{name}'\n" for name in test_missions))
+    return convert(
+        ConvertConfig(
+            source=GrandTourBagsSource(path=bags),
+            repo_id=repo_id,
+            root=out / "dataset",
+            writer=WriterConfig(
+                image_height=image_size[0], image_width=image_size[1], with_elevation=True, fps=fps
+            ),
+            split_file=split_file,
+            geometric=GeometricConfig(**{f.name: getattr(geometric, f.name) for f in fields(geometric)}),
+            planner=planner,
+            device="cuda" if device.startswith("cuda") else "cpu",
+            progress=progress,
+        )
     )
-    convert_cfg = ConvertConfig(
-        source=GrandTourBagsSource(path=out / "synthetic" / "bags"),
-        repo_id="local/limo_demo",
-        root=out / "dataset",
-        writer=WriterConfig(
-            image_height=cfg.policy.image_size[0],
-            image_width=cfg.policy.image_size[1],
-            with_elevation=True,
-            fps=cfg.camera_rate_hz,
-        ),
-        split_file=split_file,
-        geometric=GeometricConfig(**{f.name: getattr(cfg.geometric, f.name) for f in fields(cfg.geometric)}),
-        planner=cfg.planner,
-        device="cuda" if cfg.device.startswith("cuda") else "cpu",
+
+
+def convert_missions(cfg: DemoConfig, out: Path, missions):
+    from converters.to_lerobot import format_summary
+
+    root, reports = convert_synthetic_missions(
+        out / "synthetic" / "bags",
+        out,
+        [name for name, role, _ in missions if role == "test"],
+        "local/limo_demo",
+        cfg.policy.image_size,
+        cfg.camera_rate_hz,
+        cfg.geometric,
+        cfg.planner,
+        cfg.device,
     )
-    root, reports = convert(convert_cfg)
     print(format_summary(reports))
     meta = json.loads((root / "meta" / "limo.json").read_text())
     summary = meta["geometric_labelling"]["summary"]
