@@ -1,4 +1,4 @@
-"""The bag files of one mission: opening them, their topic index, and reading messages that a damage cannot hide.
+"""The bag files of one mission: opening them, their topic index, and reads that a damage cannot cut short.
 
 :class:`BagFiles` reads ROS1 bags (one or several ``.bag`` files) and rosbag2 folders (sqlite3 or mcap
 storage) with rosbags; grid_map_msgs is registered from :mod:`converters.ros_types` when a bag does not embed

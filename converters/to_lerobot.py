@@ -8,17 +8,18 @@ map (nearest map within the tolerance, else all NaN).
 Streaming and memory: records are read once, in time order, with bounded buffers, by a reader thread
 (:class:`converters.prefetch.Prefetch`) that runs up to ``prefetch_frames`` frames ahead of the writer;
 JPEGs are decoded at reduced size in a thread pool and batches become rows in
-:class:`converters.frame_rows.FrameRows`; video is encoded while frames are added, by :mod:`converters.lerobot_writing` (LeRobot's writer with a
-streaming encoder that never drops a frame, and cheaper exact stats). The only per-mission growth is
-LeRobot's episode buffer, capped by ``max_episode_frames`` (a longer segment continues in a new episode of
+:class:`converters.frame_rows.FrameRows`; video is encoded while frames are added, by
+:mod:`converters.lerobot_writing` (LeRobot's writer with a streaming encoder that never drops a frame, and
+cheaper exact stats). The only per-mission growth is LeRobot's episode buffer, capped by ``max_episode_frames`` (a longer segment continues in a new episode of
 the same mission).
 
 Safety: everything is written to ``.<name>.partial`` beside the target and renamed onto the target only
 after ``finalize()``; an exception or Ctrl-C removes the partial folder, so the target never holds a
 half-written dataset. An existing target is refused unless ``overwrite=True``.
 
-This module owns the episodes and the files; its configuration is :class:`converters.writer_config.WriterConfig`,
-its per-mission reports :mod:`converters.reports`, the upload :mod:`converters.hub`.
+This module owns the episodes and the files; its configuration is
+:class:`converters.writer_config.WriterConfig`, its per-mission reports :mod:`converters.reports`, the upload
+:mod:`converters.hub`.
 
 Extra metadata: ``meta/limo.json`` (schema version, goal slots, per-episode mission, split, segment and time
 range, per-mission source, topics and counts) and ``meta/limo_frames.parquet`` (per frame: episode, frame
