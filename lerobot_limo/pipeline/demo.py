@@ -56,13 +56,16 @@ HONESTY_NOTE = (
 @dataclass
 class DemoPolicyConfig(SmallNetworkConfig):
     """The demo's network: the shared small network (`SmallNetworkConfig`, LimoConfig's own field names) and
-    its peak learning rate, passed to lerobot-train as ``--policy.<field>=<value>``.
-
-    Args:
-        optimizer_lr: peak learning rate of the one-cycle schedule.
-    """
+    its peak learning rate, passed to lerobot-train as ``--policy.<field>=<value>``."""
 
     optimizer_lr: float = 1e-3
+
+
+# draccus shows a group's class docstring as its --help: the network's Args, then the one field added here.
+DemoPolicyConfig.__doc__ = (
+    f"{DemoPolicyConfig.__doc__}\n\n    {SmallNetworkConfig.__doc__.strip()}\n"
+    "        optimizer_lr: peak learning rate of the one-cycle schedule.\n"
+)
 
 
 @dataclass
