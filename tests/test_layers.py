@@ -28,6 +28,7 @@ LAYERS = {
     "lerobot_limo.transforms": 1,
     "lerobot_limo.video_backend": 1,
     "lerobot_limo.cpu_features": 1,
+    "lerobot_limo.lerobot_compat": 1,
     # 2 data and worlds: mission readers, dataset writing, the simulator.
     "converters": 2,
     "lerobot_limo.sim": 2,
@@ -39,6 +40,7 @@ LAYERS = {
     "lerobot_limo.configuration_limo": 4,
     "lerobot_limo.modeling_limo": 4,
     "lerobot_limo.processor_limo": 4,
+    "lerobot_limo.small_network": 4,  # the small-network preset of the demo, benchmarks and tests
     "lerobot_limo.baselines": 4,  # the weight-free baseline policy types
     "lerobot_limo.evaluation": 4,
     "lerobot_limo.envs": 4,
