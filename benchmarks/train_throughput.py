@@ -39,9 +39,11 @@ STAGES = ("data", "preprocess", "forward: backbone", "forward: decoder + loss", 
 
 def small_network() -> dict:
     """The demo's small network (random DINOv2-shaped backbone), as limo-demo trains it."""
-    from lerobot_limo.cli.demo import DemoPolicyConfig
+    from dataclasses import asdict
 
-    return dict(vars(DemoPolicyConfig()))
+    from lerobot_limo.pipeline.demo import DemoPolicyConfig
+
+    return asdict(DemoPolicyConfig())
 
 
 def build(root: Path, network: str, batch_size: int, num_workers: int):
