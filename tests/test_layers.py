@@ -45,6 +45,7 @@ LAYERS = {
     "lerobot_limo.export": 4,
     "lerobot_limo.scaleout": 4,
     "lerobot_limo.runtime": 4,
+    "lerobot_limo.ros": 4,  # the ROS 1 nodes (limo-ros, limo-sim-ros); the only modules importing ROS
     # 5 entry points: the commands, the package's registration import, LeRobot's discovery shim.
     "lerobot_limo.cli": 5,
     "lerobot_policy_limo": 5,
