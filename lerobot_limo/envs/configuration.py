@@ -9,6 +9,8 @@ Observation keys and what LeRobot's eval loop makes of them (`lerobot.envs.utils
 env key         policy key                  content
 ==============  ==========================  ============================================================
 pixels/front    observation.images.front    front fisheye image at the robot's pose, (H, W, 3) uint8 RGB
+pixels/left     observation.images.left     left and right fisheye images, with ``cameras`` naming them
+pixels/right    observation.images.right
 agent_pos       observation.state           robot pose in the world [x, y, yaw]
 goal            observation.goal            goal in the current robot frame [x, y, yaw], every step
 elevation       observation.elevation       true robot-centric height map (200, 200), with_elevation
@@ -29,6 +31,7 @@ from lerobot.envs.configs import EnvConfig
 from lerobot_limo.control.follower import FollowerConfig
 from lerobot_limo.dataset_schema import (
     ACTION_KEY,
+    CAMERAS,
     DEFAULT_IMAGE_HW,
     ELEVATION_KEY,
     ELEVATION_SHAPE,
@@ -58,7 +61,9 @@ class LimoNavConfig(EnvConfig):
         fps: replanning rate in Hz (paper: 6); one env step is one period. Also the video frame rate.
         episode_time_s: time limit of an episode (s).
         control_hz: rate of the follower and of the collision and success checks within a step.
-        image_height / image_width: size of the rendered front image (LiMo's input: 308 x 476).
+        image_height / image_width: size of each rendered image (LiMo's input: 308 x 476).
+        cameras: the cameras rendered: ``[front]``, or ``[front,left,right]`` for side-camera checkpoints
+            (GrandTour's left and right HDR cameras, looking sideways).
         difficulty: world preset: "open" (flat, no obstacles), "mixed" (default) or "cluttered".
         world_size_m: side of the square world (m).
         world_seed: None draws a new world per episode from the episode seed; an int keeps that world and
@@ -82,6 +87,7 @@ class LimoNavConfig(EnvConfig):
     control_hz: float = 30.0
     image_height: int = DEFAULT_IMAGE_HW[0]
     image_width: int = DEFAULT_IMAGE_HW[1]
+    cameras: list[str] = field(default_factory=lambda: ["front"])
     difficulty: str = "mixed"
     world_size_m: float = 24.0
     world_seed: int | None = None
@@ -116,19 +122,22 @@ class LimoNavConfig(EnvConfig):
             )
         if self.world_size_m < 12.0:
             raise ValueError(f"env world_size_m must be at least 12 m, got {self.world_size_m}")
+        self.cameras = list(self.cameras)
+        if "front" not in self.cameras or any(c not in CAMERAS for c in self.cameras):
+            raise ValueError(
+                f"env cameras={self.cameras}; expected front and any of {CAMERAS}, e.g. [front,left,right]"
+            )
+        if len(set(self.cameras)) != len(self.cameras):
+            raise ValueError(f"env cameras={self.cameras} names a camera twice")
         h, w = self.image_height, self.image_width
-        self.features = {
-            ACTION_KEY: PolicyFeature(type=FeatureType.ACTION, shape=(NUM_WAYPOINTS, 3)),
-            "pixels/front": PolicyFeature(type=FeatureType.VISUAL, shape=(h, w, 3)),
-            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(3,)),
-            "goal": PolicyFeature(type=FeatureType.STATE, shape=(3,)),
-        }
-        self.features_map = {
-            ACTION_KEY: ACTION_KEY,
-            "pixels/front": image_key("front"),
-            "agent_pos": STATE_KEY,
-            "goal": GOAL_KEY,
-        }
+        self.features = {ACTION_KEY: PolicyFeature(type=FeatureType.ACTION, shape=(NUM_WAYPOINTS, 3))}
+        self.features_map = {ACTION_KEY: ACTION_KEY}
+        for camera in self.cameras:
+            self.features[f"pixels/{camera}"] = PolicyFeature(type=FeatureType.VISUAL, shape=(h, w, 3))
+            self.features_map[f"pixels/{camera}"] = image_key(camera)
+        self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(3,))
+        self.features["goal"] = PolicyFeature(type=FeatureType.STATE, shape=(3,))
+        self.features_map.update({"agent_pos": STATE_KEY, "goal": GOAL_KEY})
         if self.with_elevation:
             self.features["elevation"] = PolicyFeature(type=FeatureType.ENV, shape=ELEVATION_SHAPE)
             self.features_map["elevation"] = ELEVATION_KEY

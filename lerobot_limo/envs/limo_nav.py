@@ -115,7 +115,9 @@ class LimoNavEnv(gym.Env):
         self._max_episode_steps = cfg.episode_length  # read by lerobot-eval's rollout
         h, w = cfg.image_height, cfg.image_width
         spaces = {
-            "pixels": gym.spaces.Dict({"front": gym.spaces.Box(0, 255, (h, w, 3), np.uint8)}),
+            "pixels": gym.spaces.Dict(
+                {camera: gym.spaces.Box(0, 255, (h, w, 3), np.uint8) for camera in cfg.cameras}
+            ),
             "agent_pos": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32),
             "goal": gym.spaces.Box(-np.inf, np.inf, (3,), np.float32),
         }
@@ -137,7 +139,9 @@ class LimoNavEnv(gym.Env):
             return
         cfg = self.config
         self.world = worlds.make_world(world_seed, cfg.world_size_m, cfg.difficulty)
-        self.renderer = worlds.make_renderer(self.world, (cfg.image_height, cfg.image_width))
+        hw = (cfg.image_height, cfg.image_width)
+        self.renderers = {camera: worlds.make_renderer(self.world, hw, camera) for camera in cfg.cameras}
+        self.renderer = self.renderers["front"]
         self.gridmap = GridMap(self.world.height, self.world.resolution, self.world.origin_xy)
         self.clearance = ndimage.distance_transform_edt(~self.world.obstacle) * self.world.resolution
         self._footprint = footprint_points(self.world.resolution)
@@ -204,11 +208,18 @@ class LimoNavEnv(gym.Env):
         self.episode_record = None
         return self._observation(), self._info()
 
+    def camera_images(self) -> dict[str, np.ndarray]:
+        """RGB images ``(H, W, 3)`` of every configured camera at the robot's current pose."""
+        ep = self.episode
+        return {  # the renderer draws BGR
+            camera: np.ascontiguousarray(renderer.render(ep.pose, ep.z)[..., ::-1])
+            for camera, renderer in self.renderers.items()
+        }
+
     def _observation(self) -> dict:
         ep = self.episode
-        image = self.renderer.render(ep.pose, ep.z)[..., ::-1]  # BGR -> RGB
         obs = {
-            "pixels": {"front": np.ascontiguousarray(image)},
+            "pixels": self.camera_images(),
             "agent_pos": ep.pose.astype(np.float32),
             "goal": se2.relative(ep.pose, ep.goal).astype(np.float32),
         }
@@ -249,19 +260,9 @@ class LimoNavEnv(gym.Env):
         ticks = max(1, round(cfg.control_hz / cfg.fps))
         dt = 1.0 / (cfg.fps * ticks)
         for _ in range(ticks):
-            twist = self.follower.command(se2.relative(plan_pose, ep.pose), dt)
-            new_pose = integrate(ep.pose, twist, dt)
-            ep.driven_m += float(np.linalg.norm(new_pose[:2] - ep.pose[:2]))
-            ep.pose = new_pose
-            if self.collides(ep.pose):
-                ep.outcome = "collision"
+            if self.drive(self.follower.command(se2.relative(plan_pose, ep.pose), dt), dt) is not None:
                 break
-            if self.field.distance(ep.pose[:2], ep.goal[:2]) <= cfg.success_radius_m:
-                ep.outcome = "success"
-                break
-        ground = float(self.gridmap.sample(ep.pose[None, :2])[0])
-        if np.isfinite(ground):  # the legs absorb steps: the base height follows the ground smoothly
-            ep.z += 0.5 * (ground + BASE_HEIGHT_ABOVE_GROUND_M - ep.z)
+        self.follow_ground()
         ep.steps += 1
         truncated = ep.outcome is None and ep.steps >= cfg.episode_length
         if truncated:
@@ -269,10 +270,37 @@ class LimoNavEnv(gym.Env):
         terminated = ep.outcome in ("success", "collision")
         reward = 0.0
         if ep.outcome is not None:
-            ep.final_distance_m = self.field.distance(ep.pose[:2], ep.goal[:2])
-            self.episode_record = self._record()
-            reward = self.episode_record["spl"]
+            reward = self.finish(ep.outcome)["spl"]
         return self._observation(), reward, terminated, truncated, self._info()
+
+    def drive(self, twist: np.ndarray, dt: float) -> str | None:
+        """Move the robot by the body twist ``[vx, vy, wz]`` for ``dt`` seconds (one control tick); the
+        episode's outcome when this tick ends it ("collision", "success"), else None. Also the motion model
+        of limo-sim-ros, which integrates the Twist commands it receives with it."""
+        ep = self.episode
+        new_pose = integrate(ep.pose, twist, dt)
+        ep.driven_m += float(np.linalg.norm(new_pose[:2] - ep.pose[:2]))
+        ep.pose = new_pose
+        if self.collides(ep.pose):
+            ep.outcome = "collision"
+        elif self.field.distance(ep.pose[:2], ep.goal[:2]) <= self.config.success_radius_m:
+            ep.outcome = "success"
+        return ep.outcome
+
+    def follow_ground(self) -> None:
+        """The base height follows the ground smoothly (the legs absorb steps); once per replanning period."""
+        ep = self.episode
+        ground = float(self.gridmap.sample(ep.pose[None, :2])[0])
+        if np.isfinite(ground):
+            ep.z += 0.5 * (ground + BASE_HEIGHT_ABOVE_GROUND_M - ep.z)
+
+    def finish(self, outcome: str) -> dict:
+        """End the episode with ``outcome`` and return its record (also kept as ``episode_record``)."""
+        ep = self.episode
+        ep.outcome = outcome
+        ep.final_distance_m = self.field.distance(ep.pose[:2], ep.goal[:2])
+        self.episode_record = self._record()
+        return self.episode_record
 
     def _record(self) -> dict:
         ep = self.episode

@@ -16,7 +16,6 @@ from lerobot_limo.control.follower import FollowerConfig
 from lerobot_limo.envs.configuration import LimoNavConfig
 from lerobot_limo.sim.robot import (
     BASE_FRAME,
-    CAMERA_INFO_TOPIC,
     ODOM_FRAME,
     STATE_TOPIC,
     grandtour_camera_name,
@@ -35,8 +34,11 @@ def camera_image_topic(camera: str) -> str:
     return image_topic(grandtour_camera_name(camera))
 
 
-def camera_info_topic(camera: str) -> str:
-    return CAMERA_INFO_TOPIC.format(side=camera)
+def camera_info_topic_beside(image_topic: str) -> str:
+    """The CameraInfo topic of an image topic, as ROS camera drivers name it (``/cam/image_raw/compressed``
+    and ``/cam/image_raw`` -> ``/cam/camera_info``; GrandTour's ``/boxi/hdr/front/camera_info``)."""
+    base = image_topic.removesuffix("/compressed")
+    return base.rsplit("/", 1)[0] + "/camera_info"
 
 
 @dataclass

@@ -91,6 +91,7 @@ class LocalPlannerNode:
         self.odom_frame: str | None = None
         self.base_frame: str | None = None
         self.goal: np.ndarray | None = None  # in the odometry frame
+        self.pending_goal: PoseStamped | None = None
         self.plan: tuple[np.ndarray, np.ndarray] | None = None  # (planning pose in odom, path in robot frame)
         self.follower = PathFollower(config.follower)
         self.last_planned: object | None = None
@@ -117,17 +118,19 @@ class LocalPlannerNode:
                 self.history.append((stamp, pose))
             self.odom_frame = _frame(msg.header.frame_id)
             self.base_frame = _frame(msg.child_frame_id)
+            pending, self.pending_goal = self.pending_goal, None
+        if pending is not None:  # a goal that came before the first odometry (e.g. a latched one)
+            self._on_goal(pending)
 
     def _on_goal(self, msg: PoseStamped) -> None:
         frame = _frame(msg.header.frame_id)
         goal = messages.pose_se2(msg.pose)
         with self.lock:
             if self.odometry is None:
-                refusal = (
-                    f"goal in frame '{frame}' refused: no odometry on {self.config.topics.odometry} yet, so no "
-                    "frame is known; stopping"
-                )
-            elif frame == self.odom_frame:
+                self.pending_goal = msg
+                logger.info("goal in frame '%s' held until the first odometry names the frames", frame)
+                return
+            if frame == self.odom_frame:
                 refusal = None
                 self.goal = goal
             elif frame == self.base_frame:
