@@ -4,7 +4,7 @@ PYTHON ?= $(shell for p in python3.12 $(wildcard /root/.pyenv/versions/3.12*/bin
 VENV := .venv
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: test demo lint install clean
+.PHONY: test demo lint install clean ros
 
 install: $(STAMP)
 
@@ -21,6 +21,11 @@ test: $(STAMP)
 # The zero-download demo (about 5 minutes on a quiet 2-core CPU); pass flags with DEMO_ARGS="--device=cuda ...".
 demo: $(STAMP)
 	HF_HUB_OFFLINE=1 $(VENV)/bin/limo-demo --overwrite=true $(DEMO_ARGS)
+
+# Debian's ROS 1 (rosmaster, rospy, rosbag, the common messages) for limo-ros, limo-sim-ros and their tests
+# (the same line is in .ci/run; lerobot_limo/ros/rospy_env.py names the same packages). Run as root.
+ros:
+	apt-get update && apt-get install -y ros-core python3-rospy python3-rosbag python3-sensor-msgs python3-nav-msgs python3-geometry-msgs python3-tf2-msgs python3-std-msgs python3-diagnostic-msgs
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
