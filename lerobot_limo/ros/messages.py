@@ -84,7 +84,7 @@ def decode_image(message, topic: str):
     """(header stamp, RGB uint8 (H, W, 3)) of a CompressedImage or Image; grey (mono8) images are repeated to
     three channels. InputError naming the topic for anything else."""
     where = f"topic {topic}"
-    if isinstance(message, CompressedImage):
+    if message._type == "sensor_msgs/CompressedImage":  # also the classes rosbag generates
         rgb = decode_colour_image(bytes(message.data), where)
     elif str(message.encoding).lower() in GREY_ENCODINGS:
         data = np.frombuffer(bytes(message.data), dtype=np.uint8)
