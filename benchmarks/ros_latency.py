@@ -136,11 +136,13 @@ class Robot:
 
 
 def measure(robot: Robot, ros_env: dict, case: str, args, log_dir: Path) -> dict:
-    command = [
-        sys.executable, "-m", "lerobot_limo.cli.ros", "--policy.type=limo", "--policy.pretrained_backbone=",
-        "--policy.device=cpu", f"--policy.use_amp={'true' if case == 'bf16' else 'false'}",
-        f"--threads={args.threads}", f"--rate_hz={args.rate_hz}", "--stale_s=2.0",
-    ]  # fmt: skip
+    policy = {
+        "fp32": ["--policy.type=limo", "--policy.pretrained_backbone=", "--policy.use_amp=false"],
+        "bf16": ["--policy.type=limo", "--policy.pretrained_backbone=", "--policy.use_amp=true"],
+        "straight_line": ["--policy.type=limo_straight_line"],  # no network: the ROS side's own cost
+    }[case]
+    command = [sys.executable, "-m", "lerobot_limo.cli.ros", *policy, "--policy.device=cpu"]
+    command += [f"--threads={args.threads}", f"--rate_hz={args.rate_hz}", "--stale_s=2.0"]
     env = {**os.environ, **ros_env, "HF_HUB_OFFLINE": "1"}
     env["PYTHONPATH"] = f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"
     log = open(log_dir / f"limo-ros-{case}.log", "wb")  # noqa: SIM115
@@ -180,7 +182,7 @@ def main() -> None:
     parser.add_argument("--rate_hz", type=float, default=6.0, help="limo-ros --rate_hz")
     parser.add_argument("--camera_hz", type=float, default=10.0, help="camera frame rate")
     parser.add_argument("--warmup_paths", type=int, default=5, help="paths before the window opens")
-    parser.add_argument("--cases", default="fp32,bf16")
+    parser.add_argument("--cases", default="fp32,bf16,straight_line", help="fp32, bf16, straight_line")
     parser.add_argument("--output", type=Path, default=None, help="JSON of the results")
     args = parser.parse_args()
     jpeg = camera_jpeg()
