@@ -26,7 +26,7 @@ DEBIAN_PACKAGES = (
     "ros-core python3-rospy python3-rosbag python3-sensor-msgs python3-nav-msgs python3-geometry-msgs "
     "python3-tf2-msgs python3-std-msgs python3-diagnostic-msgs"
 )
-INSTALL_COMMAND = f"sudo apt-get install -y {DEBIAN_PACKAGES}"
+INSTALL_COMMAND = f"apt-get update && apt-get install -y {DEBIAN_PACKAGES} (as root; or: make ros)"
 
 
 class RosUnavailable(RuntimeError):
