@@ -16,6 +16,8 @@ from lerobot_limo.control.follower import FollowerConfig
 from lerobot_limo.envs.configuration import LimoNavConfig
 from lerobot_limo.sim.robot import (
     BASE_FRAME,
+    ELEVATION_LAYER,
+    ELEVATION_TOPIC,
     ODOM_FRAME,
     STATE_TOPIC,
     grandtour_camera_name,
@@ -56,6 +58,8 @@ class NodeTopics:
             time).
         cmd_vel: ``geometry_msgs/Twist`` velocity commands of the follower; empty: no follower, paths only.
         status: ``std_msgs/String``, about once a second: replans/s, latency, stale inputs, goal.
+        elevation: ``grid_map_msgs/GridMap`` in the odometry frame, subscribed only for
+            ``--policy.type=limo_planner`` (the geometric planner plans on it).
     """
 
     image: str = camera_image_topic("front")
@@ -66,6 +70,7 @@ class NodeTopics:
     path: str = PATH_TOPIC
     cmd_vel: str = CMD_VEL_TOPIC
     status: str = STATUS_TOPIC
+    elevation: str = ELEVATION_TOPIC
 
     def camera_topic(self, camera: str) -> str:
         return {"front": self.image, "left": self.image_left, "right": self.image_right}[camera]
@@ -78,8 +83,7 @@ class LimoRosConfig:
     Args:
         policy: the planner, as lerobot-eval takes it: ``--policy.path=DIR_OR_REPO`` (a LiMo checkpoint), or
             ``--policy.type=limo_straight_line`` / ``limo_planner`` (weight-free baselines; limo_planner
-            needs an elevation map, which limo-ros does not subscribe to, so only limo_straight_line runs
-            here) or ``--policy.type=limo`` (random weights: for timing only). ``--policy.use_amp=true``
+            plans on the elevation map of ``--topics.elevation``) or ``--policy.type=limo`` (random weights: for timing only). ``--policy.use_amp=true``
             runs LiMo under bfloat16 autocast.
         device: "cpu" or "cuda" (overrides ``--policy.device``).
         topics: topic names (``--topics.image``, ``--topics.odometry``, ``--topics.goal``, ...).
@@ -87,6 +91,8 @@ class LimoRosConfig:
             never builds a queue of stale images.
         control_hz: rate of the follower's Twist commands (zeros whenever it must stand still).
         stale_s: an image or odometry older than this (time since it arrived) stops the robot.
+        elevation_stale_s: the same for the elevation map (limo_planner; maps come slower).
+        elevation_layer: the GridMap layer limo_planner plans on.
         goal_radius_m: the goal is reached (and cleared: the robot stops) within this distance.
         follower: the lookahead path follower's limits and gains (``--follower.max_vx`` ...).
         threads: torch CPU threads (0: torch's default).
@@ -100,6 +106,8 @@ class LimoRosConfig:
     rate_hz: float = 6.0
     control_hz: float = 30.0
     stale_s: float = 0.5
+    elevation_stale_s: float = 2.0
+    elevation_layer: str = ELEVATION_LAYER
     goal_radius_m: float = 0.5
     follower: FollowerConfig = field(default_factory=FollowerConfig)
     threads: int = 0
@@ -107,7 +115,14 @@ class LimoRosConfig:
     status_period_s: float = 1.0
 
     def __post_init__(self):
-        for name in ("rate_hz", "control_hz", "stale_s", "goal_radius_m", "status_period_s"):
+        for name in (
+            "rate_hz",
+            "control_hz",
+            "stale_s",
+            "elevation_stale_s",
+            "goal_radius_m",
+            "status_period_s",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"--{name} must be > 0, got {getattr(self, name)}")
         if self.threads < 0:
@@ -126,6 +141,8 @@ class SimTopics:
         goal: where the episode's goal is published (``geometry_msgs/PoseStamped`` in ``odom``, latched);
             empty: not published (send goals yourself, e.g. from RViz).
         events: ``std_msgs/String`` JSON lines: start, collision, arrival, timeout (latched).
+        elevation: the true height map around the robot, ``grid_map_msgs/GridMap`` in ``odom`` (layer
+            ``elevation``), for ``limo-ros --policy.type=limo_planner``.
     """
 
     image: str = camera_image_topic("front")
@@ -135,6 +152,7 @@ class SimTopics:
     cmd_vel: str = CMD_VEL_TOPIC
     goal: str = GOAL_TOPIC
     events: str = EVENTS_TOPIC
+    elevation: str = ELEVATION_TOPIC
 
     def camera_topic(self, camera: str) -> str:
         return {"front": self.image, "left": self.image_left, "right": self.image_right}[camera]
@@ -154,6 +172,8 @@ class SimRosConfig:
         camera_hz: camera frame rate.
         odometry_hz: odometry and /tf rate; the robot's motion is integrated at ``--env.control_hz``.
         jpeg_quality: JPEG quality of the compressed images.
+        elevation_hz: rate of the elevation map (0: none).
+        elevation_window_m: side of the square elevation map around the robot (m).
         cmd_timeout_s: a Twist older than this is dropped (the robot stands), as a robot's watchdog.
         odom_frame / base_frame: frame names (GrandTour's).
         start_delay_s: seconds between start-up and the first goal (subscribers connect meanwhile).
@@ -167,6 +187,8 @@ class SimRosConfig:
     camera_hz: float = 10.0
     odometry_hz: float = 50.0
     jpeg_quality: int = 90
+    elevation_hz: float = 2.0
+    elevation_window_m: float = 12.0
     cmd_timeout_s: float = 0.5
     odom_frame: str = ODOM_FRAME
     base_frame: str = BASE_FRAME
@@ -177,6 +199,11 @@ class SimRosConfig:
         for name in ("camera_hz", "odometry_hz", "cmd_timeout_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"--{name} must be > 0, got {getattr(self, name)}")
+        if self.elevation_hz < 0 or self.elevation_window_m < 8.0:
+            raise ValueError(
+                f"--elevation_hz must be >= 0 and --elevation_window_m >= 8 (the planner's map), got "
+                f"{self.elevation_hz}, {self.elevation_window_m}"
+            )
         if self.episodes < 0:
             raise ValueError(f"--episodes must be >= 0, got {self.episodes}")
         if not 1 <= self.jpeg_quality <= 100:

@@ -10,12 +10,14 @@ import math
 import cv2
 import numpy as np
 
+from converters import ros_types
 from lerobot_limo import se2
 from lerobot_limo.ros.rospy_env import import_rospy
 from lerobot_limo.runtime.sources import InputError, decode_colour_image, raw_image_rgb
 from lerobot_limo.transforms import pose_from_matrix
 
 rospy = import_rospy()
+import genpy  # noqa: E402
 from geometry_msgs.msg import (  # noqa: E402  (after the ROS path is set)
     Pose,
     PoseStamped,
@@ -148,3 +150,50 @@ def transform_message(parent: str, child: str, stamp, matrix: np.ndarray) -> Tra
 
 def tf_message(transforms: list[TransformStamped]) -> TFMessage:
     return TFMessage(transforms=transforms)
+
+
+# --------------------------------------------------------------------------------------------------------
+# grid_map_msgs/GridMap: Debian has no grid_map_msgs package, so maps travel as their serialized bytes under
+# the real type name and checksum, and are encoded and decoded with converters.ros_types (rosbags).
+
+GRIDMAP_ROS_TYPE = "grid_map_msgs/GridMap"
+_STORE = ros_types.ros1_typestore()
+_GRIDMAP_DEF, _GRIDMAP_MD5 = _STORE.generate_msgdef(ros_types.GRIDMAP_TYPE, ros_version=1)
+
+
+class RawGridMap(genpy.Message):
+    """A grid_map_msgs/GridMap as its ROS 1 serialized bytes (type name and checksum are the real ones, so
+    it talks to grid_map publishers and subscribers)."""
+
+    _type, _md5sum, _full_text, _has_header = GRIDMAP_ROS_TYPE, _GRIDMAP_MD5, _GRIDMAP_DEF, False
+    __slots__ = ["raw"]
+    _slot_types = ["uint8[]"]
+
+    def __init__(self, raw: bytes = b""):
+        self.raw = raw
+
+    def serialize(self, buff):
+        buff.write(self.raw)
+
+    def deserialize(self, data):
+        self.raw = bytes(data)
+        return self
+
+
+def gridmap_message(
+    height: np.ndarray, resolution: float, origin_xy, frame_id: str, stamp, layer: str = "elevation"
+):
+    """A RawGridMap of one layer ``(nx, ny)`` indexed ``[x_idx, y_idx]`` (NaN: unknown)."""
+    msg = ros_types.encode_gridmap(
+        _STORE, {layer: np.asarray(height, np.float32)}, resolution, origin_xy, frame_id, stamp.to_nsec()
+    )
+    return RawGridMap(_STORE.serialize_ros1(msg, ros_types.GRIDMAP_TYPE))
+
+
+def decode_gridmap(raw: RawGridMap, layer: str, topic: str):
+    """(GridMap of ``layer``, its frame) of a RawGridMap; InputError naming the topic when unreadable."""
+    try:
+        msg = _STORE.deserialize_ros1(raw.raw, ros_types.GRIDMAP_TYPE)
+        return ros_types.decode_gridmap_layer(msg, layer)
+    except (KeyError, ValueError, IndexError) as err:
+        raise InputError(f"topic {topic}: not a usable grid_map_msgs/GridMap ({err})") from None

@@ -30,6 +30,7 @@ import numpy as np
 
 from lerobot_limo import se2
 from lerobot_limo.control import PathFollower
+from lerobot_limo.gridmap import robot_centric_crop
 from lerobot_limo.ros import messages
 from lerobot_limo.ros.config import LimoRosConfig
 from lerobot_limo.runtime.sources import InputError
@@ -87,6 +88,8 @@ class LocalPlannerNode:
         self.new_image = threading.Event()
         self.images: dict[str, Latest | None] = dict.fromkeys(self.cameras)
         self.odometry: Latest | None = None  # message: (stamp_s, pose)
+        self.needs_elevation = bool(getattr(planner, "needs_elevation", False))
+        self.elevation: Latest | None = None  # message: a RawGridMap
         self.history: collections.deque = collections.deque(maxlen=ODOMETRY_HISTORY)
         self.odom_frame: str | None = None
         self.base_frame: str | None = None
@@ -108,6 +111,10 @@ class LocalPlannerNode:
             self.images[camera] = Latest(time.monotonic(), message)
         if camera == self.cameras[0]:
             self.new_image.set()
+
+    def _on_elevation(self, message) -> None:
+        with self.lock:
+            self.elevation = Latest(time.monotonic(), message)
 
     def _on_odometry(self, msg: Odometry) -> None:
         pose = messages.pose_se2(msg.pose.pose)
@@ -174,6 +181,11 @@ class LocalPlannerNode:
                 stale.append(f"{name} (none yet)")
             elif now - latest.received > limit:
                 stale.append(f"{name} ({now - latest.received:.1f} s old)")
+        if self.needs_elevation:
+            if self.elevation is None:
+                stale.append("elevation map (none yet)")
+            elif now - self.elevation.received > self.config.elevation_stale_s:
+                stale.append(f"elevation map ({now - self.elevation.received:.1f} s old)")
         return stale
 
     def _decode(self, camera: str, latest: Latest):
@@ -188,6 +200,17 @@ class LocalPlannerNode:
         return messages.decode_image(message, topic)
 
     # ---------------------------------------------------------------------------------------------------
+    def _robot_centric_map(self, latest: Latest, pose: np.ndarray, odom_frame: str) -> np.ndarray:
+        """The newest elevation map as the planner's 200 x 200 robot-centric crop at ``pose``."""
+        topic = self.config.topics.elevation
+        gridmap, frame = messages.decode_gridmap(latest.message, self.config.elevation_layer, topic)
+        if _frame(frame) != odom_frame:
+            raise InputError(
+                f"topic {topic}: the elevation map is in frame '{frame}'; limo-ros needs it in the odometry frame "
+                f"'{odom_frame}'"
+            )
+        return robot_centric_crop(gridmap, pose)
+
     def _plan_once(self) -> None:
         with self.lock:
             goal, front = self.goal, self.images[self.cameras[0]]
@@ -206,8 +229,13 @@ class LocalPlannerNode:
         started = time.monotonic()
         with self.lock:
             pose = self._pose_at(stamp) if stamp > 0 else self.odometry.message[1]
-            odom_frame = self.odom_frame
-        path = self.planner(views, se2.relative(pose, goal))
+            odom_frame, elevation = self.odom_frame, self.elevation
+        if self.needs_elevation:
+            path = self.planner(
+                views, se2.relative(pose, goal), self._robot_centric_map(elevation, pose, odom_frame)
+            )
+        else:
+            path = self.planner(views, se2.relative(pose, goal))
         if not np.isfinite(path).all():
             logger.warning("the policy returned non-finite waypoints; the path is dropped")
             return
@@ -331,6 +359,10 @@ class LocalPlannerNode:
                 buff_size=2**26,
             )
         rospy.Subscriber(topics.odometry, Odometry, self._on_odometry, queue_size=10)
+        if self.needs_elevation:
+            rospy.Subscriber(
+                topics.elevation, messages.RawGridMap, self._on_elevation, queue_size=1, buff_size=2**26
+            )
         rospy.Subscriber(topics.goal, PoseStamped, self._on_goal, queue_size=2)
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: self.stop_event.set())

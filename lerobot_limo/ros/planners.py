@@ -5,7 +5,8 @@
 - ``--policy.type=limo`` without a path: random weights (LeRobot's `make_policy` on the limo_nav features),
   for timing only;
 - ``--policy.type=limo_straight_line``: the weight-free baseline (no image needed; the node still requires
-  fresh images, so a silent camera stops the robot whatever the policy).
+  fresh images, so a silent camera stops the robot whatever the policy);
+- ``--policy.type=limo_planner``: the geometric MPPI planner on the robot-centric elevation map.
 """
 
 from __future__ import annotations
@@ -15,10 +16,10 @@ import logging
 import numpy as np
 import torch
 
-from lerobot_limo.dataset_schema import GOAL_KEY, NUM_WAYPOINTS
+from lerobot_limo.dataset_schema import ELEVATION_KEY, GOAL_KEY, NUM_WAYPOINTS
 
 logger = logging.getLogger(__name__)
-SUPPORTED_TYPES = ("limo", "limo_straight_line")
+SUPPORTED_TYPES = ("limo", "limo_straight_line", "limo_planner")
 
 
 class PolicyPlanner:
@@ -39,11 +40,11 @@ class PolicyPlanner:
         if kind not in SUPPORTED_TYPES:
             raise ValueError(
                 f"--policy.type={kind} is not supported by limo-ros; expected a LiMo checkpoint "
-                f"(--policy.path) or one of {SUPPORTED_TYPES} (limo_planner plans on an elevation map, which "
-                "limo-ros does not subscribe to)"
+                f"(--policy.path) or one of {SUPPORTED_TYPES}"
             )
         device = device or policy_config.device or "cpu"
         self.kind = kind
+        self.needs_elevation = kind == "limo_planner"
         self.cameras: tuple[str, ...] = tuple(getattr(policy_config, "cameras", ("front",)))
         self.use_amp = bool(getattr(policy_config, "use_amp", False))
         pretrained = getattr(policy_config, "pretrained_path", None)
@@ -53,7 +54,7 @@ class PolicyPlanner:
             self._paths = TorchPaths(policy, str(pretrained))
         else:
             policy_config.device = device
-            env = LimoNavConfig(cameras=list(self.cameras), with_elevation=False)
+            env = LimoNavConfig(cameras=list(self.cameras), with_elevation=self.needs_elevation)
             policy = make_policy(policy_config, env_cfg=env).eval()
             if kind == "limo":
                 logger.warning("--policy.type=limo without --policy.path: random weights (timing only)")
@@ -64,16 +65,23 @@ class PolicyPlanner:
 
     @staticmethod
     def _baseline(policy):
-        def paths(views: list[np.ndarray], goals: np.ndarray) -> np.ndarray:
-            goal = torch.as_tensor(np.asarray(goals, dtype=np.float32).reshape(-1, 3))
+        def paths(views: list[np.ndarray], goals: np.ndarray, elevation: np.ndarray | None) -> np.ndarray:
+            batch = {GOAL_KEY: torch.as_tensor(np.asarray(goals, dtype=np.float32).reshape(-1, 3))}
+            if elevation is not None:
+                batch[ELEVATION_KEY] = torch.as_tensor(np.asarray(elevation, dtype=np.float32))[None]
             with torch.inference_mode():
-                return policy.predict_action_chunk({GOAL_KEY: goal}).cpu().numpy()
+                return policy.predict_action_chunk(batch).cpu().numpy()
 
         return paths
 
-    def __call__(self, views: list[np.ndarray], goal: np.ndarray) -> np.ndarray:
-        """The path ``(50, 3)`` [x, y, yaw] to ``goal`` [x, y, yaw] (robot frame) from RGB ``views``."""
-        paths = np.asarray(self._paths(views, np.asarray(goal, dtype=np.float32)[None]), dtype=np.float64)
+    def __call__(
+        self, views: list[np.ndarray], goal: np.ndarray, elevation: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The path ``(50, 3)`` [x, y, yaw] to ``goal`` [x, y, yaw] (robot frame) from RGB ``views`` (and, for
+        limo_planner, the robot-centric elevation map ``(200, 200)``)."""
+        goals = np.asarray(goal, dtype=np.float32)[None]
+        raw = self._paths(views, goals, elevation) if self.kind != "limo" else self._paths(views, goals)
+        paths = np.asarray(raw, dtype=np.float64)
         path = paths.reshape(-1, paths.shape[-2], 3)[0]
         if path.shape != (NUM_WAYPOINTS, 3):
             raise RuntimeError(

@@ -100,6 +100,31 @@ class SimRobotNode:
         )
         self.tf_pub.publish(messages.tf_message([transform]))
 
+    def _elevation_loop(self) -> None:
+        """The true height map in a window around the robot (what an elevation mapping would give)."""
+        cfg = self.config
+        period = 1.0 / cfg.elevation_hz
+        next_tick = time.monotonic()
+        while not self.stop_event.is_set():
+            world = self.env.world
+            with self.lock:
+                pose = self.env.episode.pose.copy()
+            res = world.resolution
+            half = int(round(cfg.elevation_window_m / (2 * res)))
+            centre = np.floor((pose[:2] - np.asarray(world.origin_xy)) / res).astype(int)
+            nx, ny = world.height.shape
+            i0, j0 = np.clip(centre - half, 0, [nx, ny])
+            i1, j1 = np.clip(centre + half, 0, [nx, ny])
+            if i1 > i0 and j1 > j0:
+                origin = np.asarray(world.origin_xy) + np.array([i0, j0]) * res
+                self.elevation_pub.publish(
+                    messages.gridmap_message(
+                        world.height[i0:i1, j0:j1], res, origin, cfg.odom_frame, rospy.Time.now()
+                    )
+                )
+            next_tick = max(next_tick + period, time.monotonic())
+            self.stop_event.wait(max(0.0, next_tick - time.monotonic()))
+
     def _camera_loop(self) -> None:
         cfg = self.config
         period = 1.0 / cfg.camera_hz
@@ -221,6 +246,9 @@ class SimRobotNode:
         self._publish_odometry()
         camera = threading.Thread(target=self._camera_loop, name="limo-sim-camera", daemon=True)
         camera.start()
+        if cfg.elevation_hz > 0:
+            self.elevation_pub = rospy.Publisher(topics.elevation, messages.RawGridMap, queue_size=1)
+            threading.Thread(target=self._elevation_loop, name="limo-sim-elevation", daemon=True).start()
         logger.info(
             "world %s (%s), cameras %s on %s; odometry %s; commands from %s",
             self.env.episode.world_seed,
