@@ -76,6 +76,9 @@ def run_episode(work: Path, args) -> tuple[Path, dict]:
         for proc in reversed(procs):
             proc.send_signal(signal.SIGINT)
             proc.wait(timeout=30)
+        deadline = time.monotonic() + 20  # rosbag's recorder closes the bag just after the command exits
+        while not bag.is_file() and time.monotonic() < deadline:
+            time.sleep(0.2)
         log.close()
     return bag, json.loads(episodes.read_text())[0]
 

@@ -46,9 +46,64 @@ def _stop(process: subprocess.Popen, timeout: float = 10.0) -> None:
             process.wait()
 
 
+def run_episode(work: Path, policy: list[str], sim: list[str], recorded: list[str]) -> dict:
+    """limo-sim-ros (``sim`` flags) driven by limo-ros (``policy`` flags) on a fresh rosmaster, everything
+    recorded by ``rosbag record``; both with their default topics."""
+    bag = work / "run.bag"
+    with local_master(work / "ros_home") as ros_env:
+        env = {**os.environ, **ros_env, "HF_HUB_OFFLINE": "1"}
+        env["PYTHONPATH"] = f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"
+        logs = {name: open(work / f"{name}.log", "wb") for name in ("sim", "node", "record")}  # noqa: SIM115
+        record = subprocess.Popen(
+            ["rosbag", "record", "-O", str(bag), *recorded],
+            env=env,
+            stdout=logs["record"],
+            stderr=subprocess.STDOUT,
+        )
+        node = subprocess.Popen(
+            [sys.executable, "-m", "lerobot_limo.cli.ros", *policy, "--policy.device=cpu"],
+            env=env,
+            stdout=logs["node"],
+            stderr=subprocess.STDOUT,
+        )
+        simulator = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "lerobot_limo.cli.sim_ros",
+                *sim,
+                f"--output_json={work / 'episodes.json'}",
+            ],
+            env=env,
+            stdout=logs["sim"],
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            simulator.wait(timeout=300)
+        finally:
+            _stop(simulator)
+            time.sleep(0.5)  # the last odometry and events reach the recorder
+            _stop(node)
+            _stop(record, timeout=20)
+            # rosbag's recorder (a child of the rosbag command) closes the bag just after the command exits
+            deadline = time.monotonic() + 20
+            while not bag.is_file() and time.monotonic() < deadline:
+                time.sleep(0.2)
+            for log in logs.values():
+                log.close()
+    text = {name: (work / f"{name}.log").read_text() for name in logs}
+    assert simulator.returncode == 0, text["sim"]
+    assert bag.is_file(), text["record"]
+    return {
+        "work": work,
+        "bag": bag,
+        "episodes": json.loads((work / "episodes.json").read_text()),
+        "logs": text,
+    }
+
+
 @pytest.fixture(scope="module")
 def episode(tmp_path_factory):
-    work = tmp_path_factory.mktemp("ros_episode")
     topics = SimTopics()
     recorded = [
         topics.image,
@@ -60,62 +115,12 @@ def episode(tmp_path_factory):
         CMD_VEL_TOPIC,
         EVENTS_TOPIC,
     ]
-    with local_master(work / "ros_home") as ros_env:
-        env = {**os.environ, **ros_env, "HF_HUB_OFFLINE": "1"}
-        env["PYTHONPATH"] = f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"
-        logs = {name: open(work / f"{name}.log", "wb") for name in ("sim", "node", "record")}  # noqa: SIM115
-        bag = work / "run.bag"
-        record = subprocess.Popen(
-            ["rosbag", "record", "-O", str(bag), *recorded],
-            env=env,
-            stdout=logs["record"],
-            stderr=subprocess.STDOUT,
-        )
-        node = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "lerobot_limo.cli.ros",
-                "--policy.type=limo_straight_line",
-                "--policy.device=cpu",
-            ],
-            env=env,
-            stdout=logs["node"],
-            stderr=subprocess.STDOUT,
-        )
-        sim = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "lerobot_limo.cli.sim_ros",
-                "--env.difficulty=open",
-                f"--seed={SEED}",
-                "--env.episode_time_s=40",
-                "--start_delay_s=2",
-                f"--output_json={work / 'episodes.json'}",
-            ],  # fmt: skip
-            env=env,
-            stdout=logs["sim"],
-            stderr=subprocess.STDOUT,
-        )
-        try:
-            sim.wait(timeout=300)
-        finally:
-            _stop(sim)
-            time.sleep(0.5)  # the last odometry and events reach the recorder
-            _stop(node)
-            _stop(record, timeout=20)
-            for log in logs.values():
-                log.close()
-    text = {name: (work / f"{name}.log").read_text() for name in logs}
-    assert sim.returncode == 0, text["sim"]
-    assert bag.is_file(), text["record"]
-    return {
-        "work": work,
-        "bag": bag,
-        "episodes": json.loads((work / "episodes.json").read_text()),
-        "logs": text,
-    }
+    return run_episode(
+        tmp_path_factory.mktemp("ros_episode"),
+        ["--policy.type=limo_straight_line"],
+        ["--env.difficulty=open", f"--seed={SEED}", "--env.episode_time_s=40", "--start_delay_s=2"],
+        recorded,
+    )
 
 
 def test_straight_line_episode_arrives_over_ros(episode):
@@ -175,3 +180,17 @@ def test_recorded_run_converts_into_a_dataset(episode, tmp_path):
     assert np.linalg.norm(states[0, :2] - start[:2]) < 0.5
     assert np.linalg.norm(states[:, :2] - goal[:2], axis=1).min() < 1.5
     assert np.abs(se2.relative(states[0], start)[2]) < 0.2
+
+
+def test_planner_episode_over_ros_plans_on_the_elevation_map(tmp_path):
+    """limo_planner through limo-ros, on the GridMaps limo-sim-ros publishes: it reaches a goal on a mixed
+    world (seed 2) where the straight line to the goal runs into an obstacle."""
+    run = run_episode(
+        tmp_path,
+        ["--policy.type=limo_planner"],
+        ["--env.difficulty=mixed", "--seed=2", "--env.episode_time_s=60", "--start_delay_s=2"],
+        [EVENTS_TOPIC, SimTopics().elevation],
+    )
+    (record,) = run["episodes"]
+    assert record["outcome"] == "success", run["logs"]["sim"] + run["logs"]["node"]
+    assert "stale: none" in run["logs"]["node"]  # the elevation map arrived in time
