@@ -194,3 +194,37 @@ def test_planner_episode_over_ros_plans_on_the_elevation_map(tmp_path):
     (record,) = run["episodes"]
     assert record["outcome"] == "success", run["logs"]["sim"] + run["logs"]["node"]
     assert "stale: none" in run["logs"]["node"]  # the elevation map arrived in time
+
+
+def test_side_camera_checkpoint_plans_on_the_three_cameras(tmp_path):
+    """A LiMo checkpoint (``--policy.path``) with front, left and right cameras: limo-sim-ros renders the
+    three (``--env.cameras``), limo-ros subscribes to the three and publishes Paths planned on them."""
+    from limo_policy_helpers import save_tiny_checkpoint
+
+    checkpoint = save_tiny_checkpoint(tmp_path / "checkpoint", cameras=("front", "left", "right"))
+    topics = SimTopics()
+    cameras = [topics.image, topics.image_left, topics.image_right]
+    run = run_episode(
+        tmp_path,
+        [f"--policy.path={checkpoint}"],
+        [
+            "--env.difficulty=open",
+            f"--seed={SEED}",
+            "--env.cameras=[front,left,right]",
+            "--env.episode_time_s=5",
+        ],
+        [*cameras, PATH_TOPIC],
+    )
+    assert all(topic in run["logs"]["node"].split("planning on ")[1].splitlines()[0] for topic in cameras)
+    from lerobot_limo.ros.rospy_env import import_rospy
+
+    import_rospy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SyntaxWarning)
+        import rosbag
+
+    with rosbag.Bag(str(run["bag"])) as bag:
+        counts = {topic: bag.get_message_count(topic) for topic in [*cameras, PATH_TOPIC]}
+        paths = [msg for _, msg, _ in bag.read_messages(topics=[PATH_TOPIC])]
+    assert all(counts[topic] >= 20 for topic in cameras), counts  # 10 Hz each
+    assert counts[PATH_TOPIC] >= 3 and all(p.header.frame_id == "odom" and len(p.poses) == 50 for p in paths)
