@@ -103,6 +103,7 @@ class LocalPlannerNode:
         self.compute_ms: collections.deque = collections.deque(maxlen=50)
         self.last_twist = np.zeros(3)
         self.stop_reason = "no goal"
+        self._last_warning = ("", -math.inf)
 
     # ---------------------------------------------------------------------------------------------------
     # ROS callbacks: store the newest message only.
@@ -237,7 +238,7 @@ class LocalPlannerNode:
         else:
             path = self.planner(views, se2.relative(pose, goal))
         if not np.isfinite(path).all():
-            logger.warning("the policy returned non-finite waypoints; the path is dropped")
+            self._warn("the policy returned non-finite waypoints; the path is dropped")
             return
         self.path_pub.publish(messages.path_message(se2.compose(pose[None], path), odom_frame, header_stamp))
         done = time.monotonic()
@@ -248,6 +249,15 @@ class LocalPlannerNode:
             self.replan_times.append(done)
             self.compute_ms.append((done - started) * 1e3)
             self.latencies_ms.append((done - front.received) * 1e3)
+
+    def _warn(self, message: str, every_s: float = 5.0) -> bool:
+        """Log a warning, but the same one at most every ``every_s`` seconds (a bad input repeats per image)."""
+        now = time.monotonic()
+        if message == self._last_warning[0] and now - self._last_warning[1] < every_s:
+            return False
+        self._last_warning = (message, now)
+        logger.warning("%s", message)
+        return True
 
     def _planner_loop(self) -> None:
         """Plan on each new front image as it arrives, but no more often than ``rate_hz``: an image that
@@ -265,9 +275,10 @@ class LocalPlannerNode:
             try:
                 self._plan_once()
             except InputError as err:
-                logger.warning("%s", err)
-            except Exception:  # keep the node alive (the control loop stops the robot), but say why
-                logger.exception("planning failed")
+                self._warn(str(err))
+            except Exception as err:  # keep the node alive (the control loop stops the robot), but say why
+                if self._warn(f"planning failed: {type(err).__name__}: {err}"):
+                    logger.debug("planning failed", exc_info=True)
 
     # ---------------------------------------------------------------------------------------------------
     def _control_once(self, dt: float) -> np.ndarray:
