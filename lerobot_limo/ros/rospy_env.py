@@ -60,12 +60,23 @@ def rosmaster_executable() -> str | None:
     return shutil.which("rosmaster")
 
 
+ROS_MODULES = ("rospy", "rosbag", "sensor_msgs", "nav_msgs", "geometry_msgs", "std_msgs", "tf2_msgs", "genpy")
+
+
 def ros_available() -> str | None:
-    """None when rospy, the messages and rosmaster are all there, else why not (with the install line)."""
-    try:
-        import_rospy()
-    except RosUnavailable as err:
-        return str(err)
+    """None when rospy, the messages and rosmaster are all there, else why not (with the install line).
+
+    Only looks (nothing is imported and ``sys.path`` is left alone), so a test module can ask at collection."""
+    import importlib.machinery
+    import importlib.util
+
+    for module in ROS_MODULES:
+        found = importlib.util.find_spec(module) if module in sys.modules else None
+        if (
+            found is None
+            and importlib.machinery.PathFinder.find_spec(module, [*sys.path, DEBIAN_DIST_PACKAGES]) is None
+        ):
+            return f"ROS 1 is not installed (no {module}); install Debian's ROS 1 packages with: {INSTALL_COMMAND}"
     if rosmaster_executable() is None:
         return f"rosmaster is not installed; install Debian's ROS 1 packages with: {INSTALL_COMMAND}"
     return None
