@@ -8,6 +8,7 @@ goals and listens to the Path and the Twist commands.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -55,6 +56,10 @@ class Robot:
         self.image_pub = rospy.Publisher(IMAGE_TOPIC, Image, queue_size=2)
         self.odom_pub = rospy.Publisher(ODOM_TOPIC, Odometry, queue_size=10)
         self.goal_pub = rospy.Publisher("/test/goal", PoseStamped, queue_size=2, latch=True)
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self.diagnostics: list = []
+        rospy.Subscriber("/diagnostics", DiagnosticArray, lambda m: self._record(self.diagnostics, m))
         rospy.Subscriber("/test/path", Path, lambda m: self._record(self.paths, m))
         rospy.Subscriber("/test/cmd_vel", Twist, lambda m: self._record(self.twists, messages.twist_array(m)))
         self.threads = [
@@ -211,6 +216,11 @@ def test_path_in_odom_frame_ends_at_goal_and_twist_heads_for_it(node, robot):
     direction = math.atan2(goal[1] - POSE[1], goal[0] - POSE[0])
     heading = POSE[2] + math.atan2(vy[-1], max(vx[-1], 1e-9))
     assert vx[-1] >= 0 and abs(se2.wrap_angle(heading - direction)) < abs(bearing) + 0.3
+    # The status, about once a second, also on /diagnostics.
+    with robot.lock:
+        status = robot.diagnostics[-1][1].status[0]
+    values = {kv.key: json.loads(kv.value) for kv in status.values}
+    assert status.name == "limo-ros: local planner" and values["replans_per_s"] > 0 and values["stale"] == []
 
 
 def test_silent_camera_stops_the_robot_within_a_second(node, robot):

@@ -57,7 +57,9 @@ class NodeTopics:
         path: the planned ``nav_msgs/Path`` (50 waypoints in the odometry frame, stamped with the image's
             time).
         cmd_vel: ``geometry_msgs/Twist`` velocity commands of the follower; empty: no follower, paths only.
-        status: ``std_msgs/String``, about once a second: replans/s, latency, stale inputs, goal.
+        status: ``std_msgs/String``, about once a second: replans/s, latency, stale inputs, goal (JSON).
+        diagnostics: the same as a ``diagnostic_msgs/DiagnosticArray`` (level WARN while stopped for stale
+            inputs); empty: none.
         elevation: ``grid_map_msgs/GridMap`` in the odometry frame, subscribed only for
             ``--policy.type=limo_planner`` (the geometric planner plans on it).
     """
@@ -70,6 +72,7 @@ class NodeTopics:
     path: str = PATH_TOPIC
     cmd_vel: str = CMD_VEL_TOPIC
     status: str = STATUS_TOPIC
+    diagnostics: str = "/diagnostics"
     elevation: str = ELEVATION_TOPIC
 
     def camera_topic(self, camera: str) -> str:

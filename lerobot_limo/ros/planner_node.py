@@ -36,6 +36,7 @@ from lerobot_limo.ros.config import LimoRosConfig
 from lerobot_limo.runtime.sources import InputError
 
 rospy = messages.rospy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from geometry_msgs.msg import PoseStamped, Twist  # noqa: E402
 from nav_msgs.msg import Odometry, Path  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
@@ -318,7 +319,7 @@ class LocalPlannerNode:
             latency = statistics.median(self.latencies_ms) if self.latencies_ms else math.nan
             compute = statistics.median(self.compute_ms) if self.compute_ms else math.nan
             stale = self._stale(now)
-            goal = None
+            has_goal, goal = self.goal is not None, None
             if self.goal is not None and self.odometry is not None:
                 goal = float(np.linalg.norm(self.goal[:2] - self.odometry.message[1][:2]))
             status = {
@@ -336,6 +337,14 @@ class LocalPlannerNode:
             + (f", stopped: {self.stop_reason}" if self.stop_reason else "")
         )
         self.status_pub.publish(String(data=json.dumps(status)))
+        if self.diagnostics_pub is not None:
+            level = DiagnosticStatus.WARN if stale and has_goal else DiagnosticStatus.OK
+            entry = DiagnosticStatus(level=level, name="limo-ros: local planner", message=line)
+            entry.hardware_id = self.config.node_name
+            entry.values = [KeyValue(key=k, value=json.dumps(v)) for k, v in status.items()]
+            array = DiagnosticArray(status=[entry])
+            array.header.stamp = rospy.Time.now()
+            self.diagnostics_pub.publish(array)
         return line
 
     def _control_loop(self) -> None:
@@ -359,6 +368,9 @@ class LocalPlannerNode:
         keep_logging(logger)
         self.path_pub = rospy.Publisher(topics.path, Path, queue_size=2)
         self.status_pub = rospy.Publisher(topics.status, String, queue_size=2)
+        self.diagnostics_pub = (
+            rospy.Publisher(topics.diagnostics, DiagnosticArray, queue_size=2) if topics.diagnostics else None
+        )
         self.cmd_pub = rospy.Publisher(topics.cmd_vel, Twist, queue_size=2) if topics.cmd_vel else None
         for camera in self.cameras:  # AnyMsg: the type is read from each connection (CompressedImage/Image)
             rospy.Subscriber(

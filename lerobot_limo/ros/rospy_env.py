@@ -42,6 +42,7 @@ def import_rospy():
             warnings.simplefilter("ignore", SyntaxWarning)
             # rosbag logs a line about the optional LZ4 extension at import; it is not ours to show
             logging.getLogger("rosout").addHandler(logging.NullHandler())
+            import diagnostic_msgs.msg  # noqa: F401
             import geometry_msgs.msg  # noqa: F401
             import nav_msgs.msg  # noqa: F401
             import rospy
@@ -60,7 +61,17 @@ def rosmaster_executable() -> str | None:
     return shutil.which("rosmaster")
 
 
-ROS_MODULES = ("rospy", "rosbag", "sensor_msgs", "nav_msgs", "geometry_msgs", "std_msgs", "tf2_msgs", "genpy")
+ROS_MODULES = (
+    "rospy",
+    "rosbag",
+    "genpy",
+    "sensor_msgs",
+    "nav_msgs",
+    "geometry_msgs",
+    "std_msgs",
+    "tf2_msgs",
+    "diagnostic_msgs",
+)
 
 
 def ros_available() -> str | None:
