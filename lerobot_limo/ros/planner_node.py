@@ -121,8 +121,12 @@ class LocalPlannerNode:
     def _on_odometry(self, msg: Odometry) -> None:
         pose = messages.pose_se2(msg.pose.pose)
         stamp = messages.stamp_s(msg.header.stamp)
+        if stamp <= 0:  # unstamped odometry: its arrival time
+            stamp = rospy.get_time()
         with self.lock:
             self.odometry = Latest(time.monotonic(), (stamp, pose))
+            if self.history and stamp < self.history[-1][0]:  # time went backwards (a bag replayed again)
+                self.history.clear()
             if not self.history or stamp > self.history[-1][0]:
                 self.history.append((stamp, pose))
             self.odom_frame = _frame(msg.header.frame_id)
