@@ -97,15 +97,6 @@ def ros2_typestore(store: Stores = Stores.ROS2_HUMBLE) -> Typestore:
     return register_grid_map_msgs(get_typestore(store), ros_version=2)
 
 
-def typestore_for(ros_version: int) -> Typestore:
-    """:func:`ros1_typestore` or :func:`ros2_typestore` by version number."""
-    if ros_version == 1:
-        return ros1_typestore()
-    if ros_version == 2:
-        return ros2_typestore()
-    raise ValueError(f"ros_version must be 1 or 2, got {ros_version!r}")
-
-
 def _is_ros1_gridmap(typestore: Typestore) -> bool:
     if GRIDMAP_TYPE not in typestore.fielddefs:
         raise KeyError(

@@ -1,12 +1,8 @@
 """LiMo (Less Is More) visual navigation for LeRobot.
 
-Importing the package registers the "limo" policy type (LimoConfig), its "one_cycle" scheduler and its
-processor steps with LeRobot, the weight-free baseline policy types "limo_straight_line" and "limo_planner"
-and the closed-loop environment "limo_nav" (`--env.type=limo_nav`). The network itself (modeling_limo,
-transformers) and the environment's simulator are imported only when a policy or an env is built.
+Importing this package, or any module in it, registers nothing and loads nothing heavy: ``from
+lerobot_limo import se2`` costs numpy, not torch or LeRobot. What LeRobot needs to know about LiMo is
+registered in one place, the discovery module :mod:`lerobot_policy_limo`, which LeRobot's commands import on
+their own (``--policy.type=limo``, ``--env.type=limo_nav``, ...). Code that builds policies or envs by type
+name outside those commands imports it too: ``import lerobot_policy_limo``.
 """
-
-from lerobot_limo import baselines, configuration_limo, envs, processor_limo  # noqa: F401  (registration)
-from lerobot_limo.configuration_limo import LimoConfig
-
-__all__ = ["LimoConfig"]

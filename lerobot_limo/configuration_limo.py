@@ -11,6 +11,7 @@ from lerobot.optim import AdamWConfig, LRSchedulerConfig
 from lerobot_limo.dataset_schema import (
     ACTION_KEY,
     CAMERAS,
+    DEFAULT_IMAGE_HW,
     GOAL_KEY,
     GOAL_SOURCE_KEY,
     NUM_WAYPOINTS,
@@ -30,19 +31,24 @@ class _OneCycleLR(torch.optim.lr_scheduler.OneCycleLR):
         saved, requested = state_dict.get("total_steps"), self.total_steps
         if saved is not None and saved != requested:
             raise ValueError(
-                f"the checkpoint's one_cycle schedule spans {saved} steps but this run asks for --steps="
+                f"the checkpoint's one-cycle schedule spans {saved} steps but this run asks for --steps="
                 f"{requested}; a one-cycle schedule is defined over the whole run, so resume with "
                 f"--steps={saved} (or start a new run from the weights with --policy.path=...)"
             )
         super().load_state_dict(state_dict)
 
 
-@LRSchedulerConfig.register_subclass("one_cycle")
+# A LiMo-specific name: LeRobot's scheduler registry is process-wide, and a generic "one_cycle" would
+# claim that name for every policy in the process. Runs saved before the rename say "one_cycle" in their
+# train_config.json; change it to "limo_one_cycle" there to resume one (README, "Training").
+@LRSchedulerConfig.register_subclass("limo_one_cycle")
 @dataclass
 class OneCycleSchedulerConfig(LRSchedulerConfig):
     """torch's OneCycleLR, stepped once per batch over the whole run (LeRobot passes ``--steps``).
 
-    The peak learning rate is the optimizer's ``lr`` (``--optimizer.lr``), so the two cannot disagree.
+    The peak learning rate is the optimizer's ``lr`` (``--optimizer.lr``), so the two cannot disagree. Its
+    defaults are LiMo's training preset (paper: OneCycleLR, div_factor 100); LimoConfig's
+    ``scheduler_*`` fields take their defaults from here.
 
     Args:
         div_factor: The run starts at ``lr / div_factor``.
@@ -66,7 +72,9 @@ class OneCycleSchedulerConfig(LRSchedulerConfig):
     # (a comment here keeps draccus' help parser from reading the code below as the field's docstring)
     def build(self, optimizer: torch.optim.Optimizer, num_training_steps: int):
         if num_training_steps < 2:
-            raise ValueError(f"one_cycle needs at least 2 training steps, got --steps={num_training_steps}")
+            raise ValueError(
+                f"limo_one_cycle needs at least 2 training steps, got --steps={num_training_steps}"
+            )
         return _OneCycleLR(
             optimizer,
             max_lr=[group["lr"] for group in optimizer.param_groups],
@@ -157,7 +165,7 @@ class LimoConfig(PreTrainedConfig):
 
     # Inputs.
     cameras: tuple[str, ...] = ("front",)
-    image_size: tuple[int, int] = (308, 476)
+    image_size: tuple[int, int] = DEFAULT_IMAGE_HW
     image_normalization: str = "none"
     num_waypoints: int = NUM_WAYPOINTS
     train_goal_sources: tuple[str, ...] = ("teleop", "geometric")
@@ -187,9 +195,9 @@ class LimoConfig(PreTrainedConfig):
     optimizer_eps: float = 1e-8
     optimizer_weight_decay: float = 1e-2
     optimizer_grad_clip_norm: float = 0.0
-    scheduler_div_factor: float = 100.0
-    scheduler_final_div_factor: float = 1e4
-    scheduler_pct_start: float = 0.3
+    scheduler_div_factor: float = OneCycleSchedulerConfig.div_factor
+    scheduler_final_div_factor: float = OneCycleSchedulerConfig.final_div_factor
+    scheduler_pct_start: float = OneCycleSchedulerConfig.pct_start
 
     # Validation: a bad value is a ValueError naming the field and what was expected.
     def __post_init__(self):
@@ -205,7 +213,7 @@ class LimoConfig(PreTrainedConfig):
         if len(self.image_size) != 2 or any(s <= 0 or s % self.backbone_patch_size for s in self.image_size):
             raise ValueError(
                 f"image_size={self.image_size!r} must be (height, width), both positive multiples of "
-                f"backbone_patch_size={self.backbone_patch_size} (the paper uses (308, 476))"
+                f"backbone_patch_size={self.backbone_patch_size} (the paper uses {DEFAULT_IMAGE_HW})"
             )
         if self.image_normalization not in IMAGE_NORMALIZATIONS:
             raise ValueError(

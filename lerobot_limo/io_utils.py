@@ -45,17 +45,6 @@ def write_json(path: str | Path, data, indent: int | None = 2) -> None:
     os.replace(tmp, path)
 
 
-def is_lerobot_dataset(folder: str | Path) -> bool:
-    """True when ``folder`` holds a LeRobot dataset (its ``meta/info.json`` with a codebase version)."""
-    info = Path(folder) / LEROBOT_INFO_FILE
-    if not info.is_file():
-        return False
-    try:
-        return "codebase_version" in json.loads(info.read_text())
-    except (OSError, ValueError):
-        return False
-
-
 def check_overwritable(folder: str | Path, marker_files: Iterable[str] = (LEROBOT_INFO_FILE,)) -> None:
     """Raise ``FileExistsError`` unless ``folder`` may be replaced by ``--overwrite=true``.
 

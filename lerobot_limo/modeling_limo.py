@@ -20,6 +20,7 @@ from huggingface_hub import ModelCard, ModelCardData
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
+from lerobot_limo import processor_limo  # noqa: F401  (the steps a saved checkpoint's processors name)
 from lerobot_limo.configuration_limo import LimoConfig
 from lerobot_limo.dataset_schema import (
     ACTION_KEY,
@@ -71,7 +72,7 @@ Training: {{ training.steps }} steps, batch size {{ training.batch_size }}, {{ t
 
 ```python
 import torch
-import lerobot_limo  # registers the "limo" policy type
+import lerobot_policy_limo  # registers LiMo with LeRobot (policy type, processor steps)
 from lerobot.policies.factory import make_pre_post_processors
 from lerobot_limo.modeling_limo import LimoPolicy
 

@@ -25,7 +25,7 @@ from lerobot.processor.factory import make_default_policy_processor_steps, make_
 from torch.nn import functional as F
 
 from lerobot_limo.configuration_limo import IMAGE_NORMALIZATIONS, LimoConfig
-from lerobot_limo.dataset_schema import GOAL_KEY, GOAL_SOURCE_KEY, IMAGE_KEY_PREFIX
+from lerobot_limo.dataset_schema import DEFAULT_IMAGE_HW, GOAL_KEY, GOAL_SOURCE_KEY, IMAGE_KEY_PREFIX
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -76,7 +76,7 @@ class LimoImageProcessorStep(ObservationProcessorStep):
     """
 
     image_keys: list[str] = field(default_factory=lambda: [IMAGE_KEY_PREFIX + "front"])
-    image_size: list[int] = field(default_factory=lambda: [308, 476])
+    image_size: list[int] = field(default_factory=lambda: list(DEFAULT_IMAGE_HW))
     normalization: str = "none"
 
     def __post_init__(self):

@@ -2,24 +2,36 @@
 
 All functions broadcast over leading axes and accept numpy arrays or torch tensors (the operations used
 exist in both), so planners, converters and metrics share one definition of "the pose of B in A".
+Importing this module does not import torch: a tensor argument means torch is already loaded.
 """
 
 from __future__ import annotations
 
 import math
+import sys
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
-Array = np.ndarray | torch.Tensor
+if TYPE_CHECKING:
+    import torch
+
+    Array = np.ndarray | torch.Tensor
+
+
+def _torch_of(a: Array):
+    """The torch module when ``a`` is a tensor, else None (without importing torch)."""
+    torch = sys.modules.get("torch")
+    return torch if torch is not None and isinstance(a, torch.Tensor) else None
 
 
 def _lib(a: Array):
-    return torch if isinstance(a, torch.Tensor) else np
+    return _torch_of(a) or np
 
 
 def _stack(parts: list, like: Array) -> Array:
-    return torch.stack(parts, dim=-1) if isinstance(like, torch.Tensor) else np.stack(parts, axis=-1)
+    torch = _torch_of(like)
+    return torch.stack(parts, dim=-1) if torch is not None else np.stack(parts, axis=-1)
 
 
 def wrap_angle(angle: Array | float) -> Array | float:
@@ -67,12 +79,6 @@ def transform_points(pose: Array, points_xy: Array) -> Array:
     return _stack([x, y], pose)
 
 
-def yaw_from_quaternion(qx: Array, qy: Array, qz: Array, qw: Array) -> Array:
-    """Heading (rotation about z) of a unit quaternion, ZYX convention."""
-    lib = _lib(qx)
-    return lib.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-
-
 def interpolate_poses(times: np.ndarray, poses: np.ndarray, query_times: np.ndarray) -> np.ndarray:
     """Linear interpolation of a pose track ``(N, 3)`` sampled at increasing ``times`` (N,).
 
@@ -98,10 +104,3 @@ def interpolate_poses(times: np.ndarray, poses: np.ndarray, query_times: np.ndar
         axis=-1,
     )
     return out
-
-
-def path_length(path_xy: Array) -> Array:
-    """Sum of Euclidean distances between consecutive waypoints of ``[..., N, >=2]`` paths."""
-    d = path_xy[..., 1:, :2] - path_xy[..., :-1, :2]
-    lib = _lib(path_xy)
-    return lib.sqrt((d**2).sum(-1)).sum(-1)

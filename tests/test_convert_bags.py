@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 import yaml
 from convert_testing import (
     BOX_HEIGHT,
@@ -27,7 +28,7 @@ from converters.to_lerobot import (
     dataset_card_text,
     load_limo_metadata,
 )
-from lerobot_limo import se2
+from lerobot_limo import metrics, se2
 from lerobot_limo.dataset_schema import SOURCE_EMPTY, SOURCE_TELEOP
 from lerobot_limo.gridmap import robot_centric_cell_centers
 
@@ -92,7 +93,7 @@ def test_teleop_goals_and_paths_equal_ground_truth_labels(converted):
     np.testing.assert_allclose(cols["observation.goal"][valid, 0], expected.goals[valid], atol=0.01)
     np.testing.assert_allclose(cols["action"][valid, 0], expected.paths[valid], atol=0.01)
     # Paper behaviour: the path spans min(5 s, t_g - t0) of motion at 0.6 m/s.
-    lengths = se2.path_length(cols["action"][valid, 0])
+    lengths = metrics.path_length(torch.from_numpy(cols["action"][valid, 0]))
     assert lengths.max() <= 0.6 * 5.0 + 0.02
 
 

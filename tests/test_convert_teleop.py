@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from converters.mission import PoseTrack
 from converters.teleop import TeleopConfig, goal_time_offsets, teleop_samples
-from lerobot_limo import se2
+from lerobot_limo import metrics
 
 
 def _track(speed=1.0, hz=20.0, duration=30.0, stop=None):
@@ -72,7 +73,8 @@ def test_labels_are_in_the_robot_frame():
     world = np.stack([3 + 0 * t, 1 + t, np.full_like(t, np.pi / 2)], -1)  # driving along +y, facing +y
     s = teleop_samples(PoseTrack(t, world, "odom"), np.array([2.0]), np.array([0]), "m", TeleopConfig())
     assert s.goals[0, 0] > 0.5 and abs(s.goals[0, 1]) < 1e-5 and abs(s.goals[0, 2]) < 1e-6  # straight ahead
-    np.testing.assert_allclose(se2.path_length(s.paths[0]), s.paths[0, -1, 0], atol=1e-5)
+    length = metrics.path_length(torch.from_numpy(s.paths[:1]))[0]
+    np.testing.assert_allclose(length, s.paths[0, -1, 0], atol=1e-5)
 
 
 def test_config_validation():

@@ -103,7 +103,9 @@ def test_checkpoint_records_the_limo_recipe(trained_checkpoint):
     config = json.loads((trained_checkpoint / "pretrained_model" / "config.json").read_text())
     assert config["type"] == "limo" and config["pretrained_backbone"] == ""
     train_config = json.loads((trained_checkpoint / "pretrained_model" / "train_config.json").read_text())
-    assert train_config["optimizer"]["type"] == "adamw" and train_config["scheduler"]["type"] == "one_cycle"
+    assert (
+        train_config["optimizer"]["type"] == "adamw" and train_config["scheduler"]["type"] == "limo_one_cycle"
+    )
     assert train_config["optimizer"]["lr"] == 1e-4
     scheduler_state = json.loads((trained_checkpoint / "training_state" / "scheduler_state.json").read_text())
     assert scheduler_state["last_epoch"] == 3 and scheduler_state["total_steps"] == 3

@@ -5,10 +5,16 @@
   (observation.elevation, `--env.with_elevation=true`, the default of limo_nav).
 
 Each type has the three modules LeRobot's factory resolves by name: configuration_*, modeling_* (the
-``<Name>Policy`` class) and processor_* (``make_<type>_pre_post_processors``).
+``<Name>Policy`` class) and processor_* (``make_<type>_pre_post_processors``). `lerobot_policy_limo` registers the two
+types; the config classes below are imported on first use.
 """
 
-from lerobot_limo.baselines.configuration_limo_planner import LimoPlannerConfig
-from lerobot_limo.baselines.configuration_limo_straight_line import LimoStraightLineConfig
+from lerobot_limo.lazy_exports import lazy_exports
 
-__all__ = ["LimoPlannerConfig", "LimoStraightLineConfig"]
+__getattr__, __dir__, __all__ = lazy_exports(
+    __name__,
+    {
+        "configuration_limo_planner": ("LimoPlannerConfig",),
+        "configuration_limo_straight_line": ("LimoStraightLineConfig",),
+    },
+)

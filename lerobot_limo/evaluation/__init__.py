@@ -20,56 +20,35 @@ Modules: `dataset` (evaluation set, streamed), `methods` (policy, baselines, plu
 `plots` and `projection` (distance plots and the frame gallery).
 """
 
-from lerobot_limo.evaluation.core import (
-    GOAL_SETS,
-    EvalConfig,
-    EvalResults,
-    GalleryFrame,
-    GoalRecords,
-    GoalScores,
-    GoalSetResult,
-    MethodScores,
-    MethodTiming,
-    evaluate,
-    ground_truth_maps,
-)
-from lerobot_limo.evaluation.dataset import EvaluationFrames, EvaluationSetError, FrameBatch
-from lerobot_limo.evaluation.methods import (
-    BUILTIN_METHODS,
-    DEFAULT_METHODS,
-    CheckpointError,
-    Method,
-    UnknownMethodError,
-    load_policy,
-    policy_method,
-    straight_line_paths,
-)
-from lerobot_limo.evaluation.report import format_table, results_json, write_results
+from lerobot_limo.lazy_exports import lazy_exports
 
-__all__ = [
-    "BUILTIN_METHODS",
-    "DEFAULT_METHODS",
-    "GOAL_SETS",
-    "CheckpointError",
-    "EvalConfig",
-    "EvalResults",
-    "EvaluationFrames",
-    "EvaluationSetError",
-    "FrameBatch",
-    "GalleryFrame",
-    "GoalRecords",
-    "GoalScores",
-    "GoalSetResult",
-    "Method",
-    "MethodScores",
-    "MethodTiming",
-    "UnknownMethodError",
-    "evaluate",
-    "format_table",
-    "ground_truth_maps",
-    "load_policy",
-    "policy_method",
-    "results_json",
-    "straight_line_paths",
-    "write_results",
-]
+__getattr__, __dir__, __all__ = lazy_exports(
+    __name__,
+    {
+        "core": (
+            "GOAL_SETS",
+            "EvalConfig",
+            "EvalResults",
+            "GalleryFrame",
+            "GoalRecords",
+            "GoalScores",
+            "GoalSetResult",
+            "MethodScores",
+            "MethodTiming",
+            "evaluate",
+            "ground_truth_maps",
+        ),
+        "dataset": ("EvaluationFrames", "EvaluationSetError", "FrameBatch"),
+        "methods": (
+            "BUILTIN_METHODS",
+            "DEFAULT_METHODS",
+            "CheckpointError",
+            "Method",
+            "UnknownMethodError",
+            "load_policy",
+            "policy_method",
+            "straight_line_paths",
+        ),
+        "report": ("format_table", "results_json", "write_results"),
+    },
+)

@@ -36,85 +36,48 @@ Example::
     result = plan_paths(maps, goals, cfg, seed=0, map_index=torch.arange(F).repeat_interleave(10))
 """
 
-from lerobot_limo.planning.config import PlannerConfig
-from lerobot_limo.planning.costs import (
-    FootprintCostMaps,
-    PlanningMaps,
-    cost_map_from_risk,
-    footprint_cost_exact,
-    footprint_cost_lookup,
-    footprint_cost_maps,
-    footprint_kernels,
-    footprint_offsets,
-    obstacle_grid,
-    prepare_maps,
-    risk_to_cost,
+from lerobot_limo.lazy_exports import lazy_exports
+
+__getattr__, __dir__, __all__ = lazy_exports(
+    __name__,
+    {
+        "config": ("PlannerConfig",),
+        "costs": (
+            "FootprintCostMaps",
+            "PlanningMaps",
+            "cost_map_from_risk",
+            "footprint_cost_exact",
+            "footprint_cost_lookup",
+            "footprint_cost_maps",
+            "footprint_kernels",
+            "footprint_offsets",
+            "obstacle_grid",
+            "prepare_maps",
+            "risk_to_cost",
+        ),
+        "geodesic": (
+            "GoalDistanceField",
+            "clip_goal_cells",
+            "geodesic_distance_cells",
+            "goal_distance_field",
+        ),
+        "goals": (
+            "SKIP_REASONS",
+            "SKIP_TOO_UNKNOWN",
+            "SKIP_UNKNOWN_NEAR_ROBOT",
+            "GoalSamplingConfig",
+            "check_frame",
+            "check_frames",
+            "sample_goals",
+        ),
+        "mppi": ("PlanResult", "plan_paths", "problem_seeds", "rollout", "zero_small_actions"),
+        "traversability": (
+            "CnnTraversability",
+            "GeometricTraversability",
+            "load_cnn_weights",
+            "make_traversability",
+            "risk_map",
+        ),
+        "visualize": ("render_plan",),
+    },
 )
-from lerobot_limo.planning.geodesic import (
-    GoalDistanceField,
-    clip_goal_cells,
-    geodesic_distance_cells,
-    goal_distance_field,
-)
-from lerobot_limo.planning.goals import (
-    SKIP_REASONS,
-    SKIP_TOO_UNKNOWN,
-    SKIP_UNKNOWN_NEAR_ROBOT,
-    GoalSamplingConfig,
-    check_frame,
-    check_frames,
-    sample_goals,
-)
-from lerobot_limo.planning.mppi import PlanResult, plan_paths, problem_seeds, rollout, zero_small_actions
-from lerobot_limo.planning.traversability import (
-    CnnTraversability,
-    GeometricTraversability,
-    load_cnn_weights,
-    make_traversability,
-    risk_map,
-)
-
-
-def render_plan(*args, **kwargs):
-    """See `lerobot_limo.planning.visualize.render_plan` (imported lazily: matplotlib is slow to load)."""
-    from lerobot_limo.planning.visualize import render_plan as _render
-
-    return _render(*args, **kwargs)
-
-
-__all__ = [
-    "SKIP_REASONS",
-    "SKIP_TOO_UNKNOWN",
-    "SKIP_UNKNOWN_NEAR_ROBOT",
-    "CnnTraversability",
-    "FootprintCostMaps",
-    "GeometricTraversability",
-    "GoalDistanceField",
-    "GoalSamplingConfig",
-    "PlanResult",
-    "PlannerConfig",
-    "PlanningMaps",
-    "check_frame",
-    "check_frames",
-    "clip_goal_cells",
-    "cost_map_from_risk",
-    "footprint_cost_exact",
-    "footprint_cost_lookup",
-    "footprint_cost_maps",
-    "footprint_kernels",
-    "footprint_offsets",
-    "geodesic_distance_cells",
-    "goal_distance_field",
-    "load_cnn_weights",
-    "make_traversability",
-    "obstacle_grid",
-    "plan_paths",
-    "prepare_maps",
-    "problem_seeds",
-    "render_plan",
-    "risk_map",
-    "risk_to_cost",
-    "rollout",
-    "sample_goals",
-    "zero_small_actions",
-]
