@@ -1,7 +1,13 @@
 """Traversability (CNN and geometric), risk -> cost mapping, obstacle grid and footprint costs."""
 
+import functools
+import http.server
 import math
+import os
 import pickle
+import subprocess
+import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +111,49 @@ def test_weights_dat_pickle_loads_like_npz_and_rejects_code(tmp_path):
         load_cnn_weights(tmp_path / "nowhere.npz")
     with pytest.raises(ValueError, match="traversability_weights"):
         PlannerConfig(traversability_method="cnn")
+
+
+def test_downloaded_weights_are_found_in_the_cache_by_another_process(tmp_path, monkeypatch):
+    """A URL's weights are downloaded once: a later process (another hash seed) finds them offline."""
+    from lerobot_limo.planning import traversability
+
+    served = tmp_path / "served"
+    served.mkdir()
+    (served / "weights.npz").write_bytes(CNN_WEIGHTS.read_bytes())
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(served))
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)  # a free local port
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    url = f"http://127.0.0.1:{server.server_address[1]}/weights.npz"
+    cache = tmp_path / "cache"
+    monkeypatch.setattr(traversability, "_CACHE_DIR", cache)
+    monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
+    try:
+        downloaded = load_cnn_weights(url)
+    finally:
+        server.shutdown()
+        server.server_close()
+    assert [p.name for p in (cache / "traversability").iterdir()] == [
+        traversability.weights_cache_path(url).name
+    ]
+    # The server is gone and downloads are off: only a cache hit can load the weights. Python's hash() of a
+    # string is salted per process, so the child runs with a hash seed other than this process's.
+    seed = "1" if os.environ.get("PYTHONHASHSEED") != "1" else "2"
+    child = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import sys; from lerobot_limo.planning.traversability import load_cnn_weights; "
+            "w = load_cnn_weights(sys.argv[1]); print(float(w['conv1_weight'].sum()))",
+            url,
+        ],
+        env={**os.environ, "LIMO_CACHE": str(cache), "HF_HUB_OFFLINE": "1", "PYTHONHASHSEED": seed},
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert child.returncode == 0, child.stderr[-2000:]
+    assert float(child.stdout.split()[-1]) == pytest.approx(float(downloaded["conv1_weight"].sum()))
 
 
 def test_geometric_traversability_flat_slope_step_roughness_and_unknown():

@@ -41,12 +41,10 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from lerobot_limo.cli.common import parse_config
 from lerobot_limo.io_utils import check_overwritable
-from lerobot_limo.planning.config import PlannerConfig
-from lerobot_limo.planning.labeller import GeometricLabelConfig
+from lerobot_limo.planning.config import GeometricLabelConfig, PlannerConfig
 from lerobot_limo.video_backend import video_backend
 
 logger = logging.getLogger("limo-demo")
@@ -186,6 +184,8 @@ class DemoConfig:
             raise ValueError(f"--train_steps must be >= 2 (one-cycle schedule), got {self.train_steps}")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise ValueError(f"--device must be cpu or cuda, got {self.device!r}")
+        import torch  # here, not at the top: --help need not load torch
+
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise ValueError(f"--device={self.device} but torch sees no CUDA device")
 

@@ -17,10 +17,12 @@ import logging
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-
-import torch
+from typing import TYPE_CHECKING
 
 from lerobot_limo.cli.common import parse_config
+
+if TYPE_CHECKING:
+    import torch
 
 OFFICIAL_REPO_ID = "yv1es/less-is-more"
 OFFICIAL_FILENAME = "limo_trained_on_D_aug.safetensors"

@@ -29,8 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_limo.cli.common import parse_config
-from lerobot_limo.planning.config import PlannerConfig
-from lerobot_limo.planning.labeller import GeometricLabelConfig
+from lerobot_limo.planning.config import GeometricLabelConfig, PlannerConfig
 
 logger = logging.getLogger("limo-label")
 

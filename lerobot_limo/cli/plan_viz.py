@@ -23,8 +23,7 @@ import numpy as np
 
 from lerobot_limo import dataset_schema as schema
 from lerobot_limo.cli.common import parse_config
-from lerobot_limo.planning.config import PlannerConfig
-from lerobot_limo.planning.labeller import GeometricLabelConfig
+from lerobot_limo.planning.config import GeometricLabelConfig, PlannerConfig
 from lerobot_limo.video_backend import video_backend
 
 logger = logging.getLogger("limo-plan-viz")

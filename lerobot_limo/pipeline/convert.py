@@ -15,6 +15,7 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import draccus
 
@@ -27,9 +28,11 @@ from converters.to_lerobot import (
     MissionSplit,
     WriterConfig,
 )
-from lerobot_limo.planning.config import PlannerConfig
-from lerobot_limo.planning.labeller import GeometricLabelConfig, GeometricLabeller, check_device
+from lerobot_limo.planning.config import GeometricLabelConfig, PlannerConfig
 from lerobot_limo.scaleout.config import ExecutorConfig
+
+if TYPE_CHECKING:
+    from lerobot_limo.planning.labeller import GeometricLabeller
 
 logger = logging.getLogger(__name__)
 
@@ -225,6 +228,8 @@ def make_labeller(cfg: ConvertConfig) -> GeometricLabeller | None:
     """The geometric labeller's ``label_frame`` hook, or None when no geometric slots are requested."""
     if cfg.geometric.goals_per_frame == 0:
         return None
+    from lerobot_limo.planning.labeller import check_device  # torch: imported only to label
+
     return cfg.geometric.make_labeller(cfg.planner, check_device(cfg.device))
 
 
@@ -286,6 +291,8 @@ def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tupl
                 writer.record_failed_mission(name, split, str(err))
                 continue
             writer.add_mission(mission, split)
+    from lerobot_limo.planning.labeller import GeometricLabeller  # torch: imported here, not for --help
+
     if isinstance(label_frame, GeometricLabeller):
         logger.info("geometric labelling:\n%s", label_frame.summary.format())
     return root, writer.reports

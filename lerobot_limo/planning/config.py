@@ -1,11 +1,22 @@
-"""Configuration of the geometric planner (docs/DESIGN.md section 4): traversability, costs, geodesic field, MPPI."""
+"""Configuration of the geometric planner (docs/DESIGN.md section 4): traversability, costs, geodesic field,
+MPPI (`PlannerConfig`), and of the D_GEO labeller built on it (`GeometricLabelConfig`).
+
+Cheap to import (no torch): the commands' configs nest these, and ``--help`` should not wait for torch.
+"""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from lerobot_limo.gridmap import MAP_RESOLUTION_M, MAP_SIZE_CELLS
+from lerobot_limo.planning.goals import GoalSamplingConfig
+
+if TYPE_CHECKING:
+    import torch
+
+    from lerobot_limo.planning.labeller import GeometricLabeller
 
 
 @dataclass
@@ -169,3 +180,58 @@ class PlannerConfig:
     @property
     def heading_bin_width(self) -> float:
         return math.pi / self.num_headings
+
+
+_GOALS = GoalSamplingConfig()
+
+
+@dataclass
+class GeometricLabelConfig:
+    """Geometric goals per frame (docs/DESIGN.md section 4).
+
+    Args:
+        goals_per_frame: K, geometric slots per frame after the teleop slot (paper: 10).
+        seed: seed of the per-frame random streams (goals and planner noise); results do not depend on
+            batch size or device chunking.
+        drop_collided: leave a slot empty when its plan touches an obstacle. Default: keep every plan of a
+            valid frame, best-effort paths to unreachable goals included (what the reference builder does).
+        goal_mean / goal_std: Gaussian of the goal [x (m), y (m), yaw (rad)] in the robot frame.
+        fold_forward: take |x| of the goal (no goals behind the robot).
+        max_unknown_fraction: skip frames whose map has more unknown cells than this (paper: 0.75).
+        min_unknown_distance_cells: skip frames with an unknown cell closer than this to the robot
+            (released code: 10 cells; 0 turns the rule off).
+    """
+
+    goals_per_frame: int = 10
+    seed: int = 0
+    drop_collided: bool = False
+    goal_mean: list[float] = field(default_factory=lambda: list(_GOALS.mean))
+    goal_std: list[float] = field(default_factory=lambda: list(_GOALS.std))
+    fold_forward: bool = _GOALS.fold_forward
+    max_unknown_fraction: float = _GOALS.max_unknown_fraction
+    min_unknown_distance_cells: float = _GOALS.min_unknown_distance_cells
+
+    def sampling(self) -> GoalSamplingConfig:
+        return GoalSamplingConfig(
+            goals_per_frame=self.goals_per_frame,
+            mean=list(self.goal_mean),
+            std=list(self.goal_std),
+            fold_forward=self.fold_forward,
+            max_unknown_fraction=self.max_unknown_fraction,
+            min_unknown_distance_cells=self.min_unknown_distance_cells,
+        )
+
+    def make_labeller(
+        self, planner_config: PlannerConfig | None = None, device: str | torch.device | None = None
+    ) -> GeometricLabeller:
+        """The labeller these options describe (also the `LimoDatasetWriter` hook)."""
+        from lerobot_limo.planning.labeller import make_label_frame  # torch: only when labelling
+
+        return make_label_frame(
+            self.goals_per_frame,
+            self.seed,
+            planner_config=planner_config,
+            goal_config=self.sampling(),
+            device=device,
+            drop_collided=self.drop_collided,
+        )

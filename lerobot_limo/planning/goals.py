@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from lerobot_limo import se2
+
+if TYPE_CHECKING:
+    import torch
 
 SKIP_TOO_UNKNOWN = "too_unknown"
 SKIP_UNKNOWN_NEAR_ROBOT = "unknown_near_robot"
@@ -61,6 +64,8 @@ def sample_goals(
 
     ``rng`` is a torch Generator, a numpy Generator or an int seed (a fresh torch Generator).
     """
+    import torch  # here, not at the top: GoalSamplingConfig is part of commands' configs (fast --help)
+
     config = config or GoalSamplingConfig()
     shape = (num_goals, 3) if num_frames is None else (num_frames, num_goals, 3)
     if isinstance(rng, int):
@@ -83,6 +88,8 @@ def check_frames(
 ) -> list[str | None]:
     """For each map of ``(B, H, W)`` (or one ``(H, W)``): None if it may be labelled, else the reason
     (`SKIP_TOO_UNKNOWN` or `SKIP_UNKNOWN_NEAR_ROBOT`)."""
+    import torch
+
     config = config or GoalSamplingConfig()
     z = torch.as_tensor(elevation)
     if z.dim() == 2:
@@ -104,6 +111,8 @@ def check_frames(
 
 def check_frame(elevation: torch.Tensor | np.ndarray, config: GoalSamplingConfig | None = None) -> str | None:
     """`check_frames` for one ``(H, W)`` map."""
+    import torch
+
     z = torch.as_tensor(elevation)
     if z.dim() != 2:
         raise ValueError(f"check_frame takes one (H, W) map, got shape {tuple(z.shape)}; use check_frames")

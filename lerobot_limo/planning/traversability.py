@@ -15,6 +15,7 @@ window touches an unknown cell. The planner uses the risk ``1 - traversability``
 from __future__ import annotations
 
 import functools
+import hashlib
 import io
 import os
 import pickle
@@ -74,6 +75,17 @@ class _NumpyOnlyUnpickler(pickle.Unpickler):
         )
 
 
+def weights_cache_path(url: str) -> Path:
+    """Where the weights downloaded from ``url`` are cached: ``<digest of the URL>_<file name>``.
+
+    The digest is SHA-256 (first 16 hex digits), the same in every process; Python's ``hash()`` of a string
+    is salted per process, so a name built from it would never be found again.
+    """
+    name = Path(urllib.parse.urlparse(url).path).name or "weights"
+    digest = hashlib.sha256(url.encode("utf-8")).hexdigest()[:16]
+    return _CACHE_DIR / "traversability" / f"{digest}_{name}"
+
+
 def _download(url: str) -> Path:
     """Fetch a weights file once into the local cache. ``hf://<repo_id>/<file>`` uses the Hugging Face hub."""
     if url.startswith("hf://"):
@@ -84,8 +96,7 @@ def _download(url: str) -> Path:
         if len(parts) < 3:
             raise ValueError(f"hf:// weights URL must be hf://<owner>/<repo>/<file>, got {url!r}")
         return Path(hf_hub_download(repo_id="/".join(parts[:2]), filename="/".join(parts[2:])))
-    name = Path(urllib.parse.urlparse(url).path).name or "weights"
-    target = _CACHE_DIR / "traversability" / f"{abs(hash(url)) & 0xFFFFFFFF:08x}_{name}"
+    target = weights_cache_path(url)
     if not target.exists():
         if os.environ.get("HF_HUB_OFFLINE") == "1":
             raise RuntimeError(
