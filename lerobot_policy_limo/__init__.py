@@ -14,6 +14,11 @@ registers
 
 The network itself (modeling_limo, transformers), the planner and the simulator are imported only when a
 policy or an env is built. Nothing else in the project registers anything at import.
+
+One more thing happens here, for LeRobot's commands: where torchcodec cannot load because FFmpeg's shared
+libraries are not installed, LeRobot's decoder probe would print torchcodec's loading traceback several
+times per run although PyAV decodes the videos; `lerobot_limo.video_backend.expect_torchcodec_failure`
+shortens that one warning to a line.
 """
 
 from lerobot_limo import configuration_limo, processor_limo  # noqa: F401  (limo, limo_one_cycle, steps)
@@ -23,3 +28,6 @@ from lerobot_limo.baselines import (  # noqa: F401  (limo_straight_line, limo_pl
 )
 from lerobot_limo.envs import configuration as env_configuration  # noqa: F401  (limo_nav)
 from lerobot_limo.envs import processors as env_processors  # noqa: F401  (limo_flatten_path_action)
+from lerobot_limo.video_backend import expect_torchcodec_failure
+
+expect_torchcodec_failure()

@@ -69,6 +69,7 @@ def _train(tmp: Path, *extra_flags: str, steps: int = 3) -> Path:
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-5000:]
     log = result.stdout + result.stderr
     assert "loss_teleop" in log and "loss_geometric" in log, log[-3000:]
+    assert "Traceback" not in log and "libtorchcodec" not in log, log[-5000:]  # a good run is quiet
     return tmp / "run" / "checkpoints" / f"{steps:06d}"
 
 

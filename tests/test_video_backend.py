@@ -84,3 +84,24 @@ def test_reading_a_dataset_prints_no_traceback(tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     assert "frame (3, 32, 48)" in result.stdout
     assert "Traceback" not in result.stderr and "libtorchcodec" not in result.stderr, result.stderr[-2000:]
+
+
+@pytest.mark.skipif(
+    vb.importlib.util.find_spec(vb.TORCHCODEC) is None or vb.ffmpeg_shared_libraries_found(),
+    reason="needs torchcodec installed and FFmpeg's shared libraries absent (the case LeRobot's probe fails)",
+)
+def test_lerobots_probe_under_the_plugin_says_one_line_instead_of_tracebacks():
+    """LeRobot's commands import the plugin first; their DatasetConfig defaults then probe quietly."""
+    script = (
+        "import logging; logging.basicConfig(level=logging.INFO)\n"
+        "import lerobot_policy_limo\n"
+        "from lerobot.configs.default import DatasetConfig\n"
+        "print('backends', DatasetConfig(repo_id='a').video_backend, DatasetConfig(repo_id='b').video_backend)\n"
+        "logging.getLogger('lerobot.utils.import_utils').warning('another warning')\n"
+    )
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "backends pyav pyav" in result.stdout
+    assert "Traceback" not in result.stderr and "libtorchcodec" not in result.stderr, result.stderr[-2000:]
+    assert result.stderr.count("decoding video with PyAV") == 1
+    assert "another warning" in result.stderr  # other warnings of that logger pass untouched
