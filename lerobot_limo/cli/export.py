@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_limo.cli.common import parse_config
-from lerobot_limo.runtime.backends import CheckpointError, load_policy
 from lerobot_limo.runtime.infer import PolicyArgs
 
 
@@ -52,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     config = parse_config(ExportConfig, argv, "limo-export")
     if config is None:
         return 1
+    from lerobot_limo.runtime.backends import CheckpointError, load_policy  # torch: after parsing
+
     if Path(config.output).exists() and not config.overwrite:
         print(
             f"limo-export: error: {config.output} exists; pass --overwrite=true to replace it",

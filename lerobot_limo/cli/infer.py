@@ -21,7 +21,6 @@ import logging
 import sys
 
 from lerobot_limo.cli.common import parse_config
-from lerobot_limo.runtime.backends import CheckpointError
 from lerobot_limo.runtime.infer import InferConfig, run_inference
 from lerobot_limo.runtime.sources import InputError
 
@@ -31,6 +30,12 @@ def main(argv: list[str] | None = None) -> int:
     config = parse_config(InferConfig, argv, "limo-infer")
     if config is None:
         return 1
+    import torch  # after parsing: --help need not load torch
+
+    from lerobot_limo.runtime.backends import CheckpointError
+
+    if config.threads:
+        torch.set_num_threads(config.threads)  # the command's choice; the library never sets threads
     try:
         summary = run_inference(config)
     except (InputError, CheckpointError, FileExistsError) as err:

@@ -28,7 +28,6 @@ from lerobot_limo.camera import (
 )
 from lerobot_limo.io_utils import check_overwritable, replace_folder, write_json
 from lerobot_limo.runtime import sources
-from lerobot_limo.runtime.backends import BACKENDS, OnnxPaths, TorchPaths, load_policy
 from lerobot_limo.runtime.pictures import path_picture, write_png
 from lerobot_limo.runtime.sources import InputError
 
@@ -110,7 +109,8 @@ class InferConfig:
         backend: "torch" (LimoPolicy) or "onnx" (ONNX Runtime).
         onnx_path: the ONNX model for --backend=onnx (default: model.onnx in the checkpoint folder, else one is
             exported from the checkpoint into output_dir).
-        threads: CPU threads (0: the library default).
+        threads: CPU threads (0: the library default): the ONNX Runtime session's; the limo-infer command
+            also sets torch's (process-wide, so the library itself never does).
         stride: use every stride-th image (bags hold many).
         max_images: stop after this many images (0: all).
         pictures: write the pictures.
@@ -141,6 +141,8 @@ class InferConfig:
             raise ValueError(
                 "give the goals: --goals='[[4,1,0],[3,-2,0.5]]' (x, y in m, yaw in rad), a CSV or a JSON file"
             )
+        from lerobot_limo.runtime.backends import BACKENDS  # torch: not at the top, so --help is quick
+
         if self.backend not in BACKENDS:
             raise ValueError(f"--backend={self.backend!r}; expected one of {BACKENDS}")
         if self.stride < 1 or self.max_images < 0 or self.threads < 0:
@@ -195,6 +197,8 @@ def make_camera(
 
 
 def _make_backend(config: InferConfig, policy, staging: Path):
+    from lerobot_limo.runtime.backends import OnnxPaths, TorchPaths
+
     if config.backend == "torch":
         return TorchPaths(policy, pretrained_path=str(_model_folder(config.policy.path)))
     from lerobot_limo.runtime.export import export_onnx
@@ -220,11 +224,10 @@ def _model_folder(path: str) -> Path:
 
 def run_inference(config: InferConfig) -> dict:
     """Plan every image's goals and write the outputs; returns the summary written to paths.json."""
-    import torch
     from tqdm import tqdm
 
-    if config.threads:
-        torch.set_num_threads(config.threads)
+    from lerobot_limo.runtime.backends import load_policy
+
     output_dir = Path(config.output_dir)
     if output_dir.exists() and not (output_dir.is_dir() and not any(output_dir.iterdir())):
         if not config.overwrite:

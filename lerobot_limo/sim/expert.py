@@ -12,9 +12,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from lerobot_limo import se2
 from lerobot_limo.sim.robot import BASE_HEIGHT_ABOVE_GROUND_M
@@ -120,6 +117,9 @@ class CoarsePlanner:
             cols.append(dst[ok])
             weights.append(w[ok])
         r, c, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(weights)
+        from scipy import ndimage  # here: scipy is slow to import, and limo-synth --help needs none
+        from scipy.sparse import csr_matrix
+
         self.graph = csr_matrix((np.r_[w, w], (np.r_[r, c], np.r_[c, r])), shape=(n, n))
         labels, _ = ndimage.label(self.free)
         self.labels = labels
@@ -154,6 +154,8 @@ class CoarsePlanner:
             sa = tuple(free_ab[np.argmin(((free_ab - sa) ** 2).sum(1))])
         start = np.ravel_multi_index(sa, self.shape)
         goal = np.ravel_multi_index(goal_ab, self.shape)
+        from scipy.sparse.csgraph import dijkstra
+
         dist, pred = dijkstra(self.graph, indices=start, return_predecessors=True)
         if not np.isfinite(dist[goal]):
             return None
@@ -270,5 +272,7 @@ def drive_expert(
     ground = world.gridmap().sample(poses[:, :2], interpolate=True).astype(np.float64)
     # The base rides 0.57 m above the ground, low-passed over ~0.4 s (legs absorb steps).
     window = max(1, int(0.4 * cfg.rate_hz))
+    from scipy import ndimage
+
     z = ndimage.uniform_filter1d(ground, size=window, mode="nearest") + BASE_HEIGHT_ABOVE_GROUND_M
     return ExpertTrajectory(t, poses, z, cmd[:, 0], cmd[:, 1])

@@ -12,7 +12,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from lerobot_limo.gridmap import GridMap
 
@@ -145,12 +144,16 @@ class SyntheticWorld(GridMap):
 
     def clearance(self) -> np.ndarray:
         """Distance (m) from every cell centre to the nearest obstacle cell."""
+        from scipy import ndimage  # here: scipy is slow to import, and limo-synth --help needs none
+
         return ndimage.distance_transform_edt(~self.obstacle) * self.resolution
 
 
 def _smooth_noise(rng: np.random.Generator, shape: tuple[int, int], cell: int) -> np.ndarray:
     """Value noise in [0, 1): a coarse random grid upsampled with cubic interpolation."""
     coarse = rng.random((shape[0] // cell + 3, shape[1] // cell + 3))
+    from scipy import ndimage
+
     fine = ndimage.zoom(coarse, cell, order=3)
     return np.clip(fine[: shape[0], : shape[1]], 0.0, 1.0)
 
@@ -259,6 +262,8 @@ def make_world(seed: int, config: WorldConfig | None = None) -> SyntheticWorld:
         material[mask] = 4
 
     # Drops a legged robot should not take: local height range above 0.2 m.
+    from scipy import ndimage
+
     local_range = ndimage.maximum_filter(height, size=3) - ndimage.minimum_filter(height, size=3)
     obstacle |= local_range > 0.2
     height = (np.round(height * 1e4) / 1e4).astype(np.float32)  # 0.1 mm grid: exact float32 round trips
