@@ -14,6 +14,15 @@ is closed, and, once lerobot-eval has written ``OUT/eval_info.json`` (just after
 ``"limo_nav"`` entry beside LeRobot's keys: the metrics above over the same ``n_episodes`` and one record per
 episode. Sub-envs freeze after their episode (LeRobot's `FreezeAfterEpisodeEnd`), so a batch costs only
 its episodes' own steps.
+
+Why an exit hook: lerobot-eval builds eval_info.json from its own aggregates and writes it after closing
+the envs, as the last thing it does; an env has no say in its content (LeRobot's own keys already hold the
+closed-loop success and, through the reward, the SPL). Adding the ``"limo_nav"`` entry to that file is only
+possible once it exists, so `LimoNavRecorder.close` registers `merge_at_exit`. The hook is the only
+process-wide effect of the environment, and it is careful: it does nothing when the command ends with an
+uncaught exception (a failed eval), when eval_info.json predates the run, or when that file is not valid
+JSON (a warning says so); the file is replaced atomically, never half-written. The same records are always
+in ``limo_nav_episodes.json``.
 """
 
 from __future__ import annotations
@@ -120,8 +129,27 @@ class LimoNavRecorder(gym.vector.VectorWrapper):
             write_json(
                 self.output_dir / EPISODES_FILE, {"summary": summarize(episodes), "episodes": episodes}
             )
-            atexit.register(merge_into_eval_info, self.output_dir, self.created)
+            atexit.register(merge_at_exit, self.output_dir, self.created)
         return self.env.close(**kwargs)
+
+
+def merge_at_exit(output_dir: str | Path, not_before: float) -> bool:
+    """The exit hook of `LimoNavRecorder.close`: `merge_into_eval_info` after a command that succeeded.
+
+    Python sets ``sys.last_exc`` when the program ends with an uncaught exception, before exit hooks run;
+    then the eval failed and eval_info.json (whatever it holds) is left as it is. An unreadable
+    eval_info.json is left as it is too, with a warning.
+    """
+    if getattr(sys, "last_exc", None) is not None:
+        return False
+    try:
+        return merge_into_eval_info(output_dir, not_before)
+    except (OSError, ValueError) as err:  # ValueError: json.JSONDecodeError
+        print(
+            f"limo_nav: eval_info.json left unchanged, could not add the limo_nav metrics: {err}",
+            file=sys.stderr,
+        )
+        return False
 
 
 def merge_into_eval_info(output_dir: str | Path, not_before: float = 0.0) -> bool:
