@@ -1,5 +1,6 @@
 # GrandTour (ANYmal D + Boxi) topic mapping for `limo-convert --source.type=bags --source.topics=...`.
-# The same mapping is built into `--source.type=grandtour_bags` (converters/grandtour_bags.py).
+# The same mapping is built into `--source.type=grandtour_bags`, declared in converters/grandtour_topics.py
+# (tests/test_convert_bags.py checks that this file spells it out exactly).
 cameras:
   front: {topic: /boxi/hdr/front/image_raw/compressed, camera_info: /boxi/hdr/front/camera_info}
   left: {topic: /boxi/hdr/left/image_raw/compressed, camera_info: /boxi/hdr/left/camera_info}

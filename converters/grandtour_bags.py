@@ -1,46 +1,19 @@
 """GrandTour ROS1 bags: a mission folder of ``<mission>_<name>.bag`` files (docs/DESIGN.md section 6).
 
 The topics, types and frames are those of the GrandTour release; the mapping is the generic reader's
-(:mod:`converters.generic_bags`) with the preset below, which ``configs/grandtour_topics.yaml`` spells out
-for users who want to edit it. Only the bags that carry a needed topic are opened (a mission has 34).
+(:mod:`converters.generic_bags`) with GrandTour's preset (`converters.grandtour_topics`), which
+``configs/grandtour_topics.yaml`` spells out for users who want to edit it. Only the bags that carry a needed topic are opened (a mission has 34).
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 from rosbags.rosbag1 import Reader as Reader1
 
 from converters.generic_bags import BagMission, TopicConfig
+from converters.grandtour_topics import GRANDTOUR_TOPICS
 from converters.mission import MissionError
-
-#: The GrandTour topic mapping (kept identical to configs/grandtour_topics.yaml; a test checks it).
-GRANDTOUR_TOPICS: dict = {
-    "cameras": {
-        cam: {"topic": f"/boxi/hdr/{cam}/image_raw/compressed", "camera_info": f"/boxi/hdr/{cam}/camera_info"}
-        for cam in ("front", "left", "right")
-    },
-    "poses": {
-        "dlio": {
-            "type": "odometry",
-            "topic": "/boxi/dlio/lidar_map_odometry",
-            "base_frame": "base",
-            "correction": [0.0, 0.0, -math.pi / 2],
-        },
-        "state_estimator": {
-            "type": "odometry",
-            "topic": "/anymal/state_estimator/odometry",
-            "base_frame": "base",
-        },
-    },
-    "pose": "dlio",
-    "elevation": {
-        "topic": "/anymal/elevation_mapping/elevation_map_raw",
-        "layer": "elevation",
-        "pose": "state_estimator",
-    },
-}
 
 POSE_SOURCES = ("dlio", "state_estimator")
 

@@ -65,7 +65,7 @@ def collision_mask(paths: torch.Tensor, obstacle: torch.Tensor, resolution: floa
     return (on_obstacle & inside).any(dim=-1)
 
 
-def success_mask(final_distance: torch.Tensor, collided: torch.Tensor, radius_m: float = 1.0) -> torch.Tensor:
+def success_mask(final_distance: torch.Tensor, collided: torch.Tensor, radius_m: float) -> torch.Tensor:
     """``(B,)`` final waypoint within ``radius_m`` of the goal (geodesic) and no collision."""
     return (final_distance <= radius_m) & ~collided
 
@@ -161,7 +161,7 @@ def score_paths(
     obstacle: torch.Tensor,
     resolution: float,
     footprint: torch.Tensor,
-    radius_m: float = 1.0,
+    radius_m: float,
     start_xy: torch.Tensor | None = None,
 ) -> PathScores:
     """Score ``paths (B, N, 3)`` to ``goal_xy (B, 2)`` on per-problem ``distance_field`` / ``obstacle``

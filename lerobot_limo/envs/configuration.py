@@ -20,7 +20,6 @@ loop wants (batch, dim) actions; the env processor flattens LimoPolicy's (batch,
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 from lerobot.configs import FeatureType, PolicyFeature
@@ -37,6 +36,8 @@ from lerobot_limo.dataset_schema import (
     STATE_KEY,
     image_key,
 )
+from lerobot_limo.planning.config import PlannerConfig
+from lerobot_limo.planning.goals import GoalDistribution
 from lerobot_limo.sim.world import DIFFICULTIES
 
 
@@ -65,7 +66,8 @@ class LimoNavConfig(EnvConfig):
             draws only start and goal per episode.
         success_radius_m: success when the robot is this close to the goal (max of Euclidean and
             geodesic distance, as the open-loop metrics).
-        goal_mean / goal_std: Gaussian of the goal [x, y, yaw] in the start frame (paper: D_GEO goals).
+        goal: the Gaussian of the goal [x, y, yaw] in the start frame, ``--env.goal.mean`` and
+            ``--env.goal.std`` (the labeller's D_GEO goal distribution and its defaults).
         min_goal_distance_m: goals closer than this (success at the start) are redrawn.
         goal_clearance_m: the goal must lie this far from any obstacle.
         start_clearance_m: the start pose must lie this far from any obstacle (footprint half-diagonal:
@@ -85,9 +87,8 @@ class LimoNavConfig(EnvConfig):
     difficulty: str = "mixed"
     world_size_m: float = 24.0
     world_seed: int | None = None
-    success_radius_m: float = 1.0
-    goal_mean: list[float] = field(default_factory=lambda: [5.0, 0.0, 0.0])
-    goal_std: list[float] = field(default_factory=lambda: [2.5, 2.0, math.pi / 4])
+    success_radius_m: float = PlannerConfig.success_radius_m
+    goal: GoalDistribution = field(default_factory=GoalDistribution)
     min_goal_distance_m: float = 1.5
     goal_clearance_m: float = 0.4
     start_clearance_m: float = 0.7
@@ -109,10 +110,6 @@ class LimoNavConfig(EnvConfig):
         if self.image_height < 16 or self.image_width < 16:
             raise ValueError(
                 f"env image size must be at least 16 x 16, got {self.image_height} x {self.image_width}"
-            )
-        if len(self.goal_mean) != 3 or len(self.goal_std) != 3 or min(self.goal_std) < 0:
-            raise ValueError(
-                f"env goal_mean/goal_std need 3 values [x, y, yaw], got {self.goal_mean}, {self.goal_std}"
             )
         if self.world_size_m < 12.0:
             raise ValueError(f"env world_size_m must be at least 12 m, got {self.world_size_m}")

@@ -169,7 +169,7 @@ class LimoNavEnv(gym.Env):
             if self._clearance_at(start_xy) < cfg.start_clearance_m or self.collides(start):
                 continue
             for _ in range(40):
-                local = np.asarray(cfg.goal_mean) + rng.standard_normal(3) * np.asarray(cfg.goal_std)
+                local = np.asarray(cfg.goal.mean) + rng.standard_normal(3) * np.asarray(cfg.goal.std)
                 local[2] = se2.wrap_angle(local[2])
                 goal = se2.compose(start, local)
                 inside = x0 + 1.0 < goal[0] < x1 - 1.0 and y0 + 1.0 < goal[1] < y1 - 1.0

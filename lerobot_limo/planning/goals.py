@@ -24,12 +24,33 @@ SKIP_REASONS = (SKIP_TOO_UNKNOWN, SKIP_UNKNOWN_NEAR_ROBOT)
 
 
 @dataclass
-class GoalSamplingConfig:
-    """How D_GEO goals are drawn and which frames get them.
+class GoalDistribution:
+    """The D_GEO goal Gaussian: goals [x (m), y (m), yaw (rad)] in the robot frame (docs/DESIGN.md section 4).
+
+    Declared once: the labeller's goals (`GoalSamplingConfig`) and the closed-loop environment's
+    (``--env.goal.*``) are drawn from it.
+
+    Args:
+        mean / std: the Gaussian's mean and standard deviation of [x, y, yaw] (paper: [5, 0, 0] and
+            [2.5, 2.0, pi/4]).
+    """
+
+    mean: list[float] = field(default_factory=lambda: [5.0, 0.0, 0.0])
+    std: list[float] = field(default_factory=lambda: [2.5, 2.0, math.pi / 4])
+
+    def __post_init__(self):
+        if len(self.mean) != 3 or len(self.std) != 3 or min(self.std) < 0:
+            raise ValueError(
+                f"goal mean/std need 3 values [x, y, yaw] (std >= 0), got {self.mean}, {self.std}"
+            )
+
+
+@dataclass
+class GoalSamplingConfig(GoalDistribution):
+    """How D_GEO goals are drawn (the `GoalDistribution` it extends) and which frames get them.
 
     Args:
         goals_per_frame: K, goals per kept frame (paper: 10).
-        mean / std: Gaussian of the goal [x (m), y (m), yaw (rad)] in the robot frame.
         fold_forward: take |x| (released code), so no goal lies behind the robot; off by default (paper).
         max_unknown_fraction: skip frames with more unknown cells than this (paper: 0.75).
         min_unknown_distance_cells: skip frames with an unknown cell closer than this to the map centre
@@ -37,19 +58,14 @@ class GoalSamplingConfig:
     """
 
     goals_per_frame: int = 10
-    mean: list[float] = field(default_factory=lambda: [5.0, 0.0, 0.0])
-    std: list[float] = field(default_factory=lambda: [2.5, 2.0, math.pi / 4])
     fold_forward: bool = False
     max_unknown_fraction: float = 0.75
     min_unknown_distance_cells: float = 10.0
 
     def __post_init__(self):
+        super().__post_init__()
         if self.goals_per_frame < 1:
             raise ValueError(f"goals_per_frame must be >= 1, got {self.goals_per_frame}")
-        if len(self.mean) != 3 or len(self.std) != 3 or min(self.std) < 0:
-            raise ValueError(
-                f"goal mean/std need 3 values [x, y, yaw] (std >= 0), got {self.mean}, {self.std}"
-            )
         if not 0 <= self.max_unknown_fraction <= 1:
             raise ValueError(f"max_unknown_fraction must be in [0, 1], got {self.max_unknown_fraction}")
 

@@ -15,19 +15,21 @@ import math
 
 import numpy as np
 
+from converters.grandtour_topics import (  # noqa: F401  (GrandTour's topics, recorded under these names)
+    CAMERA_INFO_TOPIC,
+    COMMAND_TOPIC,
+    DLIO_TOPIC,
+    ELEVATION_TOPIC,
+    IMAGE_TOPIC,
+    STATE_TOPIC,
+    TF_STATIC_TOPIC,
+    TF_TOPIC,
+)
 from lerobot_limo.camera import R_BODY_OPTICAL, FisheyeCamera
 from lerobot_limo.transforms import make_transform, yaw_rotation
 
-# GrandTour topics and frames.
+# GrandTour frames (its topics: converters/grandtour_topics.py).
 CAMERA_NAMES = ("hdr_front", "hdr_left", "hdr_right")
-IMAGE_TOPIC = "/boxi/hdr/{side}/image_raw/compressed"
-CAMERA_INFO_TOPIC = "/boxi/hdr/{side}/camera_info"
-DLIO_TOPIC = "/boxi/dlio/lidar_map_odometry"
-STATE_TOPIC = "/anymal/state_estimator/odometry"
-ELEVATION_TOPIC = "/anymal/elevation_mapping/elevation_map_raw"
-COMMAND_TOPIC = "/anymal/twist_command"
-TF_TOPIC = "/tf"
-TF_STATIC_TOPIC = "/tf_static"
 
 MAP_FRAME = "dlio_map"
 ODOM_FRAME = "odom"
