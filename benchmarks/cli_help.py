@@ -9,6 +9,10 @@ time, though a loaded machine still slows it through cache and memory contention
 average before and after (the machine's load shows in every number).
 
     PYTHONPATH=$PWD python benchmarks/cli_help.py --rounds 7
+    PYTHONPATH=$PWD python benchmarks/cli_help.py --rounds 7 --commands limo-convert --before /tmp/old_tree
+
+``--before`` also runs each command from another source tree (e.g. ``git archive <commit> | tar -x -C
+/tmp/old_tree``) in the same rounds, so before and after share the machine's load.
 """
 
 from __future__ import annotations
@@ -48,10 +52,15 @@ def _children_cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def timed(argv: list[str]) -> tuple[float, float]:
-    """``(wall s, CPU s)`` of one run of ``argv``."""
+def timed(argv: list[str], source_tree: Path | None = None) -> tuple[float, float]:
+    """``(wall s, CPU s)`` of one run of ``argv`` (importing the project from ``source_tree`` if given)."""
+    env = dict(os.environ)
+    if source_tree is not None:
+        env["PYTHONPATH"] = str(source_tree)
     cpu_start, start = _children_cpu_s(), time.perf_counter()
-    done = subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, check=False)
+    done = subprocess.run(
+        argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, check=False, env=env
+    )
     seconds, cpu = time.perf_counter() - start, _children_cpu_s() - cpu_start
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(argv[-2:])} failed (exit {done.returncode}): {done.stderr[-2000:]}")
@@ -73,17 +82,25 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=7, help="runs of each command (median reported)")
     parser.add_argument("--commands", nargs="*", default=None, help="only these commands (default: all)")
+    parser.add_argument("--before", type=Path, default=None, help="also run them from this source tree")
     args = parser.parse_args()
     scripts = console_scripts()
-    names = ["python -c pass", *(n for n in scripts if args.commands is None or n in args.commands)]
+    commands = [n for n in scripts if args.commands is None or n in args.commands]
+    names = ["python -c pass", *commands]
     targets = {"python -c pass": None, **scripts}
+    trees: dict[str, Path | None] = dict.fromkeys(names)
+    if args.before is not None:
+        for name in commands:
+            targets[f"{name} (before)"] = scripts[name]
+            trees[f"{name} (before)"] = args.before.resolve()
+            names.append(f"{name} (before)")
     times: dict[str, list[float]] = {name: [] for name in names}
     cpu: dict[str, list[float]] = {name: [] for name in names}
     load_before = os.getloadavg()[0]
     for r in range(args.rounds):
         order = names[r % len(names) :] + names[: r % len(names)]
         for name in order:
-            wall, used = timed(command_line(targets[name]))
+            wall, used = timed(command_line(targets[name]), trees[name])
             times[name].append(wall)
             cpu[name].append(used)
     load_after = os.getloadavg()[0]
@@ -91,13 +108,13 @@ def main() -> None:
     print(f"1-minute load average: {load_before:.2f} before, {load_after:.2f} after; {args.rounds} rounds")
     base = statistics.median(times["python -c pass"])
     print(
-        f"{'command':24s} {'wall median s':>13s} {'min':>6s} {'max':>6s} {'over pass':>9s} {'CPU median s':>12s}"
+        f"{'command':30s} {'wall median s':>13s} {'min':>6s} {'max':>6s} {'over pass':>9s} {'CPU median s':>12s}"
     )
     for name in names:
         t = times[name]
         median = statistics.median(t)
         print(
-            f"{name:24s} {median:13.3f} {min(t):6.2f} {max(t):6.2f} {median - base:9.3f} "
+            f"{name:30s} {median:13.3f} {min(t):6.2f} {max(t):6.2f} {median - base:9.3f} "
             f"{statistics.median(cpu[name]):12.3f}"
         )
 
