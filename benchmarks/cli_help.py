@@ -53,13 +53,14 @@ def _children_cpu_s() -> float:
 
 
 def timed(argv: list[str], source_tree: Path | None = None) -> tuple[float, float]:
-    """``(wall s, CPU s)`` of one run of ``argv`` (importing the project from ``source_tree`` if given)."""
-    env = dict(os.environ)
-    if source_tree is not None:
-        env["PYTHONPATH"] = str(source_tree)
+    """``(wall s, CPU s)`` of one run of ``argv`` (importing the project from ``source_tree`` if given).
+
+    It runs in the tree's folder: ``python -c`` puts the working directory first on ``sys.path``."""
+    tree = ROOT if source_tree is None else source_tree
+    env = {**os.environ, "PYTHONPATH": str(tree)}
     cpu_start, start = _children_cpu_s(), time.perf_counter()
     done = subprocess.run(
-        argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, check=False, env=env
+        argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, check=False, env=env, cwd=tree
     )
     seconds, cpu = time.perf_counter() - start, _children_cpu_s() - cpu_start
     if done.returncode != 0:
