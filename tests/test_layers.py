@@ -190,6 +190,9 @@ LIGHT_MODULES = (
     "lerobot_limo.planning.config",
     "lerobot_limo.scaleout.config",
 )
+# Every command: parsing its flags (and --help) must not wait for torch or LeRobot; they are imported where
+# the command runs (benchmarks/cli_help.py measures the start-up).
+COMMANDS = tuple(name for _, name in _project_modules() if name.startswith("lerobot_limo.cli."))
 PACKAGES_INIT = tuple(
     name for path, name in _project_modules() if path.name == "__init__.py" and name != "lerobot_policy_limo"
 )
@@ -282,7 +285,7 @@ def _third_party_imports(modules) -> list[str]:
 def probed():
     if not hasattr(os, "fork"):
         pytest.skip("the import probe forks (POSIX only)")
-    light = (*LIGHT_MODULES, *PACKAGES_INIT, HEAVY_CONTROL)
+    light = (*LIGHT_MODULES, *PACKAGES_INIT, *COMMANDS, HEAVY_CONTROL)
     # The rest of layers 1 to 3 (planning, networks, dataset writing, the simulator), where a heavy import
     # is legitimate. Layers 4 and 5 are left to the source check: above them is only the command layer,
     # and a real import of theirs costs the whole of LeRobot's training and eval stacks.
@@ -303,6 +306,16 @@ def test_light_modules_load_neither_torch_nor_lerobot_nor_planning(probed):
             heavy[module] = found
     assert not heavy, f"imports that load heavy packages they do not need: {heavy}"
     assert "torch" in loaded[HEAVY_CONTROL]  # the probe sees a heavy import where there is one
+
+
+def test_commands_parse_without_torch_or_lerobot(probed):
+    loaded, _ = probed
+    heavy = {}
+    for module in COMMANDS:
+        found = sorted({n.split(".")[0] for n in loaded[module]} & set(HEAVY))
+        if found:
+            heavy[module] = found
+    assert not heavy, f"commands that load heavy packages before parsing their flags: {heavy}"
 
 
 def test_what_each_import_loads_points_down(probed):
