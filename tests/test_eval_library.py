@@ -93,7 +93,13 @@ def test_goal_sets_methods_and_recorded_on_teleop_goals_only(results):
     assert recorded_row.rstrip().endswith("| - |")
 
 
-def test_results_json_layout(results, tmp_path):
+def test_results_json_layout(results, tmp_path, monkeypatch):
+    import matplotlib
+
+    def no_backend_switch(*args, **kwargs):
+        raise AssertionError("the evaluation plots chose a process-wide matplotlib backend")
+
+    monkeypatch.setattr(matplotlib, "use", no_backend_switch)  # a library call leaves the caller's backend
     doc = results_json(results)
     for key in ("d_tel", "d_aug"):
         for method, entry in doc[key].items():

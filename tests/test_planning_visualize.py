@@ -8,7 +8,13 @@ from lerobot_limo.planning import PlannerConfig, render_plan
 from lerobot_limo.planning.scenes import add_wall, flat_map
 
 
-def test_render_plan_writes_a_png(tmp_path):
+def test_render_plan_writes_a_png(tmp_path, monkeypatch):
+    import matplotlib
+
+    def no_backend_switch(*args, **kwargs):
+        raise AssertionError("render_plan chose a process-wide matplotlib backend")
+
+    monkeypatch.setattr(matplotlib, "use", no_backend_switch)  # a library call leaves the caller's backend
     z = add_wall(flat_map(), 1.5, doors=[(-0.5, 0.5)])
     z[:20, :20] = np.nan
     goals = torch.tensor([[3.0, 0.0, 0.0], [1.0, 2.0, 1.0]])

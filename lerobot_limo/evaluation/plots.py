@@ -38,13 +38,12 @@ def method_styles(names: Sequence[str]) -> dict[str, tuple[str, str]]:
     return styles
 
 
-def _pyplot():
-    import matplotlib
+def _figure(**kwargs):
+    """A matplotlib Figure outside pyplot: drawing and saving it picks no process-wide backend (a caller's
+    notebook or GUI keeps its own)."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    return Figure(**kwargs)
 
 
 def distance_bins(shortest_m: np.ndarray, bin_m: float = 1.0) -> np.ndarray:
@@ -55,12 +54,12 @@ def distance_bins(shortest_m: np.ndarray, bin_m: float = 1.0) -> np.ndarray:
 
 def plot_success_spl_vs_distance(out_path: str | Path, results: EvalResults, bin_m: float = 1.0) -> Path:
     """Success % and SPL % per bin of geodesic start-to-goal distance, per method, for each goal set."""
-    plt = _pyplot()
     rec = results.records
     edges = distance_bins(rec.shortest_m[rec.kept], bin_m)
     centres = (edges[:-1] + edges[1:]) / 2
     styles = method_styles(list(results.method_labels))
-    fig, axes = plt.subplots(len(GOAL_SETS), 2, figsize=(11, 4 * len(GOAL_SETS)), squeeze=False)
+    fig = _figure(figsize=(11, 4 * len(GOAL_SETS)))
+    axes = fig.subplots(len(GOAL_SETS), 2, squeeze=False)
     for r, spec in enumerate(GOAL_SETS):
         in_set = np.isin(rec.source, spec.sources) & rec.kept
         which = np.digitize(rec.shortest_m, edges[1:-1]) if len(edges) > 2 else np.zeros(len(rec.source), int)
@@ -92,7 +91,6 @@ def plot_success_spl_vs_distance(out_path: str | Path, results: EvalResults, bin
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_path, dpi=90)
-    plt.close(fig)
     return out_path
 
 
@@ -127,7 +125,9 @@ def _draw_image(ax, frame: GalleryFrame, camera: CameraProjection | None, styles
     ax.set_title(f"frame {frame.index}: {frame.camera_key}, paths projected on the ground", fontsize=9)
 
 
-def _draw_map(ax, frame: GalleryFrame, styles, resolution_m, plt):
+def _draw_map(ax, frame: GalleryFrame, styles, resolution_m):
+    from matplotlib.patches import Rectangle
+
     n = frame.risk.shape[-1]
     half = n * resolution_m / 2
     shown = np.where(frame.obstacle, 1.0, np.nan_to_num(frame.risk, nan=0.5) * 0.6)
@@ -141,7 +141,7 @@ def _draw_map(ax, frame: GalleryFrame, styles, resolution_m, plt):
         star = "limegreen" if frame.sources[s] == schema.SOURCE_TELEOP else "black"
         ax.plot(g[1], g[0], "*", color=star, ms=12, mec="grey")
     ax.plot(0, 0, "o", color="tab:cyan", ms=6)
-    ax.add_patch(plt.Rectangle((-half, -half), 2 * half, 2 * half, fill=False, ec="grey", lw=0.8))
+    ax.add_patch(Rectangle((-half, -half), 2 * half, 2 * half, fill=False, ec="grey", lw=0.8))
     # Goals may lie beyond the 8 m map (the D_GEO Gaussian is centred 5 m ahead): widen the view to them.
     reach = frame.goals[frame.sources >= 0]
     y_lim = max(half, float(np.abs(reach[:, 1]).max()) + 0.5) if len(reach) else half
@@ -164,24 +164,26 @@ def render_gallery(
 ) -> Path:
     """One row per frame: camera image with projected paths (``cameras[episode]`` when known) and the
     bird's-eye view. ``method_labels`` orders and names the methods drawn."""
-    plt = _pyplot()
+    from matplotlib.lines import Line2D
+
     styles = method_styles(list(method_labels))
     rows = max(len(frames), 1)
-    fig, axes = plt.subplots(rows, 2, figsize=(11, 4.4 * rows), squeeze=False)
+    fig = _figure(figsize=(11, 4.4 * rows))
+    axes = fig.subplots(rows, 2, squeeze=False)
     for r, frame in enumerate(frames):
         camera = (cameras or {}).get(frame.episode)
         _draw_image(axes[r, 0], frame, camera, styles, method_labels, resolution_m)
-        _draw_map(axes[r, 1], frame, styles, resolution_m, plt)
+        _draw_map(axes[r, 1], frame, styles, resolution_m)
     if not frames:
         for ax in axes[0]:
             ax.axis("off")
         axes[0, 0].set_title("no frames to show")
     handles = [
-        plt.Line2D([], [], color=styles[name][0], ls=styles[name][1], label=method_labels[name])
+        Line2D([], [], color=styles[name][0], ls=styles[name][1], label=method_labels[name])
         for name in method_labels
     ] + [
-        plt.Line2D([], [], color="limegreen", marker="*", ls="", label="teleop goal"),
-        plt.Line2D([], [], color="black", marker="*", ls="", label="geometric goal"),
+        Line2D([], [], color="limegreen", marker="*", ls="", label="teleop goal"),
+        Line2D([], [], color="black", marker="*", ls="", label="geometric goal"),
     ]
     fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=9)
     if title:
@@ -190,5 +192,4 @@ def render_gallery(
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_path, dpi=90)
-    plt.close(fig)
     return out_path

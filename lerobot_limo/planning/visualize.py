@@ -40,10 +40,9 @@ def render_plan(
         field_goal: which goal's geodesic field is shown.
         title: figure title.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    # A Figure outside pyplot: no process-wide backend is picked (a caller's notebook or GUI keeps its own).
+    from matplotlib import colormaps
+    from matplotlib.figure import Figure
     from matplotlib.patches import Rectangle
 
     config = config or PlannerConfig()
@@ -67,13 +66,14 @@ def render_plan(
     half = config.map_size_cells * config.map_resolution_m / 2
     extent = [-half, half, -half, half]
 
-    fig, axes = plt.subplots(1, 3, figsize=(15, 5.2), constrained_layout=True)
+    fig = Figure(figsize=(15, 5.2), layout="constrained")
+    axes = fig.subplots(1, 3)
     panels = [
         ("elevation (m)", maps.elevation[0].numpy(), "terrain"),
         ("risk (1 - traversability)", maps.risk[0].numpy(), "magma"),
         (f"geodesic distance to goal {field_goal} (m)", field, "viridis"),
     ]
-    colors = plt.cm.tab10(np.arange(max(k, 1)) % 10)
+    colors = colormaps["tab10"](np.arange(max(k, 1)) % 10)
     for ax, (name, data, cmap) in zip(axes, panels, strict=True):
         ax.set_facecolor("0.8")  # unknown cells
         if data is not None:
@@ -112,7 +112,6 @@ def render_plan(
         fig.suptitle(title)
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=90)
-    plt.close(fig)
     png = buffer.getvalue()
     if out_path is not None:
         Path(out_path).parent.mkdir(parents=True, exist_ok=True)
