@@ -14,7 +14,8 @@ Planning
                                       ``plan_paths(maps, goals, cfg, map_index=frame_of_goal)``
 
 Goals and frames (D_GEO)
-    GoalSamplingConfig, sample_goals(rng, K, num_frames=None, config) -> (K,3) | (F,K,3)
+    GoalDistribution (the goal Gaussian), GoalSamplingConfig (it + frame validity), GeometricLabelConfig
+    sample_goals(rng, K, num_frames=None, config) -> (K,3) | (F,K,3)
     check_frame(elevation (H,W)) -> None | reason;  check_frames((B,H,W)) -> list
     SKIP_TOO_UNKNOWN, SKIP_UNKNOWN_NEAR_ROBOT
 
@@ -41,7 +42,7 @@ from lerobot_limo.lazy_exports import lazy_exports
 __getattr__, __dir__, __all__ = lazy_exports(
     __name__,
     {
-        "config": ("PlannerConfig",),
+        "config": ("GeometricLabelConfig", "PlannerConfig"),
         "costs": (
             "FootprintCostMaps",
             "PlanningMaps",
@@ -65,6 +66,7 @@ __getattr__, __dir__, __all__ = lazy_exports(
             "SKIP_REASONS",
             "SKIP_TOO_UNKNOWN",
             "SKIP_UNKNOWN_NEAR_ROBOT",
+            "GoalDistribution",
             "GoalSamplingConfig",
             "check_frame",
             "check_frames",
