@@ -69,6 +69,7 @@ def _train(tmp: Path, *extra_flags: str, steps: int = 3) -> Path:
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-5000:]
     log = result.stdout + result.stderr
     assert "loss_teleop" in log and "loss_geometric" in log, log[-3000:]
+    assert "Traceback" not in log and "libtorchcodec" not in log, log[-5000:]  # a good run is quiet
     return tmp / "run" / "checkpoints" / f"{steps:06d}"
 
 
@@ -104,7 +105,9 @@ def test_checkpoint_records_the_limo_recipe(trained_checkpoint):
     config = json.loads((trained_checkpoint / "pretrained_model" / "config.json").read_text())
     assert config["type"] == "limo" and config["pretrained_backbone"] == ""
     train_config = json.loads((trained_checkpoint / "pretrained_model" / "train_config.json").read_text())
-    assert train_config["optimizer"]["type"] == "adamw" and train_config["scheduler"]["type"] == "one_cycle"
+    assert (
+        train_config["optimizer"]["type"] == "adamw" and train_config["scheduler"]["type"] == "limo_one_cycle"
+    )
     assert train_config["optimizer"]["lr"] == 1e-4
     scheduler_state = json.loads((trained_checkpoint / "training_state" / "scheduler_state.json").read_text())
     assert scheduler_state["last_epoch"] == 3 and scheduler_state["total_steps"] == 3

@@ -33,15 +33,19 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from lerobot_limo.io_utils import check_overwritable
-from lerobot_limo.planning.config import PlannerConfig
-from lerobot_limo.planning.labeller import GeometricLabelConfig
+from lerobot_limo.planning.config import GeometricLabelConfig, PlannerConfig
 from lerobot_limo.small_network import SmallNetworkConfig
 from lerobot_limo.video_backend import video_backend
 
 logger = logging.getLogger(__name__)
+
+
+def _cuda_available() -> bool:
+    import torch  # only when a CUDA device is asked for: parsing the demo's flags needs no torch
+
+    return torch.cuda.is_available()
 
 DEMO_MARKER_FILE = "limo_demo.json"  # the demo's configuration, written first into --output_dir
 
@@ -149,7 +153,7 @@ class DemoConfig:
             raise ValueError(f"--train_steps must be >= 2 (one-cycle schedule), got {self.train_steps}")
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise ValueError(f"--device must be cpu or cuda, got {self.device!r}")
-        if self.device.startswith("cuda") and not torch.cuda.is_available():
+        if self.device.startswith("cuda") and not _cuda_available():
             raise ValueError(f"--device={self.device} but torch sees no CUDA device")
 
 

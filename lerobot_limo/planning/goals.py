@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from lerobot_limo import se2
+
+if TYPE_CHECKING:
+    import torch
 
 SKIP_TOO_UNKNOWN = "too_unknown"
 SKIP_UNKNOWN_NEAR_ROBOT = "unknown_near_robot"
@@ -21,31 +24,48 @@ SKIP_REASONS = (SKIP_TOO_UNKNOWN, SKIP_UNKNOWN_NEAR_ROBOT)
 
 
 @dataclass
-class GoalSamplingConfig:
-    """How D_GEO goals are drawn and which frames get them.
+class GoalDistribution:
+    """The D_GEO goal Gaussian: goals [x (m), y (m), yaw (rad)] in the robot frame (docs/DESIGN.md section 4).
 
-    K, the number of goals per kept frame, is the labeller's (``--geometric.goals_per_frame``), not part of
-    the distribution.
+    Declared once: the labeller's goals (`GoalSamplingConfig`) and the closed-loop environment's
+    (``--env.goal.*``) are drawn from it.
 
     Args:
-        mean / std: Gaussian of the goal [x (m), y (m), yaw (rad)] in the robot frame.
-        fold_forward: take |x| (released code), so no goal lies behind the robot; off by default (paper).
-        max_unknown_fraction: skip frames with more unknown cells than this (paper: 0.75).
-        min_unknown_distance_cells: skip frames with an unknown cell closer than this to the map centre
-            (released code: 10 cells); 0 turns the rule off.
+        mean / std: the Gaussian's mean and standard deviation of [x, y, yaw] (paper: [5, 0, 0] and
+            [2.5, 2.0, pi/4]).
     """
 
     mean: list[float] = field(default_factory=lambda: [5.0, 0.0, 0.0])
     std: list[float] = field(default_factory=lambda: [2.5, 2.0, math.pi / 4])
-    fold_forward: bool = False
-    max_unknown_fraction: float = 0.75
-    min_unknown_distance_cells: float = 10.0
 
     def __post_init__(self):
         if len(self.mean) != 3 or len(self.std) != 3 or min(self.std) < 0:
             raise ValueError(
                 f"goal mean/std need 3 values [x, y, yaw] (std >= 0), got {self.mean}, {self.std}"
             )
+
+
+@dataclass
+class GoalSamplingConfig(GoalDistribution):
+    """How D_GEO goals are drawn (the `GoalDistribution` it extends) and which frames get them.
+
+    K, the number of goals per kept frame, is the labeller's (``--geometric.goals_per_frame``), not part of
+    the distribution.
+
+    Args:
+        mean / std: the goal Gaussian of `GoalDistribution` (``--geometric.sampling.mean/std``).
+        fold_forward: take |x| (released code), so no goal lies behind the robot; off by default (paper).
+        max_unknown_fraction: skip frames with more unknown cells than this (paper: 0.75).
+        min_unknown_distance_cells: skip frames with an unknown cell closer than this to the map centre
+            (released code: 10 cells); 0 turns the rule off.
+    """
+
+    fold_forward: bool = False
+    max_unknown_fraction: float = 0.75
+    min_unknown_distance_cells: float = 10.0
+
+    def __post_init__(self):
+        super().__post_init__()
         if not 0 <= self.max_unknown_fraction <= 1:
             raise ValueError(f"max_unknown_fraction must be in [0, 1], got {self.max_unknown_fraction}")
 
@@ -60,6 +80,8 @@ def sample_goals(
 
     ``rng`` is a torch Generator, a numpy Generator or an int seed (a fresh torch Generator).
     """
+    import torch  # here, not at the top: GoalSamplingConfig is part of commands' configs (fast --help)
+
     config = config or GoalSamplingConfig()
     shape = (num_goals, 3) if num_frames is None else (num_frames, num_goals, 3)
     if isinstance(rng, int):
@@ -82,6 +104,8 @@ def check_frames(
 ) -> list[str | None]:
     """For each map of ``(B, H, W)`` (or one ``(H, W)``): None if it may be labelled, else the reason
     (`SKIP_TOO_UNKNOWN` or `SKIP_UNKNOWN_NEAR_ROBOT`)."""
+    import torch
+
     config = config or GoalSamplingConfig()
     z = torch.as_tensor(elevation)
     if z.dim() == 2:
@@ -103,6 +127,8 @@ def check_frames(
 
 def check_frame(elevation: torch.Tensor | np.ndarray, config: GoalSamplingConfig | None = None) -> str | None:
     """`check_frames` for one ``(H, W)`` map."""
+    import torch
+
     z = torch.as_tensor(elevation)
     if z.dim() != 2:
         raise ValueError(f"check_frame takes one (H, W) map, got shape {tuple(z.shape)}; use check_frames")

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from lerobot_limo import dataset_schema as schema
-from lerobot_limo.planning.config import PlannerConfig
+from lerobot_limo.planning.config import GeometricLabelConfig, PlannerConfig  # noqa: F401  (GeometricLabelConfig: also importable from here)
 from lerobot_limo.planning.costs import prepare_maps
 from lerobot_limo.planning.goals import SKIP_REASONS, GoalSamplingConfig, check_frames, sample_goals
 from lerobot_limo.planning.mppi import plan_paths
@@ -278,36 +278,3 @@ def check_device(device: str) -> str:
     return device
 
 
-@dataclass
-class GeometricLabelConfig:
-    """Geometric goals per frame (docs/DESIGN.md section 4).
-
-    Args:
-        goals_per_frame: K, geometric slots per frame after the teleop slot (paper: 10).
-        seed: seed of the per-frame random streams (goals and planner noise); results do not depend on
-            batch size or device chunking.
-        drop_collided: leave a slot empty when its plan touches an obstacle. Default: keep every plan of a
-            valid frame, best-effort paths to unreachable goals included (what the reference builder does).
-        sampling: the goal Gaussian and the frame-validity rules (`GoalSamplingConfig`):
-            ``--geometric.sampling.mean`` / ``.std`` (goal [x (m), y (m), yaw (rad)] in the robot frame),
-            ``.fold_forward`` (no goals behind the robot), ``.max_unknown_fraction`` (paper: 0.75),
-            ``.min_unknown_distance_cells`` (released code: 10 cells; 0 turns the rule off).
-    """
-
-    goals_per_frame: int = 10
-    seed: int = 0
-    drop_collided: bool = False
-    sampling: GoalSamplingConfig = field(default_factory=GoalSamplingConfig)
-
-    def make_labeller(
-        self, planner_config: PlannerConfig | None = None, device: str | torch.device | None = None
-    ) -> GeometricLabeller:
-        """The labeller these options describe (also the `LimoDatasetWriter` hook)."""
-        return make_label_frame(
-            self.goals_per_frame,
-            self.seed,
-            planner_config=planner_config,
-            goal_config=self.sampling,
-            device=device,
-            drop_collided=self.drop_collided,
-        )
