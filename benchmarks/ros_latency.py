@@ -144,6 +144,10 @@ def measure(robot: Robot, ros_env: dict, case: str, args, log_dir: Path) -> dict
     command = [sys.executable, "-m", "lerobot_limo.cli.ros", *policy, "--policy.device=cpu"]
     command += [f"--threads={args.threads}", f"--rate_hz={args.rate_hz}", "--stale_s=2.0"]
     env = {**os.environ, **ros_env, "HF_HUB_OFFLINE": "1"}
+    if case == "bf16":
+        # bf16 itself, also where the CPU only emulates it: plain use_amp falls back to fp32 there
+        # (lerobot_limo/cpu_features.py), which would time fp32 twice.
+        env.setdefault("LIMO_CPU_BF16", "force")
     env["PYTHONPATH"] = f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"
     log = open(log_dir / f"limo-ros-{case}.log", "wb")  # noqa: SIM115
     node = subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT)

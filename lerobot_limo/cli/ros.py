@@ -19,29 +19,37 @@ import os
 import sys
 from pathlib import Path
 
-from lerobot_limo.cli.common import parse_config
+from lerobot_limo.cli.common import parse_config, parse_group, split_group_flags
 from lerobot_limo.ros.config import LimoRosConfig
 
 
-def parse_ros_config(argv: list[str] | None) -> LimoRosConfig | None:
-    """The options, ``--policy.path`` read as lerobot-eval reads it (the checkpoint's config, then any
-    other ``--policy.*`` flag as an override)."""
-    from lerobot.configs import PreTrainedConfig, parser
-
+def parse_ros_config(argv: list[str] | None) -> tuple[LimoRosConfig, object] | None:
+    """The options and the planner's policy config, ``--policy.path`` read as lerobot-eval reads it (the
+    checkpoint's config, then any other ``--policy.*`` flag as an override). The node's own flags are
+    parsed first, without LeRobot, so ``--help`` and their errors answer at once."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    policy_path = parser.get_path_arg("policy", argv)
-    try:
-        args = parser.filter_path_args(["policy"], argv)
-    except Exception as err:  # both --policy.path and --policy.type
-        print(f"limo-ros: error: {err}", file=sys.stderr)
-        return None
-    config = parse_config(LimoRosConfig, args, "limo-ros")
+    policy_flags, own_flags = split_group_flags(argv, "policy")
+    config = parse_config(LimoRosConfig, own_flags, "limo-ros")
     if config is None:
         return None
+    policy = parse_policy(policy_flags)
+    return None if policy is None else (config, policy)
+
+
+def parse_policy(policy_flags: list[str]):
+    """The ``--policy.*`` flags as a LeRobot policy config (None after one error line)."""
+    from lerobot.configs import PreTrainedConfig, parser
+
+    import lerobot_policy_limo  # noqa: F401  (registers the LiMo policy types with LeRobot)
+
+    policy_path = parser.get_path_arg("policy", policy_flags)
     if policy_path:
+        if parser.get_type_arg("policy", policy_flags):
+            print("limo-ros: error: give --policy.path or --policy.type, not both", file=sys.stderr)
+            return None
         try:
-            config.policy = PreTrainedConfig.from_pretrained(
-                policy_path, cli_overrides=parser.get_cli_overrides("policy", argv) or []
+            policy = PreTrainedConfig.from_pretrained(
+                policy_path, cli_overrides=parser.get_cli_overrides("policy", policy_flags) or []
             )
         except Exception as err:
             first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
@@ -50,21 +58,23 @@ def parse_ros_config(argv: list[str] | None) -> LimoRosConfig | None:
                 file=sys.stderr,
             )
             return None
-        config.policy.pretrained_path = Path(policy_path)
-    if config.policy is None:
+        policy.pretrained_path = Path(policy_path)
+        return policy
+    if not policy_flags:
         print(
             "limo-ros: error: give the planner: --policy.path=<checkpoint> or --policy.type=limo_straight_line",
             file=sys.stderr,
         )
         return None
-    return config
+    return parse_group(PreTrainedConfig, "policy", policy_flags, "limo-ros")
 
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
-    config = parse_ros_config(argv)
-    if config is None:
+    parsed = parse_ros_config(argv)
+    if parsed is None:
         return 1
+    config, policy = parsed
     from lerobot_limo.ros.rospy_env import RosUnavailable, import_rospy
 
     try:
@@ -81,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     if config.threads:
         torch.set_num_threads(config.threads)
     try:
-        planner = PolicyPlanner(config.policy, device=config.device)
+        planner = PolicyPlanner(policy, device=config.device)
     except (CheckpointError, ValueError) as err:
         print(f"limo-ros: error: {err}", file=sys.stderr)
         return 1

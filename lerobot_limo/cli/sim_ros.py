@@ -18,7 +18,7 @@ import os
 import sys
 from dataclasses import dataclass
 
-from lerobot_limo.cli.common import parse_config
+from lerobot_limo.cli.common import parse_config, parse_group, split_group_flags
 from lerobot_limo.ros.config import SimRosConfig
 
 
@@ -35,8 +35,16 @@ class SimRosCommand(SimRosConfig):
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
-    config = parse_config(SimRosCommand, argv, "limo-sim-ros")
+    env_flags, own_flags = split_group_flags(sys.argv[1:] if argv is None else list(argv), "env")
+    config = parse_config(SimRosCommand, own_flags, "limo-sim-ros")  # without LeRobot: --help answers at once
     if config is None:
+        return 1
+    import lerobot_policy_limo  # noqa: F401  (registers limo_nav with LeRobot)
+    from lerobot_limo.envs.configuration import LimoNavConfig
+
+    env_flags = [flag for flag in env_flags if not flag.startswith("--env.type=")]  # limo_nav is the only one
+    env_config = parse_group(LimoNavConfig, "env", env_flags, "limo-sim-ros", default_factory=LimoNavConfig)
+    if env_config is None:
         return 1
     from lerobot_limo.ros.rospy_env import RosUnavailable, import_rospy
 
@@ -49,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     from lerobot_limo.ros.sim_node import SimRobotNode
 
     try:
-        records = SimRobotNode(config).run()
+        records = SimRobotNode(config, env_config).run()
     except RuntimeError as err:  # no reachable start/goal in the world
         print(f"limo-sim-ros: error: {err}", file=sys.stderr)
         return 1

@@ -47,6 +47,7 @@ def _cuda_available() -> bool:
 
     return torch.cuda.is_available()
 
+
 DEMO_MARKER_FILE = "limo_demo.json"  # the demo's configuration, written first into --output_dir
 
 HONESTY_NOTE = (

@@ -203,7 +203,9 @@ class GeometricLabelConfig:
     drop_collided: bool = False
     sampling: GoalSamplingConfig = field(default_factory=GoalSamplingConfig)
 
-    def make_labeller(self, planner_config: PlannerConfig | None = None, device=None):
+    def make_labeller(
+        self, planner_config: PlannerConfig | None = None, device: str | torch.device | None = None
+    ) -> GeometricLabeller:
         """The labeller these options describe (also the `LimoDatasetWriter` hook)."""
         from lerobot_limo.planning.labeller import make_label_frame  # torch: only when labelling
 

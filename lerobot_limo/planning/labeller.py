@@ -276,5 +276,3 @@ def check_device(device: str) -> str:
         raise RuntimeError(f"--device={device} but CUDA is not available here; use --device=cpu")
     torch.device(device)  # raises on a malformed name
     return device
-
-

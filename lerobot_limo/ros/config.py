@@ -10,10 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from lerobot.configs import PreTrainedConfig
-
 from lerobot_limo.control.follower import FollowerConfig
-from lerobot_limo.envs.configuration import LimoNavConfig
 from lerobot_limo.sim.robot import (
     BASE_FRAME,
     ELEVATION_LAYER,
@@ -83,11 +80,13 @@ class NodeTopics:
 class LimoRosConfig:
     """``limo-ros`` options (ROS_MASTER_URI from the environment, as every ROS tool).
 
+    The planner, as lerobot-eval takes it: ``--policy.path=DIR_OR_REPO`` (a LiMo checkpoint; any other
+    ``--policy.<field>`` overrides its config), or ``--policy.type=limo_straight_line`` / ``limo_planner``
+    (weight-free baselines; limo_planner plans on the elevation map of ``--topics.elevation``) or
+    ``--policy.type=limo`` (random weights: for timing only), with ``--policy.<field>`` flags of that
+    type. ``--policy.use_amp=true`` runs LiMo under bfloat16 autocast (on a CPU with native bf16).
+
     Args:
-        policy: the planner, as lerobot-eval takes it: ``--policy.path=DIR_OR_REPO`` (a LiMo checkpoint), or
-            ``--policy.type=limo_straight_line`` / ``limo_planner`` (weight-free baselines; limo_planner
-            plans on the elevation map of ``--topics.elevation``) or ``--policy.type=limo`` (random weights: for timing only). ``--policy.use_amp=true``
-            runs LiMo under bfloat16 autocast.
         device: "cpu" or "cuda" (overrides ``--policy.device``).
         topics: topic names (``--topics.image``, ``--topics.odometry``, ``--topics.goal``, ...).
         rate_hz: replanning rate (paper: 6 Hz); each replan takes the newest image only, so a slow step
@@ -103,7 +102,6 @@ class LimoRosConfig:
         status_period_s: seconds between status lines.
     """
 
-    policy: PreTrainedConfig | None = None
     device: str | None = None
     topics: NodeTopics = field(default_factory=NodeTopics)
     rate_hz: float = 6.0
@@ -165,10 +163,11 @@ class SimTopics:
 class SimRosConfig:
     """``limo-sim-ros`` options: one limo_nav episode (or several) as a ROS robot in real time.
 
+    The world, as lerobot-eval's ``--env.type=limo_nav`` takes it: ``--env.difficulty=open``,
+    ``--env.world_seed``, ``--env.cameras=[front,left,right]``, ``--env.image_height``, ...;
+    ``--env.episode_time_s`` is the time limit, ``--env.success_radius_m`` the arrival radius.
+
     Args:
-        env: the world, as lerobot-eval's ``--env.type=limo_nav`` (``--env.difficulty=open``,
-            ``--env.world_seed``, ``--env.cameras=[front,left,right]``, ``--env.image_height``, ...;
-            ``--env.episode_time_s`` is the time limit, ``--env.success_radius_m`` the arrival radius).
         seed: the episode seed (start pose and goal; the world too unless ``--env.world_seed`` is set).
         episodes: episodes to run one after another (0: keep going until stopped).
         topics: topic names (``--topics.image``, ``--topics.cmd_vel``, ...).
@@ -183,7 +182,6 @@ class SimRosConfig:
         node_name: the ROS node name.
     """
 
-    env: LimoNavConfig = field(default_factory=LimoNavConfig)
     seed: int = 0
     episodes: int = 1
     topics: SimTopics = field(default_factory=SimTopics)

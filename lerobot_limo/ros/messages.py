@@ -11,7 +11,6 @@ import cv2
 import numpy as np
 
 from converters import ros_types
-from lerobot_limo import se2
 from lerobot_limo.ros.rospy_env import import_rospy
 from lerobot_limo.runtime.sources import InputError, decode_colour_image, raw_image_rgb
 from lerobot_limo.transforms import pose_from_matrix
@@ -44,7 +43,7 @@ def quaternion_from_yaw(yaw: float) -> Quaternion:
 def pose_se2(pose: Pose) -> np.ndarray:
     """``[x, y, yaw]`` of a geometry_msgs/Pose (its roll and pitch dropped)."""
     q = pose.orientation
-    yaw = float(se2.yaw_from_quaternion(q.x, q.y, q.z, q.w))
+    yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))  # ZYX heading
     return np.array([pose.position.x, pose.position.y, yaw], dtype=np.float64)
 
 

@@ -26,6 +26,7 @@ import time
 
 import numpy as np
 
+from lerobot_limo.envs.configuration import LimoNavConfig
 from lerobot_limo.envs.limo_nav import LimoNavEnv
 from lerobot_limo.ros import messages
 from lerobot_limo.ros.config import SimRosConfig, camera_info_topic_beside
@@ -46,9 +47,10 @@ logger = logging.getLogger("limo-sim-ros")
 class SimRobotNode:
     """The simulated robot; `run` returns the finished episodes' records (limo_nav's episode records)."""
 
-    def __init__(self, config: SimRosConfig):
+    def __init__(self, config: SimRosConfig, env_config: LimoNavConfig):
         self.config = config
-        self.env = LimoNavEnv(config.env)
+        self.env_config = env_config
+        self.env = LimoNavEnv(env_config)
         self.lock = threading.Lock()
         self.stop_event = threading.Event()
         self.command: tuple[float, np.ndarray] | None = None  # (received monotonic, twist)
@@ -169,9 +171,9 @@ class SimRobotNode:
             cfg.odom_frame,
             ep.geodesic_m,
         )
-        control_dt = 1.0 / cfg.env.control_hz
-        odom_every = max(1, round(cfg.env.control_hz / cfg.odometry_hz))
-        ground_every = max(1, round(cfg.env.control_hz / cfg.env.fps))
+        control_dt = 1.0 / self.env_config.control_hz
+        odom_every = max(1, round(self.env_config.control_hz / cfg.odometry_hz))
+        ground_every = max(1, round(self.env_config.control_hz / self.env_config.fps))
         started, tick, outcome = None, 0, None
         next_tick = time.monotonic()
         while not self.stop_event.is_set():
@@ -187,7 +189,7 @@ class SimRobotNode:
                 self._publish_odometry()
             tick += 1
             elapsed = 0.0 if started is None else time.monotonic() - started
-            if outcome is None and elapsed >= cfg.env.episode_time_s:
+            if outcome is None and elapsed >= self.env_config.episode_time_s:
                 outcome = "timeout"
             if outcome is not None:
                 break
@@ -196,7 +198,7 @@ class SimRobotNode:
         if outcome is None:
             return None
         with self.lock:
-            ep.steps = max(1, round(elapsed * cfg.env.fps))
+            ep.steps = max(1, round(elapsed * self.env_config.fps))
             record = env.finish(outcome)
         name = {"success": "arrived", "collision": "collision", "timeout": "timeout"}[outcome]
         self._event(
@@ -224,7 +226,7 @@ class SimRobotNode:
         rospy.init_node(cfg.node_name, anonymous=False, disable_signals=True)
         keep_logging(logger)
         self.image_pubs, self.info_pubs = {}, {}
-        for camera in cfg.env.cameras:
+        for camera in self.env_config.cameras:
             image_topic = topics.camera_topic(camera)
             info_topic = camera_info_topic_beside(image_topic)
             self.image_pubs[camera] = rospy.Publisher(image_topic, CompressedImage, queue_size=2)
@@ -252,9 +254,9 @@ class SimRobotNode:
         logger.info(
             "world %s (%s), cameras %s on %s; odometry %s; commands from %s",
             self.env.episode.world_seed,
-            cfg.env.difficulty,
-            list(cfg.env.cameras),
-            ", ".join(topics.camera_topic(c) for c in cfg.env.cameras),
+            self.env_config.difficulty,
+            list(self.env_config.cameras),
+            ", ".join(topics.camera_topic(c) for c in self.env_config.cameras),
             topics.odometry,
             topics.cmd_vel,
         )
