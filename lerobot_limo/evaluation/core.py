@@ -229,7 +229,10 @@ def ground_truth_maps(elevation: torch.Tensor, config: PlannerConfig):
 def goal_scorer(maps, goals: torch.Tensor, map_index: torch.Tensor, config: PlannerConfig, footprint):
     """``score(paths (P, N, 3)) -> PathScores`` for P problems: goal ``goals[i]`` on map ``map_index[i]``
     of ``maps`` (`ground_truth_maps`), the robot at the origin; geodesic distances to each goal, footprint
-    collisions and success within the config's radius (docs/DESIGN.md section 5)."""
+    collisions and success within the config's radius (docs/DESIGN.md section 5). With no goals (a batch
+    of teleop-only frames whose slots are all empty) every score is an empty tensor."""
+    if len(goals) == 0:
+        return _empty_scores
     origin = torch.zeros(len(goals), 2, device=goals.device)
     field = goal_distance_field(maps.gdf_obstacle[map_index], goals[:, :2], origin, config).field
     return functools.partial(
@@ -240,6 +243,21 @@ def goal_scorer(maps, goals: torch.Tensor, map_index: torch.Tensor, config: Plan
         resolution=config.map_resolution_m,
         footprint=footprint,
         radius_m=config.success_radius_m,
+    )
+
+
+def _empty_scores(paths: torch.Tensor) -> metrics.PathScores:
+    empty = torch.zeros(0, device=paths.device)
+    flags = torch.zeros(0, dtype=torch.bool, device=paths.device)
+    return metrics.PathScores(
+        length=empty,
+        shortest=empty,
+        final_distance=empty,
+        closest_distance=empty,
+        collided=flags,
+        success=flags,
+        success_closest=flags,
+        spl=empty,
     )
 
 
