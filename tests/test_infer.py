@@ -173,7 +173,7 @@ def _bad_checkpoints(tmp_path):
     (other / "config.json").write_text(json.dumps({"type": "act"}))
     return {
         "empty": (empty, "is not a LiMo checkpoint: no config.json"),
-        "other": (other, "holds a 'act' policy"),
+        "other": (other, "is not a LiMo checkpoint (type: act)"),
     }
 
 

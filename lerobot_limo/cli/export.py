@@ -32,7 +32,8 @@ class ExportConfig:
         output: the .onnx file to write.
         quantize_int8: also write ``<output stem>.int8.onnx`` with int8 dynamic quantisation of the MatMul
             weights (smaller; check its paths against fp32 with benchmarks/inference.py before using it).
-        overwrite: replace an existing .onnx file at ``output``.
+        overwrite: replace an existing ``output`` (and, with quantize_int8, ``<stem>.int8.onnx``); only ONNX
+            models limo-export wrote are replaced, anything else is refused.
     """
 
     policy: PolicyArgs = field(default_factory=PolicyArgs)
@@ -52,18 +53,14 @@ def main(argv: list[str] | None = None) -> int:
     config = parse_config(ExportConfig, argv, "limo-export")
     if config is None:
         return 1
-    if Path(config.output).exists() and not config.overwrite:
-        print(
-            f"limo-export: error: {config.output} exists; pass --overwrite=true to replace it",
-            file=sys.stderr,
-        )
-        return 1
-    try:
-        from lerobot_limo.runtime.export import export_onnx
+    from lerobot_limo.runtime.export import check_output_files, export_onnx, int8_path
 
+    output = Path(config.output)
+    try:
+        check_output_files([output, *([int8_path(output)] if config.quantize_int8 else [])], config.overwrite)
         policy = load_policy(config.policy.path)
-        report = export_onnx(policy, config.output, quantize_int8=config.quantize_int8)
-    except (CheckpointError, RuntimeError) as err:
+        report = export_onnx(policy, output, quantize_int8=config.quantize_int8)
+    except (CheckpointError, FileExistsError, RuntimeError) as err:
         print(f"limo-export: error: {err}", file=sys.stderr)
         return 1
     print(

@@ -23,6 +23,7 @@ import torch
 
 from lerobot_limo import dataset_schema as schema
 from lerobot_limo.evaluation.dataset import FrameBatch
+from lerobot_limo.runtime.checkpoints import CheckpointError, resolve_checkpoint
 
 PathFn = Callable[[FrameBatch], torch.Tensor]
 BUILTIN_METHODS = ("policy", "straight_line", "recorded", "planner", "labels")
@@ -124,10 +125,6 @@ class PolicyPredictor:
         return paths.float().cpu().reshape(*batch.goals.shape[:2], -1, 3)
 
 
-class CheckpointError(ValueError):
-    """A policy checkpoint that does not load."""
-
-
 def load_policy(path: str, device: str = "cpu"):
     """A LiMo checkpoint (local pretrained_model folder or hub repo id) with its pre/post-processors.
 
@@ -137,6 +134,7 @@ def load_policy(path: str, device: str = "cpu"):
 
     from lerobot_limo.modeling_limo import LimoPolicy
 
+    path = resolve_checkpoint(path)  # another policy type: "not a LiMo checkpoint (type: act)"
     try:
         policy = LimoPolicy.from_pretrained(str(path))
         policy.config.device = device

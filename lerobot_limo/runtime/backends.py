@@ -15,37 +15,15 @@ from torch.nn import functional as F
 
 from lerobot_limo.dataset_schema import GOAL_KEY
 from lerobot_limo.modeling_limo import LimoPolicy
+from lerobot_limo.runtime.checkpoints import CheckpointError, resolve_checkpoint
 
 BACKENDS = ("torch", "onnx")
-
-
-class CheckpointError(ValueError):
-    """``--policy.path`` does not name a readable LiMo checkpoint."""
+__all__ = ["BACKENDS", "CheckpointError", "OnnxPaths", "TorchPaths", "load_policy", "resize_views"]
 
 
 def load_policy(path: str, device: str = "cpu", use_amp: bool | None = None) -> LimoPolicy:
     """A LiMo policy from a pretrained_model folder or a hub repo id; CheckpointError naming what is wrong."""
-    import json
-
-    folder = Path(path)
-    if folder.exists():
-        if folder.is_dir() and (folder / "pretrained_model" / "config.json").is_file():
-            folder = folder / "pretrained_model"  # a lerobot-train checkpoint folder
-        config_file = folder / "config.json"
-        if not config_file.is_file():
-            raise CheckpointError(
-                f"--policy.path={path} is not a LiMo checkpoint: no config.json in it (expected a "
-                "pretrained_model folder written by lerobot-train, limo-import-official or save_pretrained)"
-            )
-        try:
-            kind = json.loads(config_file.read_text()).get("type")
-        except (OSError, ValueError, AttributeError) as err:
-            raise CheckpointError(
-                f"--policy.path={path}: {config_file} is not readable JSON ({err})"
-            ) from None
-        if kind != "limo":
-            raise CheckpointError(f"--policy.path={path} holds a {kind!r} policy, not a LiMo ('limo') one")
-        path = str(folder)
+    path = resolve_checkpoint(path)
     try:
         policy = LimoPolicy.from_pretrained(path)
     except Exception as err:  # hub, safetensors and strict-loading errors all mean "not loadable"

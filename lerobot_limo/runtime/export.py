@@ -12,6 +12,7 @@ preprocessor, so a caller can resize with whatever it has (OpenCV, the camera dr
 from __future__ import annotations
 
 import logging
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -82,10 +83,35 @@ def export_onnx(
     random inputs with each goal count of ``verify_goal_counts``; raise if any path differs by more than
     ``atol_m``. With ``quantize_int8`` also write ``<output stem>.int8.onnx`` (dynamic int8 weights of the
     MatMul layers) and report its error (it is not held to ``atol_m``: int8 is judged on its paths)."""
-    import onnx
-
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
+    # Written beside the target and renamed onto it only once checked: a failed or interrupted export
+    # leaves the old model (or nothing) in place, never a half-written or unchecked one.
+    staging = output.with_name(f".{output.name}.partial")
+    staging_int8 = output.with_name(f".{int8_path(output).name}.partial")
+    try:
+        report = _export_checked(policy, staging, verify_goal_counts, atol_m, quantize_int8, staging_int8)
+        os.replace(staging, output)
+        report.path = output
+        if quantize_int8:
+            os.replace(staging_int8, int8_path(output))
+            report.quantized_path = int8_path(output)
+    finally:
+        for leftover in (staging, staging_int8):
+            leftover.unlink(missing_ok=True)
+    return report
+
+
+def _export_checked(
+    policy: LimoPolicy,
+    output: Path,
+    verify_goal_counts: tuple[int, ...],
+    atol_m: float,
+    quantize_int8: bool,
+    int8_output: Path,
+) -> ExportReport:
+    import onnx
+
     graph = LimoExportGraph(policy.eval()).eval()
     images, goals = example_inputs(policy, max(2, max(verify_goal_counts)))
     with torch.no_grad(), warnings.catch_warnings():
@@ -113,7 +139,7 @@ def export_onnx(
     max_error = verify_against_torch(output, policy, verify_goal_counts, atol_m)
     report = ExportReport(output, max_error, tuple(verify_goal_counts))
     if quantize_int8:
-        report.quantized_path = quantize_dynamic_int8(output)
+        report.quantized_path = quantize_dynamic_int8(output, int8_output)
         report.quantized_max_abs_error_m = verify_against_torch(
             report.quantized_path, policy, verify_goal_counts, atol_m=float("inf")
         )
@@ -167,12 +193,44 @@ def verify_against_torch(
     return worst
 
 
-def quantize_dynamic_int8(path: str | Path) -> Path:
-    """``<stem>.int8.onnx`` beside ``path``: int8 MatMul weights, activations quantised on the fly."""
+def int8_path(path: str | Path) -> Path:
+    """Where ``--quantize_int8=true`` writes the int8 model of ``path``: ``<stem>.int8.onnx`` beside it."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.int8.onnx")
+
+
+def is_limo_onnx(path: str | Path) -> bool:
+    """True when ``path`` is an ONNX model limo-export wrote (it carries the ``limo.image_size`` metadata)."""
+    import onnx
+
+    try:
+        model = onnx.load(str(path), load_external_data=False)
+    except Exception:  # not protobuf, truncated, unreadable: not ours
+        return False
+    return any(p.key == "limo.image_size" for p in model.metadata_props)
+
+
+def check_output_files(paths: list[Path], overwrite: bool) -> None:
+    """The converters' overwrite rule for limo-export's files: an existing file is replaced only with
+    ``--overwrite=true`` and only if it is an ONNX model limo-export wrote; ``FileExistsError`` otherwise."""
+    for path in paths:
+        if not path.exists() and not path.is_symlink():
+            continue
+        if not overwrite:
+            raise FileExistsError(f"{path} exists; pass --overwrite=true to replace it")
+        if not path.is_file() or not is_limo_onnx(path):
+            raise FileExistsError(
+                f"{path} exists and is not an ONNX model written by limo-export; refusing to replace it with "
+                "--overwrite=true: choose another --output or remove it yourself"
+            )
+
+
+def quantize_dynamic_int8(path: str | Path, target: str | Path | None = None) -> Path:
+    """``target`` (default `int8_path`): int8 MatMul weights, activations quantised on the fly."""
     from onnxruntime.quantization import QuantType, quantize_dynamic
 
     path = Path(path)
-    target = path.with_name(f"{path.stem}.int8.onnx")
+    target = Path(target) if target is not None else int8_path(path)
     root = logging.getLogger()
     level = root.level
     root.setLevel(logging.ERROR)  # quantize_dynamic logs a generic pre-processing hint on the root logger

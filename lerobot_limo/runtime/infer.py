@@ -27,6 +27,7 @@ from lerobot_limo.camera import (
     mount_transform,
 )
 from lerobot_limo.io_utils import check_overwritable, replace_folder, write_json
+from lerobot_limo.planning.config import PlannerConfig
 from lerobot_limo.runtime import sources
 from lerobot_limo.runtime.backends import BACKENDS, OnnxPaths, TorchPaths, load_policy
 from lerobot_limo.runtime.pictures import path_picture, write_png
@@ -150,10 +151,31 @@ class InferConfig:
 # --------------------------------------------------------------------------------------------------------
 
 
-def make_camera(
+ASPECT_TOLERANCE = 0.01  # relative aspect-ratio difference taken as rounding, not as another camera
+
+
+@dataclass
+class FittedCamera:
+    """The camera model for one image size, and the centred crop of the image it describes.
+
+    ``crop`` is ``(top, left, height, width)`` in the image, or None when the whole image is used.
+    """
+
+    camera: FisheyeCamera | PinholeCamera
+    crop: tuple[int, int, int, int] | None = None
+
+    def apply(self, rgb: np.ndarray) -> np.ndarray:
+        if self.crop is None:
+            return rgb
+        top, left, h, w = self.crop
+        return np.ascontiguousarray(rgb[top : top + h, left : left + w])
+
+
+def calibrated_camera(
     args: CameraArgs, image_hw: tuple[int, int], bag: sources.BagImages | None
 ) -> FisheyeCamera | PinholeCamera:
-    """The camera model for images of ``image_hw``: flags, else the bag's CameraInfo (and TF), else GrandTour."""
+    """The camera model at its own calibration size: flags, else the bag's CameraInfo (and TF), else the
+    GrandTour front fisheye (1920 x 1280)."""
     height, width = image_hw
     pose = mount_transform(args.xyz, args.rpy_deg)
     info = None
@@ -170,28 +192,73 @@ def make_camera(
                 args.base_frame,
                 frame,
             )
-        camera = camera_from_camera_info(info, pose, name=frame)
-    elif args.model in ("equidistant", "pinhole"):
+        return camera_from_camera_info(info, pose, name=frame)
+    if args.model in ("equidistant", "pinhole"):
         calib_w = args.calibration_width or width
         calib_h = args.calibration_height or height
         cls = FisheyeCamera if args.model in EQUIDISTANT_MODELS else PinholeCamera
         D = tuple(float(d) for d in args.D)
         D = (D + (0.0,) * 4)[:4] if cls is FisheyeCamera else D
-        camera = cls("camera", calib_w, calib_h, tuple(float(k) for k in args.K), D, pose)
-    else:
-        camera = FisheyeCamera.grandtour_intrinsics("hdr_front", (height, width), pose)
+        return cls("camera", calib_w, calib_h, tuple(float(k) for k in args.K), D, pose)
+    return FisheyeCamera.grandtour_intrinsics("hdr_front", None, pose)
+
+
+def fit_camera(
+    camera: FisheyeCamera | PinholeCamera, image_hw: tuple[int, int], name: str = ""
+) -> FittedCamera:
+    """The camera model for images of ``image_hw``, never stretched (README "limo-infer").
+
+    Same aspect ratio (within 1 %): the model is scaled to the image. Another aspect ratio: the image's
+    largest centred window with the model's aspect ratio is used (cropped left and right for a wider image,
+    top and bottom for a taller one), the model scaled uniformly onto it, and a note says so. The crop is
+    what the policy sees and what the pictures show.
+    """
+    height, width = image_hw
+    model_aspect = camera.width / camera.height
+    aspect = width / height
+    crop = None
+    if abs(aspect / model_aspect - 1.0) > ASPECT_TOLERANCE:
+        if aspect > model_aspect:
+            w = max(1, round(height * model_aspect))
+            crop = (0, (width - w) // 2, height, w)
+        else:
+            h = max(1, round(width / model_aspect))
+            crop = ((height - h) // 2, 0, h, width)
+        logger.warning(
+            "note: %s is %dx%d (aspect %.2f) but the camera model is for %dx%d (aspect %.2f): using its "
+            "centred %dx%d crop (top %d, left %d), the model scaled uniformly onto it, for the policy and the "
+            "pictures; give this camera's calibration with --camera.* to use the whole image",
+            name or "the image",
+            width,
+            height,
+            aspect,
+            camera.width,
+            camera.height,
+            model_aspect,
+            crop[3],
+            crop[2],
+            crop[0],
+            crop[1],
+        )
+        height, width = crop[2], crop[3]
     if (camera.height, camera.width) != (height, width):
-        if abs(camera.width / camera.height - width / height) > 0.01:
-            logger.warning(
-                "the camera model is for %dx%d images but they are %dx%d: different aspect ratio, the projection "
-                "may be off",
-                camera.width,
-                camera.height,
-                width,
-                height,
-            )
         camera = camera.resized(height, width)
-    return camera
+    return FittedCamera(camera, crop)
+
+
+def make_camera(
+    args: CameraArgs, image_hw: tuple[int, int], bag: sources.BagImages | None
+) -> FisheyeCamera | PinholeCamera:
+    """The camera model for images of ``image_hw`` (see `fit_camera` for an image of another aspect ratio)."""
+    return fit_camera(calibrated_camera(args, image_hw, bag), image_hw).camera
+
+
+def goal_reach_m(planner: PlannerConfig | None = None) -> float:
+    """How far the training distribution's goals reach: the 5 s horizon (50 waypoints, 0.1 s apart) at the
+    robot's top planar speed (the planner's upper bound on vx, vy): 5.1 m with the released bounds."""
+    planner = planner or PlannerConfig()
+    top_speed = float(np.hypot(planner.upper_bound[0], planner.upper_bound[1]))
+    return planner.horizon * planner.dt * top_speed
 
 
 def _make_backend(config: InferConfig, policy, staging: Path):
@@ -248,29 +315,51 @@ def run_inference(config: InferConfig) -> dict:
         if config.max_images:
             total = min(total, config.max_images)
         skipped = []
+        reach = goal_reach_m()
+        beyond_total = 0
+        stems = source.output_stems()
+        calibrated, fitted, fitted_hw = None, None, None
         stream = source.images(config.stride, config.max_images or None)
         for image in tqdm(stream, total=total, unit="image", desc="limo-infer"):
             image_goals = goals.for_image(image.name)
             if image_goals is None:
                 skipped.append(image.name)
                 continue
+            if fitted_hw != image.rgb.shape[:2]:  # one model per image size, never stretched
+                calibrated = calibrated or calibrated_camera(config.camera, image.rgb.shape[:2], bag)
+                fitted_hw = image.rgb.shape[:2]
+                fitted = fit_camera(calibrated, fitted_hw, image.name)
+            rgb = fitted.apply(image.rgb)
+            camera = fitted.camera
+            beyond = [int(g) for g in np.flatnonzero(np.hypot(image_goals[:, 0], image_goals[:, 1]) > reach)]
+            if beyond:
+                beyond_total += len(beyond)
+                logger.warning(
+                    "note: %s: goal(s) %s lie beyond %.1f m (the 5 s horizon at the robot's top speed), outside "
+                    "the training distribution: their paths are flagged in paths.json (goals_beyond_reach)",
+                    image.name,
+                    beyond,
+                    reach,
+                )
             start = time.perf_counter()
-            paths = backend([image.rgb], image_goals)
+            paths = backend([rgb], image_goals)
             timings.append(time.perf_counter() - start)
+            stem = stems.get(image.name, Path(image.name).stem)
             frames.append(
                 {
                     "image": image.name,
                     "source": image.source,
                     "timestamp_s": image.timestamp_s,
+                    "crop": fitted.crop,
                     "goals": image_goals,
+                    "goals_beyond_reach": beyond,
                     "paths": paths,
+                    "picture": f"{PICTURES}/{stem}.png" if config.pictures else None,
                 }
             )
             if config.pictures:
-                if camera is None or (camera.height, camera.width) != image.rgb.shape[:2]:
-                    camera = make_camera(config.camera, image.rgb.shape[:2], bag)
-                picture = path_picture(image.rgb, camera, paths, image_goals, config.camera.ground_z_m)
-                write_png(staging / PICTURES / f"{Path(image.name).stem}.png", picture)
+                picture = path_picture(rgb, camera, paths, image_goals, config.camera.ground_z_m)
+                write_png(staging / PICTURES / f"{stem}.png", picture)
         if not frames:
             hint = (
                 f"; per-image goals name {sorted(goals.per_image)[:5]}, images are named like {skipped[:3]}"
@@ -291,6 +380,8 @@ def run_inference(config: InferConfig) -> dict:
                 **camera.camera_info(),
                 "T_base_camera": camera.T_base_camera,
             },
+            "goal_reach_m": reach,
+            "num_goals_beyond_reach": beyond_total,
             "num_images": len(frames),
             "skipped_without_goals": skipped,
             "median_ms_per_image": 1e3 * float(np.median(timings)),
@@ -321,9 +412,11 @@ def _write_csv(path: Path, frames: list[dict]) -> None:
                 "x",
                 "y",
                 "yaw",
+                "beyond_reach",
             ]
         )
         for frame in frames:
+            beyond = set(frame["goals_beyond_reach"])
             for g, (goal, path_g) in enumerate(zip(frame["goals"], frame["paths"], strict=True)):
                 for w, (x, y, yaw) in enumerate(path_g):
                     writer.writerow(
@@ -337,5 +430,6 @@ def _write_csv(path: Path, frames: list[dict]) -> None:
                             f"{x:.4f}",
                             f"{y:.4f}",
                             f"{yaw:.4f}",
+                            int(g in beyond),
                         ]
                     )

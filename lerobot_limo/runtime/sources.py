@@ -88,6 +88,27 @@ def image_files(folder: Path) -> list[Path]:
     return files
 
 
+def output_stems(names: list[str]) -> dict[str, str]:
+    """A distinct file stem for every image name (the pictures' names): the name's stem, or, where two
+    names share it (``x.jpeg`` and ``x.png``, also differing only in case), the whole name with its dots
+    made underscores (``x_jpeg``, ``x_png``); a clash left after that gets a ``_<n>`` suffix."""
+    by_stem: dict[str, int] = {}
+    for name in names:
+        key = Path(name).stem.casefold()
+        by_stem[key] = by_stem.get(key, 0) + 1
+    out: dict[str, str] = {}
+    taken: set[str] = set()
+    for name in names:
+        stem = Path(name).stem
+        candidate = stem if by_stem[stem.casefold()] == 1 else name.replace(".", "_")
+        unique, n = candidate, 1
+        while unique.casefold() in taken:
+            unique, n = f"{candidate}_{n}", n + 1
+        taken.add(unique.casefold())
+        out[name] = unique
+    return out
+
+
 class ImageSource:
     """The images of ``--images``: a file, a folder (sorted by name) or a bag's image topic.
 
@@ -118,6 +139,10 @@ class ImageSource:
                 f"--images={self.path} is neither an image ({', '.join(IMAGE_SUFFIXES)}), a folder of images, "
                 f"nor a bag ({', '.join(BAG_SUFFIXES)} or a rosbag2 folder)"
             )
+
+    def output_stems(self) -> dict[str, str]:
+        """Distinct picture names of the image files (`output_stems`); bag images are 000000, ... already."""
+        return output_stems([p.name for p in self.files])
 
     @property
     def count(self) -> int:
@@ -273,10 +298,24 @@ def raw_image_rgb(msg, where: str) -> np.ndarray:
 # Goals
 
 
+def _numbers(value):
+    """Nested lists of floats; numbers written as text ('NaN', '1e400' after a YAML reader) are read as
+    numbers (and then judged as such), anything else (true, names, null) is a TypeError."""
+    if isinstance(value, list | tuple):
+        return [_numbers(v) for v in value]
+    if isinstance(value, bool) or value is None:
+        raise TypeError(value)
+    if isinstance(value, str):
+        return float(value)
+    if isinstance(value, int | float):
+        return float(value)
+    raise TypeError(value)
+
+
 def _as_goal_array(value, where: str) -> np.ndarray:
     try:
-        goals = np.asarray(value, dtype=np.float32)
-    except (TypeError, ValueError):
+        goals = np.asarray(_numbers(value), dtype=np.float32)
+    except (TypeError, ValueError, OverflowError):
         raise InputError(f"{where}: goals must be numbers [x, y, yaw] or a list of them") from None
     if goals.ndim == 1:
         goals = goals[None]
@@ -300,24 +339,62 @@ class Goals:
         if self.shared is not None:
             return self.shared
         assert self.per_image is not None
-        return self.per_image.get(name, self.per_image.get(Path(name).stem))
+        stem = Path(name).stem
+        found = self.per_image.get(name, self.per_image.get(stem))
+        if found is None and stem.isdigit():  # bag images 000001 named 1 (YAML reads 000001 as a number)
+            found = next((v for k, v in self.per_image.items() if k.isdigit() and int(k) == int(stem)), None)
+        return found
+
+
+GOALS_HINT = "--goals='[[4,1,0],[3,-2,0.5]]' (x, y in m, yaw in rad), a CSV or a JSON file"
+
+
+def goals_flag_verbatim(argv: list[str]) -> list[str]:
+    """``argv`` with the value of ``--goals`` quoted as a YAML string, so draccus hands it over unchanged.
+
+    draccus reads every flag value as YAML and gives a string field the Python text of what it read:
+    ``[[NaN,0,0]]`` becomes ``[['NaN', 0, 0]]``, ``{a.png: [1,0,0]}`` becomes ``{'a.png': [1, 0, 0]}`` and a
+    malformed value is a multi-line YAML error. Quoted, the value reaches `parse_goals` as typed.
+    """
+    out = list(argv)
+    for i, arg in enumerate(out):
+        if arg.startswith("--goals="):
+            out[i] = "--goals=" + _yaml_single_quoted(arg[len("--goals=") :])
+        elif arg == "--goals" and i + 1 < len(out):
+            out[i + 1] = _yaml_single_quoted(out[i + 1])
+    return out
+
+
+def _yaml_single_quoted(value: str) -> str:
+    return "'" + value.replace("'", "''") + "'"
+
+
+def goals_document(text: str, where: str):
+    """The JSON (or YAML flow, e.g. ``{a.png: [[1,0,0]]}`` or a Python-style ``[['NaN', 0, 0]]`` from a
+    config file) value of a goals text; one parser for inline goals and goal files."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as json_err:
+        import yaml
+
+        try:
+            return yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise InputError(
+                f"{where} is not valid JSON ({json_err}); expected [[x, y, yaw], ...] or {{image: goals}}, "
+                f"quoted for the shell: {GOALS_HINT}"
+            ) from None
 
 
 def parse_goals(spec: str) -> Goals:
-    """``--goals``: inline JSON ``[x, y, yaw]`` / ``[[x, y, yaw], ...]``, a CSV file (columns x, y, yaw, and
-    an optional ``image`` column for per-image goals) or a JSON file (a list of goals for every image, or
-    ``{image name: goals}``)."""
+    """``--goals``: inline JSON ``[x, y, yaw]`` / ``[[x, y, yaw], ...]`` / ``{image name: goals}``, a CSV
+    file (columns x, y, yaw, and an optional ``image`` column for per-image goals) or a JSON file (a list of
+    goals for every image, or ``{image name: goals}``). Non-finite goals (NaN, inf) are refused."""
     spec = spec.strip()
     if not spec:
-        raise InputError(
-            "give the goals: --goals='[[4,1,0],[3,-2,0.5]]' (x, y in m, yaw in rad), a CSV or a JSON file"
-        )
+        raise InputError(f"give the goals: {GOALS_HINT}")
     if spec[0] in "[{":
-        try:
-            value = json.loads(spec)
-        except json.JSONDecodeError as err:
-            raise InputError(f"--goals is not valid JSON: {err}") from None
-        return _goals_from_json(value, "--goals")
+        return _goals_from_json(goals_document(spec, "--goals"), "--goals")
     path = Path(spec)
     if not path.is_file():
         raise InputError(
@@ -325,14 +402,16 @@ def parse_goals(spec: str) -> Goals:
         )
     if path.suffix.lower() == ".json":
         try:
-            value = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as err:
-            raise InputError(f"goals file {path} is not readable JSON: {err}") from None
-        return _goals_from_json(value, str(path))
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as err:
+            raise InputError(f"goals file {path} is not readable: {err}") from None
+        return _goals_from_json(goals_document(text, f"goals file {path}"), str(path))
     return _goals_from_csv(path)
 
 
 def _goals_from_json(value, where: str) -> Goals:
+    if not isinstance(value, dict | list):
+        raise InputError(f"{where}: expected [[x, y, yaw], ...] or {{image name: goals}}, got {value!r}")
     if isinstance(value, dict):
         if not value:
             raise InputError(f"{where}: the per-image goals are empty")
