@@ -14,6 +14,8 @@ still returns float32 paths.
 from __future__ import annotations
 
 import copy
+import logging
+from contextvars import ContextVar
 
 import torch
 from huggingface_hub import ModelCard, ModelCardData
@@ -30,6 +32,10 @@ from lerobot_limo.dataset_schema import (
 )
 from lerobot_limo.nn.backbone import Dinov2PatchEncoder
 from lerobot_limo.nn.decoder import WaypointDecoder
+
+logger = logging.getLogger(__name__)
+# True while from_pretrained builds the policy: its backbone weights then come from the checkpoint.
+_LOADING_CHECKPOINT: ContextVar[bool] = ContextVar("limo_loading_checkpoint", default=False)
 
 MODEL_CARD_TEMPLATE = """---
 {{ card_data }}
@@ -241,6 +247,25 @@ class LimoPolicy(PreTrainedPolicy):
         config.validate_features()
         self.config = config
         self.model = LimoNet(config)
+        if config.freeze_backbone and not config.pretrained_backbone and not _LOADING_CHECKPOINT.get():
+            self._unfreeze_random_backbone()
+
+    def _unfreeze_random_backbone(self) -> None:
+        """A random backbone (no ``pretrained_backbone``, not loaded from a checkpoint) is never trained
+        frozen: frozen, it would never learn. It is unfrozen with a warning (README "Bad-input contract")."""
+        frozen = sum(p.numel() for p in self.model.backbone.parameters() if not p.requires_grad)
+        logger.warning(
+            "--policy.freeze_backbone=true with a random backbone (--policy.pretrained_backbone is empty and no "
+            "checkpoint is loaded): frozen, its %d random weights would never learn, so the backbone is "
+            "trained; give --policy.pretrained_backbone=facebook/dinov2-small to freeze pretrained weights as "
+            "the paper does, or --policy.freeze_backbone=false",
+            frozen,
+        )
+        self.model.backbone.requires_grad_(True)
+        mask_token = getattr(self.model.backbone.dinov2.embeddings, "mask_token", None)
+        if mask_token is not None:  # DINOv2's masked-patch token: LiMo never masks, it gets no gradient
+            mask_token.requires_grad_(False)
+        self.config.freeze_backbone = False  # the saved config says what was trained
 
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path, *, config: LimoConfig | None = None, **kwargs):
@@ -260,10 +285,13 @@ class LimoPolicy(PreTrainedPolicy):
         kwargs.setdefault("strict", True)
         backbone_source = config.pretrained_backbone
         config.pretrained_backbone = ""  # same architecture, weights come from the checkpoint
+        token = _LOADING_CHECKPOINT.set(True)  # the backbone's weights come from the checkpoint
         try:
-            return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+            policy = super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
         finally:
             config.pretrained_backbone = backbone_source
+            _LOADING_CHECKPOINT.reset(token)
+        return policy
 
     def parameter_counts(self) -> tuple[int, int]:
         params = list(self.parameters())

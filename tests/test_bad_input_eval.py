@@ -72,3 +72,25 @@ def test_teleop_only_dataset_with_empty_batches(teleop_only, capsys):
     assert doc["goals"]["d_tel"]["num_goals_before_filter"] == n_goals
     assert doc["goals"]["d_aug"]["num_goals_before_filter"] == n_goals  # no geometric slots
     assert set(doc["d_tel"]) == {"policy", "straight_line", "recorded", "planner"}
+
+
+def test_checkpoint_of_another_policy_type_is_one_line(teleop_only, capsys):
+    act = teleop_only["out"] / "act_model"
+    act.mkdir()
+    (act / "config.json").write_text(json.dumps({"type": "act", "chunk_size": 100}))
+    output = teleop_only["out"] / "eval_act"
+    code = eval_cli.main(
+        [
+            f"--root={teleop_only['root']}",
+            f"--output_dir={output}",
+            f"--policy.path={act}",
+            "--progress=false",
+        ]
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and len(err) == 1, err
+    assert err[0] == (
+        f"limo-eval: error: --policy.path={act} is not a LiMo checkpoint (type: act); expected a config.json "
+        'with "type": "limo"'
+    )
+    assert not output.exists()
