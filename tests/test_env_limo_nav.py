@@ -15,6 +15,7 @@ import torch
 
 from lerobot_limo import se2
 from lerobot_limo.envs import LimoNavConfig
+from lerobot_limo.envs.configuration import ConfigFlagError
 from lerobot_limo.envs.limo_nav import LimoNavEnv
 from lerobot_limo.evaluation.methods import straight_line_paths
 
@@ -118,9 +119,9 @@ def test_bad_actions_and_configs():
         env.step(np.zeros(10))
     env.step(np.full(150, np.nan))  # a broken prediction: the robot stands still
     assert env.episode.invalid_actions == 1 and env.episode.driven_m == 0.0
-    with pytest.raises(ValueError, match="difficulty"):
+    with pytest.raises(ConfigFlagError, match="difficulty"):
         LimoNavConfig(difficulty="hard")
-    with pytest.raises(ValueError, match="control_hz"):
+    with pytest.raises(ConfigFlagError, match="control_hz"):
         LimoNavConfig(fps=6, control_hz=3)
 
 

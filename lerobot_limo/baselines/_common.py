@@ -7,7 +7,10 @@ from dataclasses import dataclass, field
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim.optimizers import AdamWConfig
 
+from lerobot_limo.baselines import _lerobot_warnings
 from lerobot_limo.dataset_schema import GOAL_KEY
+
+_lerobot_warnings.install()
 
 
 @dataclass
@@ -23,6 +26,10 @@ class BaselineConfig(PreTrainedConfig):
         }
     )
     push_to_hub: bool = False
+
+    # No weights and no normalisation statistics: LeRobot's "random weights" and "infinite values" warnings
+    # are false for these policies and are filtered for them (see _lerobot_warnings).
+    weight_free = True
 
     @property
     def observation_delta_indices(self) -> None:

@@ -8,6 +8,7 @@ from lerobot.configs import PreTrainedConfig
 
 from lerobot_limo.baselines._common import BaselineConfig
 from lerobot_limo.dataset_schema import NUM_WAYPOINTS
+from lerobot_limo.envs.configuration import ConfigFlagError
 
 
 @PreTrainedConfig.register_subclass("limo_straight_line")
@@ -25,8 +26,9 @@ class LimoStraightLineConfig(BaselineConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        if self.max_length_m <= 0 or self.num_waypoints < 1:
-            raise ValueError(
-                f"limo_straight_line needs max_length_m > 0 and num_waypoints >= 1, got "
-                f"{self.max_length_m}, {self.num_waypoints}"
+        if not self.max_length_m > 0:  # NaN is refused too
+            raise ConfigFlagError(f"--policy.max_length_m={self.max_length_m}: must be > 0 m (paper: 5)")
+        if self.num_waypoints < 1:
+            raise ConfigFlagError(
+                f"--policy.num_waypoints={self.num_waypoints}: must be an integer >= 1 (LiMo: 50)"
             )

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from draccus.utils import DecodingError
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
@@ -38,6 +39,44 @@ from lerobot_limo.dataset_schema import (
     image_key,
 )
 from lerobot_limo.sim.world import DIFFICULTIES
+
+MIN_WORLD_SIZE_M = 16.0  # sim.world's interior walls are 8-16 m long (at most half the world's side)
+
+
+class ConfigFlagError(DecodingError):
+    """A bad ``--env.*`` (or baseline ``--policy.*``) value: the message names the flag and its range.
+
+    It is draccus' DecodingError on purpose: draccus wraps a ValueError raised while building a config into
+    "Couldn't instantiate class ..." (the real message only in the traceback above it), while LeRobot's CLI
+    (lerobot-eval, lerobot-train) prints a DecodingError as one line, ``error: <message>``, and exits 1.
+    It is not a ValueError: catch ``ConfigFlagError`` (or draccus' ``ParsingError``) in code.
+    """
+
+    def __init__(self, message: str):
+        super().__init__((), message)
+
+
+def _finite(value) -> bool:
+    return isinstance(value, int | float) and math.isfinite(value)
+
+
+def check_eval_flags(args: list[str] | None = None) -> None:
+    """``--eval.n_episodes`` / ``--eval.batch_size`` on the command line (lerobot-eval, lerobot-train):
+    LeRobot itself only fails later, deep in make_env, with "`n_envs` must be at least 1". Read with
+    LeRobot's own ``parse_arg`` (as its EvalPipelineConfig reads ``--policy.path``)."""
+    from lerobot.configs.parser import parse_arg
+
+    for flag, low in (("eval.n_episodes", 1), ("eval.batch_size", 0)):
+        raw = parse_arg(flag, args)
+        if raw is None:
+            continue
+        try:
+            value = int(raw)
+        except ValueError:
+            continue  # not an integer: draccus reports it with the field's name
+        if value < low:
+            what = "episodes to run" if low else "environments per batch (0: automatic)"
+            raise ConfigFlagError(f"--{flag}={raw}: must be an integer >= {low} ({what})")
 
 
 @EnvConfig.register_subclass("limo_nav")
@@ -98,24 +137,8 @@ class LimoNavConfig(EnvConfig):
     features_map: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self):
-        if self.difficulty not in DIFFICULTIES:
-            raise ValueError(f"env difficulty={self.difficulty!r}; expected one of {DIFFICULTIES}")
-        if self.fps <= 0 or self.control_hz < self.fps:
-            raise ValueError(
-                f"env fps must be > 0 and control_hz >= fps, got {self.fps} and {self.control_hz}"
-            )
-        if self.episode_time_s * self.fps < 1:
-            raise ValueError(f"env episode_time_s={self.episode_time_s} is shorter than one step")
-        if self.image_height < 16 or self.image_width < 16:
-            raise ValueError(
-                f"env image size must be at least 16 x 16, got {self.image_height} x {self.image_width}"
-            )
-        if len(self.goal_mean) != 3 or len(self.goal_std) != 3 or min(self.goal_std) < 0:
-            raise ValueError(
-                f"env goal_mean/goal_std need 3 values [x, y, yaw], got {self.goal_mean}, {self.goal_std}"
-            )
-        if self.world_size_m < 12.0:
-            raise ValueError(f"env world_size_m must be at least 12 m, got {self.world_size_m}")
+        self.validate()
+        check_eval_flags()
         h, w = self.image_height, self.image_width
         self.features = {
             ACTION_KEY: PolicyFeature(type=FeatureType.ACTION, shape=(NUM_WAYPOINTS, 3)),
@@ -132,6 +155,47 @@ class LimoNavConfig(EnvConfig):
         if self.with_elevation:
             self.features["elevation"] = PolicyFeature(type=FeatureType.ENV, shape=ELEVATION_SHAPE)
             self.features_map["elevation"] = ELEVATION_KEY
+
+    def validate(self) -> None:
+        """Raise `ConfigFlagError` naming the first bad ``--env.*`` value and its valid range."""
+        if self.difficulty not in DIFFICULTIES:
+            raise ConfigFlagError(
+                f"--env.difficulty={self.difficulty!r}: expected one of {', '.join(DIFFICULTIES)}"
+            )
+        if not _finite(self.fps) or self.fps < 1:
+            raise ConfigFlagError(
+                f"--env.fps={self.fps}: the replanning rate must be an integer >= 1 Hz (paper: 6)"
+            )
+        if not _finite(self.control_hz) or self.control_hz < self.fps:
+            raise ConfigFlagError(
+                f"--env.control_hz={self.control_hz}: must be >= --env.fps={self.fps} (the follower runs at least "
+                "once per replanning step)"
+            )
+        if not _finite(self.episode_time_s) or self.episode_time_s * self.fps < 1:
+            raise ConfigFlagError(
+                f"--env.episode_time_s={self.episode_time_s}: must be at least one step, >= 1/fps = "
+                f"{1 / self.fps:.3g} s (default 30)"
+            )
+        if self.image_height < 16 or self.image_width < 16:
+            raise ConfigFlagError(
+                f"--env.image_height={self.image_height} --env.image_width={self.image_width}: both must be >= 16 "
+                "pixels (LiMo's input: 308 x 476)"
+            )
+        if len(self.goal_mean) != 3 or not all(_finite(v) for v in self.goal_mean):
+            raise ConfigFlagError(f"--env.goal_mean={self.goal_mean}: expected 3 finite numbers [x, y, yaw]")
+        if len(self.goal_std) != 3 or not all(_finite(v) and v >= 0 for v in self.goal_std):
+            raise ConfigFlagError(f"--env.goal_std={self.goal_std}: expected 3 numbers >= 0 [x, y, yaw]")
+        if not _finite(self.world_size_m) or self.world_size_m < MIN_WORLD_SIZE_M:
+            raise ConfigFlagError(
+                f"--env.world_size_m={self.world_size_m}: must be >= {MIN_WORLD_SIZE_M:g} m (the worlds' interior "
+                "walls are 8 m or longer; default 24)"
+            )
+        for name in ("success_radius_m", "min_goal_distance_m", "goal_clearance_m", "start_clearance_m"):
+            value = getattr(self, name)
+            if not _finite(value) or value < 0 or (name == "success_radius_m" and value == 0):
+                raise ConfigFlagError(
+                    f"--env.{name}={value}: must be a finite number {'> 0' if name == 'success_radius_m' else '>= 0'} m"
+                )
 
     @property
     def episode_length(self) -> int:
