@@ -27,6 +27,7 @@ LAYERS = {
     "lerobot_limo.io_utils": 1,
     "lerobot_limo.transforms": 1,
     "lerobot_limo.video_backend": 1,
+    "lerobot_limo.locking": 1,
     # 2 data and worlds: mission readers, dataset writing, the simulator.
     "converters": 2,
     "lerobot_limo.sim": 2,

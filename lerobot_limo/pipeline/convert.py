@@ -27,6 +27,7 @@ from converters.to_lerobot import (
     MissionSplit,
     WriterConfig,
 )
+from lerobot_limo.locking import lock_target
 from lerobot_limo.planning.config import PlannerConfig
 from lerobot_limo.planning.labeller import GeometricLabelConfig, GeometricLabeller, check_device
 from lerobot_limo.scaleout.config import ExecutorConfig
@@ -256,25 +257,32 @@ def select_missions(cfg: ConvertConfig) -> list[tuple[str, str, Callable[[], Mis
 
 
 def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tuple[Path, list[MissionReport]]:
-    """Run a conversion; returns the dataset folder and the per-mission reports."""
+    """Run a conversion; returns the dataset folder and the per-mission reports.
+
+    The target's lock (`lerobot_limo.locking`) is held from before anything is written until the dataset is
+    in place: a second run on the same ``--root`` stops at once, naming this one.
+    """
     if label_frame is None:
         label_frame = make_labeller(cfg)
     missions = select_missions(cfg)
     from tqdm import tqdm
 
     root = cfg.output_root()
-    with LimoDatasetWriter(
-        cfg.repo_id,
-        root,
-        cfg.writer,
-        overwrite=cfg.overwrite,
-        geometric_goals_per_frame=cfg.geometric.goals_per_frame,
-        label_frame=label_frame,
-        teleop=cfg.teleop,
-        assembly=cfg.assembly,
-        show_progress=cfg.progress,
-        skip_failed_missions=cfg.skip_failed_missions,
-    ) as writer:
+    with (
+        lock_target(root),
+        LimoDatasetWriter(
+            cfg.repo_id,
+            root,
+            cfg.writer,
+            overwrite=cfg.overwrite,
+            geometric_goals_per_frame=cfg.geometric.goals_per_frame,
+            label_frame=label_frame,
+            teleop=cfg.teleop,
+            assembly=cfg.assembly,
+            show_progress=cfg.progress,
+            skip_failed_missions=cfg.skip_failed_missions,
+        ) as writer,
+    ):
         for name, split, open_mission in tqdm(
             missions, desc="missions", unit="mission", disable=not cfg.progress or len(missions) < 2
         ):

@@ -24,6 +24,7 @@ from pathlib import Path
 from converters.mission import MissionError
 from converters.to_lerobot import MissionReport
 from lerobot_limo.io_utils import LIMO_META_FILE, check_overwritable
+from lerobot_limo.locking import lock_target
 from lerobot_limo.pipeline.convert import select_missions
 from lerobot_limo.scaleout.aggregate import Shard, aggregate_limo_shards
 from lerobot_limo.scaleout.shards import (
@@ -190,7 +191,8 @@ def aggregate_finished_shards(cfg, layout: ShardLayout) -> Path:
         "failed_missions": sorted(failed),
     }
     logger.info("merging %d shard(s) into %s", len(shards), target)
-    return aggregate_limo_shards(shards, target, cfg.repo_id, failed, scaleout)
+    with lock_target(target):  # re-entrant under limo-convert's own lock; taken afresh by a slurm job
+        return aggregate_limo_shards(shards, target, cfg.repo_id, failed, scaleout)
 
 
 def mission_reports(cfg, layout: ShardLayout) -> list[MissionReport]:
@@ -317,6 +319,13 @@ def convert_scaled(cfg) -> tuple[Path, list[MissionReport]]:
     target = cfg.output_root()
     layout = ShardLayout(cfg.executor.work_dir_for(target))
     missions = plan_missions(cfg)
+    # One run per target and per work folder, for the whole run (local) or the submission (slurm; the
+    # aggregation job takes the target's lock again when it merges).
+    with lock_target(target), lock_target(layout.work_dir):
+        return _convert_scaled_locked(cfg, target, layout, missions)
+
+
+def _convert_scaled_locked(cfg, target: Path, layout: ShardLayout, missions: list[PlannedMission]):
     _check_target(cfg, target, layout)
     _check_work_dir(cfg, layout)
     layout.write_plan(missions, cfg)
