@@ -143,3 +143,170 @@ def test_lock_is_reentrant_in_a_process_and_exclusive_across_processes(tmp_path)
         assert out.startswith("REFUSED") and f"pid {os.getpid()}" in out and "(test holder)" in out
     assert not lock_path(target).exists()
     assert other_process().startswith("ACQUIRED")
+
+
+# ---- the executor under signals: the whole run ends, workers included, nothing half-written is trusted
+
+SCALE_MISSIONS = ("2024-11-02-17-18-32", "2024-11-14-13-45-37")
+LOCAL = ["--executor.type=local", "--executor.tasks=2", "--executor.workers=2"]
+
+
+@pytest.fixture(scope="module")
+def missions(tmp_path_factory):
+    from convert_testing import Recording, write_ros1_mission
+
+    base = tmp_path_factory.mktemp("scale_missions")
+    for name in SCALE_MISSIONS:  # long enough that the signal finds the conversion running
+        write_ros1_mission(base / name, Recording(duration_s=10.0, map_hz=2.0), mission=name)
+    return base
+
+
+def _scaled_args(missions, root, *extra):
+    return [
+        "--source.type=grandtour_bags",
+        f"--source.path={missions}",
+        "--repo_id=test/scaleout",
+        f"--root={root}",
+        "--writer.image_height=32",
+        "--writer.image_width=48",
+        "--progress=false",
+        *LOCAL,
+        *extra,
+    ]
+
+
+def _descendants(pid: int) -> set[int]:
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            out.add(child)
+            todo.append(child)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to follow the worker processes")
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGINT"])
+def test_signal_ends_the_scaled_run_with_its_workers(tmp_path, capsys, missions, signame):
+    root = tmp_path / "ds"
+    work = tmp_path / ".ds.scaleout"
+    env = {**os.environ, "PYTHONPATH": str(REPO_ROOT), "HF_HUB_OFFLINE": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "lerobot_limo.cli.convert", *_scaled_args(missions, root)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        start_new_session=True,  # its own process group, as a terminal's foreground job
+    )
+    try:
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and proc.poll() is None:
+            if any((work / "convert").glob(".*.partial")):
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.communicate()[1][-3000:]
+        assert any((work / "convert").glob(".*.partial")), "no shard was being written"
+        time.sleep(0.5)
+        family = _descendants(proc.pid)
+        assert family, "the run has no worker processes"
+        started = time.monotonic()
+        if signame == "SIGINT":
+            os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches every process of the group
+        else:
+            proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+        took = time.monotonic() - started
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    signum = getattr(signal, signame)
+    assert proc.returncode == 128 + signum, err[-3000:]
+    line = _one_line(err)
+    assert line.startswith(f"limo-convert: interrupted by {signame}; nothing was written"), line
+    assert "rerun the same command to resume" in line
+    assert took < 30, took
+    deadline = time.monotonic() + 10
+    while any(_alive(p) for p in family) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not [p for p in family if _alive(p)], "worker processes outlived the run"
+    # Nothing half-written where a rerun would trust it: no partial folder, no marker without a shard.
+    assert not root.exists() and not lock_path(root).exists()
+    assert not list(tmp_path.rglob("*.partial")) and not list(tmp_path.rglob(".*.aggregate"))
+    for marker in (work / "convert").glob("*.done.json"):
+        assert (work / "convert" / marker.name.removesuffix(".done.json") / "meta/info.json").is_file()
+    if signame == "SIGINT":
+        return
+    # The rerun resumes and completes.
+    assert cli.main(_scaled_args(missions, root)) == 0, capsys.readouterr().err
+    info = json.loads((root / "meta/info.json").read_text())
+    assert info["total_frames"] > 0 and info["total_episodes"] >= len(SCALE_MISSIONS)
+
+
+# ---- a resume checks the merged output it did not write in this run
+
+
+@pytest.fixture(scope="module")
+def small_missions(tmp_path_factory):
+    from convert_testing import Recording, write_ros1_mission
+
+    base = tmp_path_factory.mktemp("small_missions")
+    for name in SCALE_MISSIONS:
+        write_ros1_mission(base / name, Recording(duration_s=2.5, map_hz=2.0), mission=name)
+    return base
+
+
+def _rows(root: Path) -> int:
+    import pyarrow.parquet as pq
+
+    return sum(pq.ParquetFile(p).metadata.num_rows for p in (root / "data").rglob("*.parquet"))
+
+
+def test_resume_redoes_a_merge_that_lost_or_changed_files(tmp_path, capsys, caplog, small_missions):
+    root = tmp_path / "ds"
+    args = _scaled_args(small_missions, root)
+    assert cli.main(args) == 0, capsys.readouterr().err
+    frames = json.loads((root / "meta/info.json").read_text())["total_frames"]
+    assert _rows(root) == frames > 0
+    untouched = (root / "meta/info.json").stat().st_mtime_ns
+    assert cli.main(args) == 0  # nothing changed: nothing merged again
+    assert (root / "meta/info.json").stat().st_mtime_ns == untouched
+    assert "does not match its merge record" not in caplog.text
+
+    def lose_a_data_file():
+        next((root / "data").rglob("*.parquet")).unlink()
+
+    def truncate_a_video():
+        video = next((root / "videos").rglob("*.mp4"))
+        video.write_bytes(video.read_bytes()[: video.stat().st_size // 2])
+
+    def add_a_stray_video():
+        first = next((root / "videos").rglob("*.mp4"))
+        (first.parent / "file-999.mp4").write_bytes(first.read_bytes())
+
+    for damage, reason in (
+        (lose_a_data_file, "data holds"),
+        (truncate_a_video, "changed size"),
+        (add_a_stray_video, "not written by the merge"),
+    ):
+        damage()
+        caplog.clear()
+        assert cli.main(args) == 0, capsys.readouterr().err
+        assert f"{root} does not match its merge record" in caplog.text and reason in caplog.text, caplog.text
+        assert _rows(root) == frames  # every row is back
+        assert not list(tmp_path.glob(".ds.aggregate")) and not lock_path(root).exists()

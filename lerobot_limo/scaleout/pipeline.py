@@ -23,19 +23,22 @@ from pathlib import Path
 
 from converters.mission import MissionError
 from converters.to_lerobot import MissionReport
-from lerobot_limo.io_utils import LIMO_META_FILE, check_overwritable
+from lerobot_limo.io_utils import LIMO_META_FILE, check_overwritable, write_json
 from lerobot_limo.locking import lock_target
 from lerobot_limo.pipeline.convert import select_missions
 from lerobot_limo.scaleout.aggregate import Shard, aggregate_limo_shards
+from lerobot_limo.scaleout.interrupts import command_signals
 from lerobot_limo.scaleout.shards import (
     CONVERT,
     LABEL,
     PlannedMission,
+    ShardError,
     ShardLayout,
     _digest,
     convert_fingerprint,
     frame_offsets,
     label_fingerprint,
+    validate_shard,
 )
 
 logger = logging.getLogger("limo-convert")
@@ -180,8 +183,13 @@ def aggregate_finished_shards(cfg, layout: ShardLayout) -> Path:
     if not shards:
         raise MissionError("no mission was converted; nothing written: " + "; ".join(failed))
     if target.exists() and _target_signature(target)[0] == signature:
-        logger.info("%s already holds the %d finished shard(s); nothing to merge", target, len(shards))
-        return target
+        problem = merged_output_problem(target, sum(_shard_frames(s) for s in shards))
+        if problem is None:
+            logger.info("%s already holds the %d finished shard(s); nothing to merge", target, len(shards))
+            return target
+        logger.warning(
+            "note: %s does not match its merge record (%s); merging the shards again", target, problem
+        )
     scaleout = {
         "executor": cfg.executor.type,
         "tasks": cfg.executor.tasks,
@@ -192,7 +200,62 @@ def aggregate_finished_shards(cfg, layout: ShardLayout) -> Path:
     }
     logger.info("merging %d shard(s) into %s", len(shards), target)
     with lock_target(target):  # re-entrant under limo-convert's own lock; taken afresh by a slurm job
-        return aggregate_limo_shards(shards, target, cfg.repo_id, failed, scaleout)
+        aggregate_limo_shards(shards, target, cfg.repo_id, failed, scaleout)
+        record_merged_files(target)
+    return target
+
+
+# ---- the merge's own record: a resume checks the merged output it did not just write
+
+MERGED_FILES_KEY = "merged_files"  # in meta/limo.json's "scaleout": {relative path: size in bytes}
+
+
+def _shard_frames(shard: Shard) -> int:
+    return json.loads((Path(shard.root) / "meta" / "info.json").read_text())["total_frames"]
+
+
+def _manifest(target: Path) -> dict[str, int]:
+    """Every file of the merged dataset but meta/limo.json (which holds the manifest), with its size."""
+    return {
+        str(p.relative_to(target)): p.stat().st_size
+        for p in sorted(target.rglob("*"))
+        if p.is_file() and p.relative_to(target).as_posix() != LIMO_META_FILE
+    }
+
+
+def record_merged_files(target: Path) -> None:
+    """Write the merged dataset's file list and sizes into its meta/limo.json (written after the merge is
+    in place: an interruption in between leaves no record, and a resume then merges again)."""
+    meta_file = target / LIMO_META_FILE
+    meta = json.loads(meta_file.read_text())
+    meta.setdefault("scaleout", {})[MERGED_FILES_KEY] = _manifest(target)
+    write_json(meta_file, meta)
+
+
+def merged_output_problem(target: Path, expected_frames: int) -> str | None:
+    """Why the merged dataset at ``target`` is not what its merge wrote (None: it is): frame counts against
+    the shards, the LiMo dataset checks of a shard, and every file against the recorded list and sizes."""
+    try:
+        summary = validate_shard(target)
+    except ShardError as err:
+        return str(err)
+    if summary["frames"] != expected_frames:
+        return f"{summary['frames']} frames, the shards hold {expected_frames}"
+    try:
+        recorded = json.loads((target / LIMO_META_FILE).read_text())["scaleout"][MERGED_FILES_KEY]
+    except (OSError, ValueError, KeyError, TypeError):
+        return "no record of the merged files"
+    present = _manifest(target)
+    missing = sorted(set(recorded) - set(present))
+    if missing:
+        return f"{len(missing)} file(s) missing, e.g. {missing[0]}"
+    changed = sorted(k for k in recorded if present[k] != recorded[k])
+    if changed:
+        return f"{len(changed)} file(s) changed size, e.g. {changed[0]}"
+    extra = sorted(set(present) - set(recorded))
+    if extra:
+        return f"{len(extra)} file(s) not written by the merge, e.g. {extra[0]}"
+    return None
 
 
 def mission_reports(cfg, layout: ShardLayout) -> list[MissionReport]:
@@ -331,13 +394,16 @@ def _convert_scaled_locked(cfg, target: Path, layout: ShardLayout, missions: lis
     layout.write_plan(missions, cfg)
     tasks = len(missions) if cfg.executor.tasks == -1 else min(cfg.executor.tasks, len(missions))
     if cfg.executor.type == "local":
-        _run_local(cfg, layout, missions, tasks)
-        aggregate_finished_shards(cfg, layout)
+        with command_signals(layout.work_dir):  # a signal ends the whole run, workers included
+            _run_local(cfg, layout, missions, tasks)
+            aggregate_finished_shards(cfg, layout)
     else:
         done = not any(
             missing_missions(cfg, layout, stage, missions) for stage in (CONVERT, _final_stage(cfg))
         )
-        if done and target.exists() and _target_signature(target)[0] == _signature(cfg, layout, missions)[0]:
+        signature, shards, _ = _signature(cfg, layout, missions)
+        complete = done and target.exists() and _target_signature(target)[0] == signature
+        if complete and merged_output_problem(target, sum(_shard_frames(s) for s in shards)) is None:
             logger.info("%s is complete; nothing to submit", target)
         else:
             _submit_slurm(cfg, layout, missions, tasks)

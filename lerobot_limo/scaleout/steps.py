@@ -12,6 +12,7 @@ from pathlib import Path
 
 from datatrove.pipeline.base import PipelineStep
 
+from lerobot_limo.scaleout.interrupts import worker_signals
 from lerobot_limo.scaleout.shards import CONVERT, LABEL, ShardLayout, run_stage_for_rank
 
 
@@ -33,7 +34,7 @@ class _StageStep(PipelineStep):
 
     def run(self, data=None, rank: int = 0, world_size: int = 1):
         convert_fn = library_convert() if self.stage == CONVERT else None
-        with self.track_time(unit="task"):
+        with worker_signals(), self.track_time(unit="task"):
             counts = run_stage_for_rank(
                 self.stage, self.cfg, ShardLayout(self.work_dir), rank, world_size, convert_fn
             )
