@@ -13,6 +13,7 @@ still returns float32 paths.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import logging
 from contextvars import ContextVar
@@ -34,6 +35,19 @@ from lerobot_limo.nn.backbone import Dinov2PatchEncoder
 from lerobot_limo.nn.decoder import WaypointDecoder
 
 logger = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def weights_loaded_afterwards():
+    """Build LimoPolicy objects whose weights are loaded right after (a checkpoint, the authors' release):
+    an empty ``pretrained_backbone`` then does not mean a random backbone, so it stays frozen."""
+    token = _LOADING_CHECKPOINT.set(True)
+    try:
+        yield
+    finally:
+        _LOADING_CHECKPOINT.reset(token)
+
+
 # True while from_pretrained builds the policy: its backbone weights then come from the checkpoint.
 _LOADING_CHECKPOINT: ContextVar[bool] = ContextVar("limo_loading_checkpoint", default=False)
 
@@ -285,12 +299,11 @@ class LimoPolicy(PreTrainedPolicy):
         kwargs.setdefault("strict", True)
         backbone_source = config.pretrained_backbone
         config.pretrained_backbone = ""  # same architecture, weights come from the checkpoint
-        token = _LOADING_CHECKPOINT.set(True)  # the backbone's weights come from the checkpoint
         try:
-            policy = super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+            with weights_loaded_afterwards():  # the backbone's weights come from the checkpoint
+                policy = super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
         finally:
             config.pretrained_backbone = backbone_source
-            _LOADING_CHECKPOINT.reset(token)
         return policy
 
     def parameter_counts(self) -> tuple[int, int]:

@@ -310,3 +310,21 @@ def test_resume_redoes_a_merge_that_lost_or_changed_files(tmp_path, capsys, capl
         assert f"{root} does not match its merge record" in caplog.text and reason in caplog.text, caplog.text
         assert _rows(root) == frames  # every row is back
         assert not list(tmp_path.glob(".ds.aggregate")) and not lock_path(root).exists()
+
+
+# ---- labelling inside limo-convert has its own progress bar
+
+
+def test_labelling_inside_convert_shows_its_own_progress(tmp_path, capfd, source):
+    import re
+
+    bag, topics = source
+    root = tmp_path / "ds"
+    args = [a for a in convert_args(bag, topics, root) if a != "--progress=false"]
+    planner = ["--planner.population_size=16", "--planner.num_iterations=1", "--planner.num_headings=8"]
+    assert cli.main([*args, "--geometric.goals_per_frame=1", *planner]) == 0
+    err = capfd.readouterr().err
+    frames = json.loads((root / "meta/info.json").read_text())["total_frames"]
+    counts = [int(n) for n in re.findall(r"labelling: (\d+)frame", err)]
+    assert counts and counts[-1] == frames, err[-2000:]  # every kept frame was labelled, shown as it went
+    assert "reached=" in err

@@ -98,7 +98,7 @@ def reference_policy_config(reference_state: dict[str, torch.Tensor]):
 
 def import_official(cfg: ImportOfficialConfig) -> Path:
     """Convert the checkpoint and write the pretrained_model folder; returns its path."""
-    from lerobot_limo.modeling_limo import LimoPolicy, limo_model_card
+    from lerobot_limo.modeling_limo import LimoPolicy, limo_model_card, weights_loaded_afterwards
     from lerobot_limo.nn.reference_checkpoint import reference_to_policy_state_dict
     from lerobot_limo.processor_limo import make_limo_pre_post_processors
 
@@ -112,7 +112,8 @@ def import_official(cfg: ImportOfficialConfig) -> Path:
     reference_state = load_reference_state_dict(path)
     config = reference_policy_config(reference_state)
     config.repo_id = cfg.repo_id
-    policy = LimoPolicy(config)
+    with weights_loaded_afterwards():  # the release's backbone weights are loaded below: keep it frozen
+        policy = LimoPolicy(config)
     mapped = reference_to_policy_state_dict(reference_state, policy.state_dict(), source=str(path))
     policy.load_state_dict(mapped, strict=True)
     policy.eval()

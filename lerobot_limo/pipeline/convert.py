@@ -10,6 +10,7 @@ writer gets the labeller's ``label_frame`` hook, so ``converters/`` never import
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 from collections.abc import Callable
@@ -229,6 +230,43 @@ def make_labeller(cfg: ConvertConfig) -> GeometricLabeller | None:
     return cfg.geometric.make_labeller(cfg.planner, check_device(cfg.device))
 
 
+class LabellingProgress:
+    """A ``label_frame`` hook with its own progress bar ("labelling", frames planned, plans reached).
+
+    Labelling is the slow part of a conversion with geometric slots (K MPPI plans per frame); without a bar
+    of its own, minutes pass after the reading bar ends with nothing shown. The total is not known ahead
+    (it is the frames the writer keeps), so the bar counts frames and shows the rate.
+    """
+
+    def __init__(self, label_frame: LabelFrameFn, show: bool = True):
+        self.label_frame = label_frame
+        self.show = show
+        self.bar = None  # opened at the first batch: a run refused before labelling shows no bar
+
+    def __call__(self, elevation):
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(desc="labelling", unit="frame", disable=not self.show, dynamic_ncols=True)
+        out = self.label_frame(elevation)
+        self.bar.update(len(elevation))
+        summary = getattr(self.label_frame, "summary", None)
+        if summary is not None and summary.plans:
+            self.bar.set_postfix(
+                plans=summary.plans, reached=f"{100 * summary.plans_reached / summary.plans:.0f}%"
+            )
+        return out
+
+    def __getattr__(self, name):  # metadata(), summary, ...: the wrapped hook's own (or none)
+        if name in ("label_frame", "bar", "show"):
+            raise AttributeError(name)
+        return getattr(self.label_frame, name)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
 def select_missions(cfg: ConvertConfig) -> list[tuple[str, str, Callable[[], Mission]]]:
     """``(name, split, opener)`` of every mission to convert, in dataset order: the source's missions, only
     those of ``--missions`` if given, each with its split (``--split``, else ``--split_file``); missions the
@@ -265,10 +303,14 @@ def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tupl
     if label_frame is None:
         label_frame = make_labeller(cfg)
     missions = select_missions(cfg)
+    labeller = label_frame
+    if label_frame is not None:
+        label_frame = LabellingProgress(label_frame, show=cfg.progress)
     from tqdm import tqdm
 
     root = cfg.output_root()
     with (
+        contextlib.closing(label_frame) if label_frame is not None else contextlib.nullcontext(),
         lock_target(root),
         LimoDatasetWriter(
             cfg.repo_id,
@@ -294,6 +336,6 @@ def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tupl
                 writer.record_failed_mission(name, split, str(err))
                 continue
             writer.add_mission(mission, split)
-    if isinstance(label_frame, GeometricLabeller):
-        logger.info("geometric labelling:\n%s", label_frame.summary.format())
+    if isinstance(labeller, GeometricLabeller):
+        logger.info("geometric labelling:\n%s", labeller.summary.format())
     return root, writer.reports
