@@ -33,7 +33,15 @@ class EvaluationSetError(ValueError):
 def limo_metadata(dataset) -> dict | None:
     """The dataset's ``meta/limo.json`` (missions, splits, camera info), or None if it has none."""
     path = Path(dataset.root) / LIMO_META_FILE
-    return json.loads(path.read_text()) if path.is_file() else None
+    if not path.is_file():
+        return None
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise EvaluationSetError(f"{path} is not readable JSON ({err})") from None
+    if not isinstance(meta, dict):
+        raise EvaluationSetError(f"{path} is not a LiMo metadata object (a JSON object)")
+    return meta
 
 
 def resolve_episodes(dataset, episodes: Sequence[int] | None = None, split: str | None = None) -> list[int]:

@@ -26,8 +26,23 @@ def open_dataset(repo_id: str | None, root: str | Path | None, video_backend: st
     try:
         return LeRobotDataset(repo, root=root, video_backend=video_backend or default_video_backend())
     except Exception as err:  # offline, missing repo, unreadable files: say which dataset
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise EvaluationSetError(f"dataset {repo_id or root} could not be opened ({first})") from err
+        raise EvaluationSetError(f"dataset {repo_id or root} could not be opened ({_reason(err)})") from err
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
+
+
+def _reason(err: BaseException) -> str:
+    """The first line of ``err`` and of the innermost error it was raised from (the Hugging Face
+    datasets loader says only "An error occurred while generating the dataset"; its cause names the file)."""
+    inner, seen = err, {id(err)}
+    while (nxt := inner.__cause__ or inner.__context__) is not None and id(nxt) not in seen:
+        seen.add(id(nxt))
+        inner = nxt
+    outer = _first_line(err)
+    return outer if inner is err else f"{outer}: {_first_line(inner)}"
 
 
 def run_limo_eval(cfg) -> tuple[dict[str, Path], str]:

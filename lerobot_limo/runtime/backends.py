@@ -65,7 +65,15 @@ class TorchPaths:
         if pretrained_path:  # the checkpoint's own processors, on the policy's device
             device = {"device_processor": {"device": str(policy.config.device or "cpu")}}
             kwargs = {"pretrained_path": pretrained_path, "preprocessor_overrides": device}
-        self.preprocess, self.postprocess = make_pre_post_processors(policy.config, **kwargs)
+        try:
+            self.preprocess, self.postprocess = make_pre_post_processors(policy.config, **kwargs)
+        except Exception as err:  # missing, unreadable or damaged processor files: the checkpoint's fault
+            first_line = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise CheckpointError(
+                f"--policy.path={pretrained_path}: the processor files (policy_preprocessor.json, "
+                f"policy_postprocessor.json and their state) could not be loaded: {type(err).__name__}: "
+                f"{first_line[:300]}"
+            ) from None
 
     def __call__(self, views: list[np.ndarray], goals: np.ndarray) -> np.ndarray:
         observation = {
