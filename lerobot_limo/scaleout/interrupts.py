@@ -112,14 +112,18 @@ def worker_signals():
         _silence_stderr()
         raise ConversionInterrupted(signum)
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    for signum in TERMINATION_SIGNALS:
-        signal.signal(signum, on_signal)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # for the worker's life: the command ends it
+    previous = {signum: signal.signal(signum, on_signal) for signum in TERMINATION_SIGNALS}
     _die_with_parent()
     try:
         yield
     except ConversionInterrupted as err:
         # The mission's writer has removed its partial folder while this unwound; the command reports the
-        # interruption, so the worker ends without a traceback of its own.
+        # interruption, so the worker ends without a traceback of its own (and without exit handlers,
+        # which could wait on the pool's queues).
         logger.info("worker %d: interrupted by %s", os.getpid(), signal.Signals(err.signum).name)
         os._exit(128 + err.signum)
+    finally:
+        # An idle worker is ended by the pool (SIGTERM) when the stage is over: the default action, at once.
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
