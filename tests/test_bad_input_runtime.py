@@ -205,3 +205,25 @@ def test_another_policy_type_is_refused_by_every_loader(tmp_path, act_checkpoint
     act_checkpoint.rename(train_folder / "pretrained_model")
     assert export_cli.main([f"--policy.path={train_folder}", f"--output={tmp_path / 'm.onnx'}"]) == 1
     assert "is not a LiMo checkpoint (type: act)" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("main", "argv", "expected"),
+    [
+        (
+            export_cli.main,
+            ["--policy.path=x", "--output=[1,2"],
+            "limo-export: error: --output=[1,2: the value",
+        ),
+        (
+            infer.main,
+            ["--policy.path=x", "--images=y", "--goals=[1,0,0]", "--camera.K=[1,2"],
+            "--camera.K=[1,2",
+        ),
+    ],
+    ids=["export", "infer"],
+)
+def test_malformed_flag_value_is_one_line(capsys, main, argv, expected):
+    assert main(argv) == 1
+    line = _one_error_line(capsys.readouterr().err, main.__module__.rsplit(".", 1)[-1].join(["limo-", ""]))
+    assert expected in line and "not valid YAML" in line
