@@ -327,4 +327,4 @@ def test_labelling_inside_convert_shows_its_own_progress(tmp_path, capfd, source
     frames = json.loads((root / "meta/info.json").read_text())["total_frames"]
     counts = [int(n) for n in re.findall(r"labelling: (\d+)frame", err)]
     assert counts and counts[-1] == frames, err[-2000:]  # every kept frame was labelled, shown as it went
-    assert "reached=" in err
+    assert "labelled=" in err and "plans=" in err

@@ -231,7 +231,7 @@ def make_labeller(cfg: ConvertConfig) -> GeometricLabeller | None:
 
 
 class LabellingProgress:
-    """A ``label_frame`` hook with its own progress bar ("labelling", frames planned, plans reached).
+    """A ``label_frame`` hook with its own progress bar ("labelling": frames, labelled, plans, reached).
 
     Labelling is the slow part of a conversion with geometric slots (K MPPI plans per frame); without a bar
     of its own, minutes pass after the reading bar ends with nothing shown. The total is not known ahead
@@ -251,10 +251,9 @@ class LabellingProgress:
         out = self.label_frame(elevation)
         self.bar.update(len(elevation))
         summary = getattr(self.label_frame, "summary", None)
-        if summary is not None and summary.plans:
-            self.bar.set_postfix(
-                plans=summary.plans, reached=f"{100 * summary.plans_reached / summary.plans:.0f}%"
-            )
+        if summary is not None:  # frames labelled (others skipped: maps too unknown), plans that reach
+            reached = f"{100 * summary.plans_reached / summary.plans:.0f}%" if summary.plans else "-"
+            self.bar.set_postfix(labelled=summary.frames_labelled, plans=summary.plans, reached=reached)
         return out
 
     def __getattr__(self, name):  # metadata(), summary, ...: the wrapped hook's own (or none)
