@@ -21,14 +21,23 @@ SMALL_ENV = [
 
 
 def _lerobot_eval(monkeypatch, capfd, *argv):
+    import logging
+
     from lerobot.scripts import lerobot_eval
 
     monkeypatch.setattr(sys, "argv", ["lerobot-eval", *argv])
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
     try:
         lerobot_eval.main()
         code = 0
     except SystemExit as exc:
         code = exc.code
+    finally:
+        # LeRobot's init_logging replaces the root handlers with one on this test's captured stderr; later
+        # tests must not log into that closed stream.
+        root.handlers[:] = handlers
+        root.setLevel(level)
     io = capfd.readouterr()
     return code, io.out + io.err
 
