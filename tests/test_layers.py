@@ -43,6 +43,7 @@ LAYERS = {
     "lerobot_limo.video_backend": 1,
     "lerobot_limo.cpu_features": 1,
     "lerobot_limo.lerobot_compat": 1,
+    "lerobot_limo.locking": 1,
     # 2 data and worlds: mission readers, dataset writing, the simulator.
     "converters": 2,
     "lerobot_limo.sim": 2,

@@ -15,37 +15,15 @@ from torch.nn import functional as F
 
 from lerobot_limo.dataset_schema import GOAL_KEY
 from lerobot_limo.modeling_limo import LimoPolicy
+from lerobot_limo.runtime.checkpoints import CheckpointError, resolve_checkpoint
 
 BACKENDS = ("torch", "onnx")
-
-
-class CheckpointError(ValueError):
-    """``--policy.path`` does not name a readable LiMo checkpoint."""
+__all__ = ["BACKENDS", "CheckpointError", "OnnxPaths", "TorchPaths", "load_policy", "resize_views"]
 
 
 def load_policy(path: str, device: str = "cpu", use_amp: bool | None = None) -> LimoPolicy:
     """A LiMo policy from a pretrained_model folder or a hub repo id; CheckpointError naming what is wrong."""
-    import json
-
-    folder = Path(path)
-    if folder.exists():
-        if folder.is_dir() and (folder / "pretrained_model" / "config.json").is_file():
-            folder = folder / "pretrained_model"  # a lerobot-train checkpoint folder
-        config_file = folder / "config.json"
-        if not config_file.is_file():
-            raise CheckpointError(
-                f"--policy.path={path} is not a LiMo checkpoint: no config.json in it (expected a "
-                "pretrained_model folder written by lerobot-train, limo-import-official or save_pretrained)"
-            )
-        try:
-            kind = json.loads(config_file.read_text()).get("type")
-        except (OSError, ValueError, AttributeError) as err:
-            raise CheckpointError(
-                f"--policy.path={path}: {config_file} is not readable JSON ({err})"
-            ) from None
-        if kind != "limo":
-            raise CheckpointError(f"--policy.path={path} holds a {kind!r} policy, not a LiMo ('limo') one")
-        path = str(folder)
+    path = resolve_checkpoint(path)
     try:
         policy = LimoPolicy.from_pretrained(path)
     except Exception as err:  # hub, safetensors and strict-loading errors all mean "not loadable"
@@ -87,7 +65,15 @@ class TorchPaths:
         if pretrained_path:  # the checkpoint's own processors, on the policy's device
             device = {"device_processor": {"device": str(policy.config.device or "cpu")}}
             kwargs = {"pretrained_path": pretrained_path, "preprocessor_overrides": device}
-        self.preprocess, self.postprocess = make_pre_post_processors(policy.config, **kwargs)
+        try:
+            self.preprocess, self.postprocess = make_pre_post_processors(policy.config, **kwargs)
+        except Exception as err:  # missing, unreadable or damaged processor files: the checkpoint's fault
+            first_line = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise CheckpointError(
+                f"--policy.path={pretrained_path}: the processor files (policy_preprocessor.json, "
+                f"policy_postprocessor.json and their state) could not be loaded: {type(err).__name__}: "
+                f"{first_line[:300]}"
+            ) from None
 
     def __call__(self, views: list[np.ndarray], goals: np.ndarray) -> np.ndarray:
         observation = {
