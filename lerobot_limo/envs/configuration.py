@@ -22,6 +22,7 @@ loop wants (batch, dim) actions; the env processor flattens LimoPolicy's (batch,
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from draccus.utils import DecodingError
