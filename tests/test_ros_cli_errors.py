@@ -29,9 +29,9 @@ def test_limo_ros_bad_flags(args, expected, capsys):
 @pytest.mark.parametrize(
     ("args", "expected"),
     [
-        (["--env.cameras=[left]"], "env cameras=['left']"),
+        (["--env.cameras=[left]"], "--env.cameras=['left']: expected front"),
         (["--camera_hz=0"], "--camera_hz must be > 0"),
-        (["--env.difficulty=lunar"], "env difficulty='lunar'"),
+        (["--env.difficulty=lunar"], "--env.difficulty='lunar': expected one of"),
     ],
 )
 def test_limo_sim_ros_bad_flags(args, expected, capsys):
