@@ -88,6 +88,18 @@ def test_follows_the_path_timing_and_turns_in_place_for_a_goal_behind():
     assert abs(poses[-1, 2]) > 1.0
 
 
+def test_a_robot_at_or_past_the_path_end_stays_stopped():
+    # Once the progress reaches the path's end, later commands still find the last segment (a closed-loop
+    # episode keeps calling the follower after the robot arrives).
+    follower = PathFollower(FollowerConfig())
+    follower.set_path(straight_path(length=5.0))
+    past_end = np.array([6.0, 0.0, 0.0])
+    for _ in range(3):
+        twist = follower.command(past_end, DT)
+    assert follower.remaining == 0.0
+    np.testing.assert_allclose(twist, 0.0, atol=1e-12)
+
+
 def test_integrate_is_the_se2_exponential():
     pose = np.array([1.0, 2.0, 0.3])
     # A quarter circle of radius 1 in one call equals many small steps.

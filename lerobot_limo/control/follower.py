@@ -156,7 +156,8 @@ class PathFollower:
         p, arc = self._points, self._arc
         if len(p) < 2 or self.length <= 0:
             return 0.0
-        first = max(0, int(np.searchsorted(arc, self._progress, side="right")) - 1)
+        # The segment holding the progress; at the path's end (progress == length) that is the last one.
+        first = min(max(0, int(np.searchsorted(arc, self._progress, side="right")) - 1), len(p) - 2)
         a, b = p[first:-1], p[first + 1 :]
         ab = b - a
         denom = np.maximum((ab**2).sum(axis=1), 1e-12)
