@@ -15,14 +15,22 @@ from lerobot_limo.planning import PlannerConfig
 CLUTTERED = LimoNavConfig(
     image_height=32, image_width=48, world_size_m=16.0, episode_time_s=20.0, difficulty="cluttered", fps=2
 )
-EPISODES = 6
+# Seeds 3-5 (a rollout's episode i uses seed + i): the straight line collides on one of these worlds. Seeds 0-5
+# give the same ordering (success 67 % vs 50 %, collision 0 % vs 50 %), but on seeds 1 and 2 neither succeeds
+# (line: collision, oracle: time limit) and they cost 80 of the oracle's 133 replans.
+SEED, EPISODES = 3, 3
 
 
 def test_planner_beats_the_straight_line_on_cluttered_worlds():
-    line = rollout(LimoStraightLinePolicy(LimoStraightLineConfig(device="cpu")), CLUTTERED, EPISODES, seed=0)
+    line = rollout(
+        LimoStraightLinePolicy(LimoStraightLineConfig(device="cpu")), CLUTTERED, EPISODES, seed=SEED
+    )
     planner_cfg = PlannerConfig(population_size=128, num_iterations=6)
     oracle = rollout(
-        LimoPlannerPolicy(LimoPlannerConfig(device="cpu", planner=planner_cfg)), CLUTTERED, EPISODES, seed=0
+        LimoPlannerPolicy(LimoPlannerConfig(device="cpu", planner=planner_cfg)),
+        CLUTTERED,
+        EPISODES,
+        seed=SEED,
     )
     line_m, oracle_m = line["limo_nav"], oracle["limo_nav"]
     assert [e["seed"] for e in oracle_m["per_episode"]] == [e["seed"] for e in line_m["per_episode"]]
