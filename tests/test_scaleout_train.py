@@ -10,11 +10,14 @@ accelerate 1.16 starts a single process, which this test would catch (world size
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
+import pytest
 from convert_testing import Recording, write_ros1_mission
 from lerobot.common.train_utils import load_training_num_processes
 from limo_policy_helpers import TINY_BACKBONE, TINY_DECODER
@@ -27,6 +30,30 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def _run_in_own_session(command, env, timeout_s: float, checkpoint: Path) -> tuple[int, str]:
+    """Run the launcher in its own session; past the timeout, kill it with its rank processes (killing only
+    the launcher would leave the ranks running) and fail naming where it stopped."""
+    with tempfile.TemporaryFile("w+") as out:
+        proc = subprocess.Popen(
+            command, stdout=out, stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True
+        )
+        try:
+            returncode = proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            out.seek(0)
+            where = (
+                "the checkpoint was written, so it hung after training (as seen here: a rank stuck at exit "
+                "in PyTorch's gloo process-group teardown)"
+                if (checkpoint / "pretrained_model" / "model.safetensors").is_file()
+                else "no checkpoint was written"
+            )
+            pytest.fail(f"accelerate launch ran past {timeout_s} s; {where}:\n{out.read()[-3000:]}")
+        out.seek(0)
+        return returncode, out.read()
 
 
 def test_accelerate_two_cpu_processes_train_limo(tmp_path):
@@ -61,11 +88,10 @@ def test_accelerate_two_cpu_processes_train_limo(tmp_path):
         *flags,
     ]
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1"}
-    result = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600)
-    log = result.stdout + result.stderr
-    assert result.returncode == 0, log[-4000:]
-    assert "loss_teleop" in log
     checkpoint = tmp_path / "run" / "checkpoints" / "000003"
+    returncode, log = _run_in_own_session(command, env, timeout_s=400, checkpoint=checkpoint)
+    assert returncode == 0, log[-4000:]
+    assert "loss_teleop" in log
     assert (checkpoint / "pretrained_model" / "model.safetensors").is_file()
     assert load_training_num_processes(checkpoint) == 2  # the world size LeRobot recorded: 2 DDP processes
 
