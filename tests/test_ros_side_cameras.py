@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from lerobot_limo.dataset_schema import image_key
-from lerobot_limo.envs.configuration import LimoNavConfig
+from lerobot_limo.envs.configuration import ConfigFlagError, LimoNavConfig
 from lerobot_limo.envs.limo_nav import LimoNavEnv
 
 
@@ -39,5 +39,5 @@ def test_env_renders_front_left_and_right():
 
 @pytest.mark.parametrize("cameras", [["left"], ["front", "top"], ["front", "front"]])
 def test_env_cameras_are_checked(cameras):
-    with pytest.raises(ValueError, match="cameras"):
+    with pytest.raises(ConfigFlagError, match="--env.cameras"):
         LimoNavConfig(cameras=cameras)
