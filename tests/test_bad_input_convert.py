@@ -213,6 +213,9 @@ def test_signal_ends_the_scaled_run_with_its_workers(tmp_path, capsys, missions,
         env=env,
         cwd=tmp_path,
         start_new_session=True,  # its own process group, as a terminal's foreground job
+        # A suite started in the background (`make test &`, some CI runners) inherits SIGINT ignored, and
+        # Python keeps an ignored SIGINT ignored: give the command the default Ctrl-C a terminal gives it.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         deadline = time.monotonic() + 240
