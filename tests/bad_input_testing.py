@@ -8,6 +8,7 @@ it that uses the state estimator (child frame = base frame), so no transform is 
 from __future__ import annotations
 
 import copy
+import textwrap
 from pathlib import Path
 
 import yaml
@@ -114,3 +115,29 @@ def damage(path: Path, fraction: float, size: int) -> Path:
     raw[offset : offset + size] = bytes(size)
     data.write_bytes(bytes(raw))
     return data
+
+
+# A limo-convert whose labeller blocks after printing LABELLING: the partial dataset exists and the target's
+# lock is held meanwhile. Run as ``python -c BLOCKING_CONVERT_SCRIPT <limo-convert flags>``.
+BLOCKING_CONVERT_SCRIPT = textwrap.dedent(
+    """
+    import signal, sys, time
+    import numpy as np
+    from lerobot_limo.cli import convert as cli
+    from lerobot_limo.pipeline import convert as pipeline
+
+    def blocking_labeller(cfg):
+        def label_frame(elevation):
+            print("LABELLING", flush=True)  # the partial dataset exists now
+            time.sleep(120)
+            n = len(elevation)
+            return np.zeros((n, 1, 3), np.float32), np.zeros((n, 1, 50, 3), np.float32)
+        return label_frame
+
+    # Ctrl-C as in a terminal: a test run started in the background (`make test &`, a CI runner) inherits
+    # SIGINT ignored, and Python then installs no KeyboardInterrupt handler of its own.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    pipeline.make_labeller = blocking_labeller
+    sys.exit(cli.main(sys.argv[1:]))
+    """
+)

@@ -11,13 +11,13 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from bad_input_testing import (
+    BLOCKING_CONVERT_SCRIPT,
     DLIO,
     FORMATS,
     MAPS,
@@ -84,29 +84,6 @@ def test_overwrite_refuses_a_folder_that_is_not_a_dataset(tmp_path, capsys, fmt)
 
 # ---- termination signals leave no partial folder and the old dataset intact
 
-_SIGNAL_SCRIPT = textwrap.dedent(
-    """
-    import signal, sys, time
-    import numpy as np
-    from lerobot_limo.cli import convert as cli
-    from lerobot_limo.pipeline import convert as pipeline
-
-    def blocking_labeller(cfg):
-        def label_frame(elevation):
-            print("LABELLING", flush=True)  # the partial dataset exists now
-            time.sleep(120)
-            n = len(elevation)
-            return np.zeros((n, 1, 3), np.float32), np.zeros((n, 1, 50, 3), np.float32)
-        return label_frame
-
-    # Ctrl-C as in a terminal: a test run started in the background (`make test &`, a CI runner) inherits
-    # SIGINT ignored, and Python then installs no KeyboardInterrupt handler of its own.
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    pipeline.make_labeller = blocking_labeller
-    sys.exit(cli.main(sys.argv[1:]))
-    """
-)
-
 
 @pytest.mark.parametrize(("fmt", "signame"), [("ros1", "SIGTERM"), ("sqlite3", "SIGHUP"), ("mcap", "SIGINT")])
 def test_termination_signal_leaves_no_partial_folder(tmp_path, capsys, fmt, signame):
@@ -119,7 +96,7 @@ def test_termination_signal_leaves_no_partial_folder(tmp_path, capsys, fmt, sign
     args = convert_args(bag, topics, root, "--overwrite=true", "--geometric.goals_per_frame=1")
     env = {**os.environ, "PYTHONPATH": str(REPO_ROOT), "HF_HUB_OFFLINE": "1"}
     proc = subprocess.Popen(
-        [sys.executable, "-c", _SIGNAL_SCRIPT, *args],
+        [sys.executable, "-c", BLOCKING_CONVERT_SCRIPT, *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

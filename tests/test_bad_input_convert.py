@@ -14,34 +14,12 @@ import time
 from pathlib import Path
 
 import pytest
-from bad_input_testing import convert_args, mapping, write_bag, write_yaml
+from bad_input_testing import BLOCKING_CONVERT_SCRIPT, convert_args, mapping, write_bag, write_yaml
 
 from lerobot_limo.cli import convert as cli
 from lerobot_limo.locking import lock_path, lock_target
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-
-# A limo-convert whose labeller blocks (the partial dataset exists and the lock is held meanwhile).
-_BLOCKING_CONVERT = textwrap.dedent(
-    """
-    import signal, sys, time
-    import numpy as np
-    from lerobot_limo.cli import convert as cli
-    from lerobot_limo.pipeline import convert as pipeline
-
-    def blocking_labeller(cfg):
-        def label_frame(elevation):
-            print("LABELLING", flush=True)
-            time.sleep(120)
-            n = len(elevation)
-            return np.zeros((n, 1, 3), np.float32), np.zeros((n, 1, 50, 3), np.float32)
-        return label_frame
-
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    pipeline.make_labeller = blocking_labeller
-    sys.exit(cli.main(sys.argv[1:]))
-    """
-)
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +31,7 @@ def source(tmp_path_factory):
 def _start_blocking(tmp_path, args):
     env = {**os.environ, "PYTHONPATH": str(REPO_ROOT), "HF_HUB_OFFLINE": "1"}
     proc = subprocess.Popen(
-        [sys.executable, "-c", _BLOCKING_CONVERT, *args],
+        [sys.executable, "-c", BLOCKING_CONVERT_SCRIPT, *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
