@@ -41,7 +41,20 @@ def camera_info_topic_beside(image_topic: str) -> str:
 
 
 @dataclass
-class NodeTopics:
+class CameraTopics:
+    """The camera topics both commands share (their own docstrings say what each does with them), by
+    dataset camera name: ``--topics.image`` (front), ``--topics.image_left``, ``--topics.image_right``."""
+
+    image: str = camera_image_topic("front")
+    image_left: str = camera_image_topic("left")
+    image_right: str = camera_image_topic("right")
+
+    def camera_topic(self, camera: str) -> str:
+        return {"front": self.image, "left": self.image_left, "right": self.image_right}[camera]
+
+
+@dataclass
+class NodeTopics(CameraTopics):
     """Topics of ``limo-ros``.
 
     Args:
@@ -61,9 +74,6 @@ class NodeTopics:
             ``--policy.type=limo_planner`` (the geometric planner plans on it).
     """
 
-    image: str = camera_image_topic("front")
-    image_left: str = camera_image_topic("left")
-    image_right: str = camera_image_topic("right")
     odometry: str = STATE_TOPIC
     goal: str = GOAL_TOPIC
     path: str = PATH_TOPIC
@@ -71,9 +81,6 @@ class NodeTopics:
     status: str = STATUS_TOPIC
     diagnostics: str = "/diagnostics"
     elevation: str = ELEVATION_TOPIC
-
-    def camera_topic(self, camera: str) -> str:
-        return {"front": self.image, "left": self.image_left, "right": self.image_right}[camera]
 
 
 @dataclass
@@ -131,7 +138,7 @@ class LimoRosConfig:
 
 
 @dataclass
-class SimTopics:
+class SimTopics(CameraTopics):
     """Topics of ``limo-sim-ros`` (defaults: limo-ros's).
 
     Args:
@@ -146,17 +153,11 @@ class SimTopics:
             ``elevation``), for ``limo-ros --policy.type=limo_planner``.
     """
 
-    image: str = camera_image_topic("front")
-    image_left: str = camera_image_topic("left")
-    image_right: str = camera_image_topic("right")
     odometry: str = STATE_TOPIC
     cmd_vel: str = CMD_VEL_TOPIC
     goal: str = GOAL_TOPIC
     events: str = EVENTS_TOPIC
     elevation: str = ELEVATION_TOPIC
-
-    def camera_topic(self, camera: str) -> str:
-        return {"front": self.image, "left": self.image_left, "right": self.image_right}[camera]
 
 
 @dataclass
