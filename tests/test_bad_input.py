@@ -85,7 +85,9 @@ def test_overwrite_refuses_a_folder_that_is_not_a_dataset(tmp_path, capsys, fmt)
 # ---- termination signals leave no partial folder and the old dataset intact
 
 
-@pytest.mark.parametrize(("fmt", "signame"), [("ros1", "SIGTERM"), ("sqlite3", "SIGHUP"), ("mcap", "SIGINT")])
+# SIGTERM on a ROS 1 bag's --overwrite=true run is checked with the same assertions (and the lock's) by
+# test_bad_input_convert.py's test_second_run_on_a_root_names_the_first_and_touches_nothing.
+@pytest.mark.parametrize(("fmt", "signame"), [("sqlite3", "SIGHUP"), ("mcap", "SIGINT")])
 def test_termination_signal_leaves_no_partial_folder(tmp_path, capsys, fmt, signame):
     bag = write_bag(tmp_path / "bags", fmt)
     topics = write_yaml(tmp_path / "topics.yaml", mapping())

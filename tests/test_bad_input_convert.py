@@ -57,6 +57,7 @@ def test_second_run_on_a_root_names_the_first_and_touches_nothing(tmp_path, caps
     assert cli.main(convert_args(bag, topics, root)) == 0
     capsys.readouterr()
     info = (root / "meta/info.json").read_text()
+    files = sorted(str(p.relative_to(root)) for p in root.rglob("*"))
     first = _start_blocking(
         tmp_path, convert_args(bag, topics, root, "--overwrite=true", "--geometric.goals_per_frame=1")
     )
@@ -73,11 +74,15 @@ def test_second_run_on_a_root_names_the_first_and_touches_nothing(tmp_path, caps
         first.send_signal(signal.SIGTERM)
         _, err = first.communicate(timeout=60)
         assert first.returncode == 128 + signal.SIGTERM, err
+        assert "interrupted by SIGTERM" in err
     finally:
         if first.poll() is None:
             first.kill()
+    # SIGTERM during an --overwrite=true run (also the ROS 1 case of test_bad_input.py's
+    # test_termination_signal_leaves_no_partial_folder): lock and partial folder gone, the old dataset intact.
     assert not lock_path(root).exists() and not partial.exists()  # released on any exit
     assert (root / "meta/info.json").read_text() == info
+    assert sorted(str(p.relative_to(root)) for p in root.rglob("*")) == files
     assert not (tmp_path / ".ds.scaleout").exists()  # the refused executor run left no work folder
 
 

@@ -54,14 +54,16 @@ def test_existing_output_dir_is_refused(tmp_path, capsys):
 
 # ---- END TO END (the slow one in this file: about a minute on the shared 2-core CPU; two lerobot-train
 # subprocesses dominate). Select it alone with -k end_to_end, leave it out with -k "not end_to_end".
+# Two 8 s missions (16 frames each) and one planner goal per frame: the held-out mission still gives D_TEL
+# and D_AUG goals the oracle reaches; the evaluation's oracle runs on every goal, so goals cost the most.
 TINY = dict(
     missions=2,
-    duration_s=12.0,
+    duration_s=8.0,
     image_height=60,
     image_width=90,
     camera_rate_hz=2,
     elevation_rate_hz=2.0,
-    geometric=DemoGeometricConfig(goals_per_frame=2),
+    geometric=DemoGeometricConfig(goals_per_frame=1),
     planner=DemoPlannerConfig(population_size=64, num_iterations=4),
     train_steps=4,
     batch_size=4,

@@ -80,25 +80,8 @@ def trained_checkpoint(tmp_path_factory) -> Path:
     return _train(tmp)
 
 
-def test_training_with_use_amp(trained_checkpoint, monkeypatch):
-    monkeypatch.setenv("LIMO_CPU_BF16", "force")  # the bf16 path itself, even on a CPU that emulates it
-    # --policy.use_amp=true: lerobot-train trains under Accelerate's bf16 autocast (CPU); the checkpoint
-    # keeps the flag, so select_action of the loaded policy runs in bfloat16 and returns float32.
-    from lerobot_limo.modeling_limo import LimoPolicy
-
-    tmp = trained_checkpoint.parents[2]
-    amp_run = tmp / "amp"
-    amp_run.mkdir()
-    (amp_run / "dataset").symlink_to(tmp / "dataset")
-    checkpoint = _train(amp_run, "--policy.use_amp=true", steps=2)
-    policy = LimoPolicy.from_pretrained(checkpoint / "pretrained_model")
-    assert policy.config.use_amp
-    batch = {
-        "observation.images.front": torch.rand(1, 3, 28, 42),
-        "observation.goal": torch.tensor([[2.0, 0.5, 0.1]]),
-    }
-    paths = policy.eval().select_action(batch)
-    assert paths.dtype == torch.float32 and paths.shape == (1, 50, 3) and torch.isfinite(paths).all()
+# lerobot-train with --policy.use_amp=true (bf16 autocast on CPU, the flag kept in the checkpoint, bf16
+# select_action returning float32) is checked on the converted dataset's run in tests/test_convert_train.py.
 
 
 def test_checkpoint_records_the_limo_recipe(trained_checkpoint):

@@ -91,7 +91,9 @@ def test_accelerate_two_cpu_processes_train_limo(tmp_path):
     checkpoint = tmp_path / "run" / "checkpoints" / "000003"
     returncode, log = _run_in_own_session(command, env, timeout_s=400, checkpoint=checkpoint)
     assert returncode == 0, log[-4000:]
-    assert "loss_teleop" in log
+    # The converter's default dataset (zero geometric goals: one slot per frame, which LeRobot stores as
+    # scalars) trains on the teleop loss alone.
+    assert "loss_teleop" in log and "loss_geometric" not in log, log[-4000:]
     assert (checkpoint / "pretrained_model" / "model.safetensors").is_file()
     assert load_training_num_processes(checkpoint) == 2  # the world size LeRobot recorded: 2 DDP processes
 
