@@ -107,6 +107,17 @@ class BagMission(Mission):
         cam = self.topics.cameras.get(camera)
         return self._files.count(cam.topic) if cam is not None else None
 
+    def time_span(self, camera: str = "front") -> tuple[float, float] | None:
+        """Bag times of the first and last message of the bags holding ``camera``'s topic (their index)."""
+        cam = self.topics.cameras.get(camera)
+        if cam is None or cam.topic not in self._present:
+            return None
+        reader = self._files._open(self._files._paths_for([cam.topic]))
+        try:
+            return reader.start_time * 1e-9, reader.end_time * 1e-9
+        finally:
+            reader.close()
+
     # ---- poses
 
     def tf_tree(self, static_only: bool = False) -> TfTree:

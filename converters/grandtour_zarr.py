@@ -300,6 +300,14 @@ class GrandTourZarrMission(Mission):
         except MissionError:
             return None
 
+    def time_span(self, camera: str = "front") -> tuple[float, float] | None:
+        """First and last image time of ``camera`` (its timestamp array; no image read)."""
+        try:
+            times = self._camera_times(camera) if camera in self.cameras else None
+        except MissionError:
+            return None
+        return (float(times[0]), float(times[-1])) if times is not None and len(times) else None
+
     def _camera_times(self, camera: str) -> np.ndarray:
         topic = CAMERA_TOPICS[camera]
         return self._array(

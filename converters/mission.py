@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 import threading
 from abc import ABC, abstractmethod
 from collections import Counter, deque
@@ -215,6 +216,12 @@ class Mission(ABC):
         """Number of images of ``camera`` if cheaply known (for progress bars), else None."""
         return None
 
+    def time_span(self, camera: str = "front") -> tuple[float, float] | None:
+        """About the first and last time (s) of ``camera``'s images, from the recording's index or metadata
+        (no image read), else None. The scale-out plans time windows from it; a window's edges need not
+        match the recording (the first window starts at minus infinity, the last ends at plus infinity)."""
+        return None
+
     def description(self) -> dict:
         """Source details recorded in the dataset metadata (path, topics, frames)."""
         return {}
@@ -273,19 +280,76 @@ class AssemblyConfig:
     elevation_tolerance_s: float = 0.25
 
 
-def _reorder(records: Iterator[Record], window_s: float, drops: DropCounter) -> Iterator[Record]:
-    """Yield records in stamp order, holding at most ``window_s`` of stream in a heap."""
+def time_cell(stamp: float, cell_s: float) -> int:
+    """The cell of the time grid ``k * cell_s`` (seconds since the epoch of the stamps) holding ``stamp``.
+
+    Episodes never span two cells (the writer cuts a segment where its frames cross a grid line) and a
+    scale-out time window is a range of whole cells, so a window holds whole episodes whatever frames are
+    dropped, and a windowed conversion writes the episodes of a one-process run. The one definition keeps
+    the writer's cuts and the windows' edges on the same floating-point grid.
+    """
+    return math.floor(stamp / cell_s)
+
+
+@dataclass(frozen=True)
+class TimeWindow:
+    """The frames of one scale-out shard: key images whose time cell (:func:`time_cell`) lies in
+    ``[first_cell, end_cell)``; None leaves that side open (the mission's first or last window).
+
+    Args:
+        cell_s: the episode grid (``WriterConfig.episode_cell_s``: max_episode_frames / fps seconds).
+        first_cell: the first cell of the window, or None (from the mission's start).
+        end_cell: the cell after the window, or None (to the mission's end).
+    """
+
+    cell_s: float
+    first_cell: int | None = None
+    end_cell: int | None = None
+
+    def holds(self, stamp: float) -> bool:
+        """Whether this window owns a frame or message at ``stamp`` (non-finite: the first window)."""
+        if not math.isfinite(stamp):
+            return self.first_cell is None
+        cell = time_cell(stamp, self.cell_s)
+        return (self.first_cell is None or cell >= self.first_cell) and (
+            self.end_cell is None or cell < self.end_cell
+        )
+
+    @property
+    def start_s(self) -> float:
+        return -math.inf if self.first_cell is None else self.first_cell * self.cell_s
+
+    @property
+    def end_s(self) -> float:
+        return math.inf if self.end_cell is None else self.end_cell * self.cell_s
+
+    @property
+    def whole(self) -> bool:
+        """The window holds the whole mission."""
+        return self.first_cell is None and self.end_cell is None
+
+
+def _reorder(
+    records: Iterator[Record], window_s: float, drops: DropCounter, window: TimeWindow | None = None
+) -> Iterator[Record]:
+    """Yield records in stamp order, holding at most ``window_s`` of stream in a heap.
+
+    With a time ``window`` a drop is counted only when the window owns the dropped message's time, so the
+    windows of a mission, which all read the stream from its start, count each drop once.
+    """
     heap: list[tuple[float, int, Record]] = []
     counter = itertools.count()
     newest = -np.inf
     last_out = -np.inf
     for rec in records:
         if not np.isfinite(rec.stamp):
-            drops.drop("message with a non-finite stamp")
+            if window is None or window.holds(rec.stamp):
+                drops.drop("message with a non-finite stamp")
             continue
         if rec.stamp < last_out:
             kind = f"{rec.camera} image" if isinstance(rec, ImageRecord) else "elevation map"
-            drops.drop(f"{kind} stamped earlier than the reorder window (clock jump back / out of order)")
+            if window is None or window.holds(rec.stamp):
+                drops.drop(f"{kind} stamped earlier than the reorder window (clock jump back / out of order)")
             continue
         newest = max(newest, rec.stamp)
         heapq.heappush(heap, (rec.stamp, next(counter), rec))
@@ -332,10 +396,17 @@ def assemble_frames(
     config: AssemblyConfig,
     drops: DropCounter,
     on_key_image: Callable[[], None] | None = None,
+    window: TimeWindow | None = None,
 ) -> Iterator[Frame]:
     """Group a record stream into frames; memory is bounded by the reorder window and tolerances.
 
     ``on_key_image`` is called once per key-camera image read (for progress bars and "frames read").
+
+    With a time ``window`` (a scale-out shard) only the key images the window owns become frames, and are
+    counted as read. The stream is still read from its start and put in order exactly as a whole-mission
+    run does (so the reorder window drops the same messages); side images and maps are kept from the
+    pairing tolerance before the window, and reading stops once the ordered stream is past its end by
+    that tolerance: every frame of the window is paired as in a one-process run.
     """
     key = config.key_camera
     if key not in cameras:
@@ -371,11 +442,19 @@ def assemble_frames(
 
     def counted(stream: Iterator[Record]) -> Iterator[Record]:
         for rec in stream:
-            if on_key_image is not None and isinstance(rec, ImageRecord) and rec.camera == key:
+            is_key = isinstance(rec, ImageRecord) and rec.camera == key
+            if on_key_image is not None and is_key and (window is None or window.holds(rec.stamp)):
                 on_key_image()
             yield rec
 
-    for rec in _reorder(counted(records), config.reorder_window_s, drops):
+    margin = max(config.camera_tolerance_s, config.elevation_tolerance_s) + 1e-3
+    for rec in _reorder(counted(records), config.reorder_window_s, drops, window):
+        if window is not None and not window.whole:
+            if rec.stamp > window.end_s + margin:
+                break  # ordered: nothing later pairs with a frame of this window
+            is_key = isinstance(rec, ImageRecord) and rec.camera == key
+            if (is_key and not window.holds(rec.stamp)) or rec.stamp < window.start_s - margin:
+                continue
         if isinstance(rec, ImageRecord):
             if rec.camera == key:
                 if rec.stamp == last_key_stamp:

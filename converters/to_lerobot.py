@@ -11,7 +11,7 @@ JPEGs are decoded at reduced size in a thread pool and batches become rows in
 :class:`converters.frame_rows.FrameRows`; video is encoded while frames are added, by
 :mod:`converters.lerobot_writing` (LeRobot's writer with a streaming encoder that never drops a frame, and
 cheaper exact stats). The only per-mission growth is LeRobot's episode buffer, capped by ``max_episode_frames`` (a longer segment continues in a new episode of
-the same mission).
+the same mission, cut on a time grid of the recording's clock: `WriterConfig.max_episode_frames`).
 
 Safety: everything is written to ``.<name>.partial`` beside the target and renamed onto the target only
 after ``finalize()``; an exception or Ctrl-C removes the partial folder, so the target never holds a
@@ -44,7 +44,16 @@ from tqdm import tqdm
 
 from converters.frame_rows import FrameRow, FrameRows
 from converters.hub import dataset_card_text, load_limo_metadata, push_limo_dataset
-from converters.mission import AssemblyConfig, DropCounter, Frame, Mission, MissionError, assemble_frames
+from converters.mission import (
+    AssemblyConfig,
+    DropCounter,
+    Frame,
+    Mission,
+    MissionError,
+    TimeWindow,
+    assemble_frames,
+    time_cell,
+)
 from converters.mission_split import MissionSplit
 from converters.prefetch import Prefetch
 from converters.reports import MissionReport, format_summary
@@ -245,8 +254,21 @@ class LimoDatasetWriter:
 
     # ---- missions
 
-    def add_mission(self, mission: Mission, split: str = "train") -> MissionReport:
-        """Convert one mission into one or more episodes (contiguous segments). Returns its report."""
+    def add_mission(
+        self, mission: Mission, split: str = "train", window: TimeWindow | None = None
+    ) -> MissionReport:
+        """Convert one mission into one or more episodes (contiguous segments). Returns its report.
+
+        ``window``: convert only the frames of this time window (a scale-out shard, ``--executor.shard_s``;
+        its cells must be those of ``config.episode_cell_s``); the report and the mission's metadata then
+        count that window's frames, and the reader's own notes under ``window`` (see
+        :mod:`lerobot_limo.scaleout.windows`).
+        """
+        if window is not None and window.cell_s != self.config.episode_cell_s:
+            raise ValueError(
+                f"time window on a {window.cell_s} s grid; the writer cuts episodes every "
+                f"{self.config.episode_cell_s} s (max_episode_frames / fps)"
+            )
         if self._finalized:
             raise RuntimeError("the writer is finalized; create a new one")
         cfg = self.config
@@ -291,7 +313,9 @@ class LimoDatasetWriter:
                 def decoded_frames():
                     cameras = tuple(cfg.cameras)
                     records = mission.records(cameras, read_maps)
-                    frames = assemble_frames(records, cameras, read_maps, self.assembly, read_drops, on_read)
+                    frames = assemble_frames(
+                        records, cameras, read_maps, self.assembly, read_drops, on_read, window
+                    )
                     return self._rows.decoded(frames, pool, mission, read_drops, read_notes)
 
                 # Reading, assembling and decoding run in a thread ahead of this one: they go on while this
@@ -334,6 +358,9 @@ class LimoDatasetWriter:
         report.notes.update(log.counts)
         report.times.update({k: list(v) for k, v in log.times.items()})
         expected = mission.expected_frames(self.assembly.key_camera)
+        windowed = window is not None and not window.whole
+        if windowed:
+            expected = None  # a window reads a part of them; the scale-out checks the whole mission
         if report.error is None and expected is not None and report.frames_read != expected:
             # Never fewer frames than the recording holds with nothing said (the reader names its reasons).
             report.notes[
@@ -351,6 +378,14 @@ class LimoDatasetWriter:
             "pose_source": track.source if track is not None else None,
             "counts": report.to_dict(),
         }
+        if windowed:
+            self._missions[mission.name]["window"] = {
+                "first_cell": window.first_cell,
+                "end_cell": window.end_cell,
+                "cell_s": window.cell_s,
+                "reader_notes": dict(log.counts),
+                "expected_frames": mission.expected_frames(self.assembly.key_camera),
+            }
         return report
 
     def record_failed_mission(self, name: str, split: str, error: str) -> MissionReport:
@@ -387,8 +422,12 @@ class LimoDatasetWriter:
         if self._segment_size:
             # LeRobot's ``timestamp`` is frame_index / fps. An episode goes on only while that stays within
             # half a frame period of the source time since its first frame, so delta_timestamps pick the
-            # frames they name: a dropped (or never recorded) frame starts a new episode.
+            # frames they name: a dropped (or never recorded) frame starts a new episode. A long segment is
+            # cut on the time grid of WriterConfig.episode_cell_s (every cut depends only on frames of one
+            # grid cell: a scale-out time window of whole cells cuts the same episodes).
             period = 1.0 / cfg.fps
+            cell_s = cfg.episode_cell_s
+            new_cell = time_cell(item.stamp, cell_s) != time_cell(self._segment_rows[0][0], cell_s)
             elapsed = item.stamp - self._segment_rows[0][0]
             gap = item.stamp - self._segment_last_stamp > cfg.max_frame_gap_s
             off_timing = abs(elapsed - self._segment_size * period) > 0.5 * period
@@ -399,7 +438,7 @@ class LimoDatasetWriter:
                     f"new episode: a frame missing (dropped or not recorded) or more than half a frame period "
                     f"off the {cfg.fps} Hz timing"
                 ] += 1
-            if gap or off_timing or self._segment_size >= cfg.max_episode_frames:
+            if gap or off_timing or new_cell or self._segment_size >= cfg.max_episode_frames:
                 self._close_segment(report, drops)
         ds = self._ensure_dataset()
         frame = {

@@ -35,7 +35,12 @@ class WriterConfig:
         max_frame_gap_s: a larger gap between kept frames starts a new episode (contiguous segments).
         min_episode_frames: shorter segments are dropped (LeRobot's stats break on one-frame episodes).
         max_episode_frames: longer segments are split into several episodes of the mission; bounds the
-            memory of LeRobot's episode buffer.
+            memory of LeRobot's episode buffer. The cuts lie on a time grid of the recording's clock, not
+            counted from the segment's start: a segment is cut where its frames cross a multiple of
+            ``max_episode_frames / fps`` seconds (``episode_cell_s``, since the epoch of the stamps), so an
+            episode never spans a grid line (and never holds more than this many frames). The scale-out's
+            time windows (``--executor.shard_s``) are whole grid cells, so a windowed conversion cuts
+            the episodes a one-process run cuts.
         batch_size: frames per labelling / processing batch.
         decode_workers: threads decoding JPEGs (cv2 releases the GIL).
         prefetch_frames: decoded frames the reader thread may hold ahead of the writer.
@@ -79,6 +84,11 @@ class WriterConfig:
                 f"--writer.max_episode_frames ({self.max_episode_frames}) < --writer.min_episode_frames "
                 f"({self.min_episode_frames})"
             )
+
+    @property
+    def episode_cell_s(self) -> float:
+        """Seconds of one cell of the episode grid (see ``max_episode_frames``)."""
+        return self.max_episode_frames / self.fps
 
     @property
     def image_hw(self) -> tuple[int, int]:

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 
 import draccus
 
-from converters.mission import AssemblyConfig, Mission, MissionError
+from converters.mission import AssemblyConfig, Mission, MissionError, TimeWindow
 from converters.teleop import TeleopConfig
 from converters.to_lerobot import (
     LabelFrameFn,
@@ -298,8 +298,14 @@ def select_missions(cfg: ConvertConfig) -> list[tuple[str, str, Callable[[], Mis
     return selected
 
 
-def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tuple[Path, list[MissionReport]]:
+def convert(
+    cfg: ConvertConfig,
+    label_frame: LabelFrameFn | None = None,
+    windows: dict[str, TimeWindow] | None = None,
+) -> tuple[Path, list[MissionReport]]:
     """Run a conversion; returns the dataset folder and the per-mission reports.
+
+    ``windows``: per mission name, only the frames of that time window (a scale-out shard).
 
     The target's lock (`lerobot_limo.locking`) is held from before anything is written until the dataset is
     in place: a second run on the same ``--root`` stops at once, naming this one.
@@ -339,7 +345,7 @@ def convert(cfg: ConvertConfig, label_frame: LabelFrameFn | None = None) -> tupl
                     raise
                 writer.record_failed_mission(name, split, str(err))
                 continue
-            writer.add_mission(mission, split)
+            writer.add_mission(mission, split, (windows or {}).get(name))
     from lerobot_limo.planning.labeller import GeometricLabeller  # torch: imported here, not for --help
 
     if isinstance(labeller, GeometricLabeller):

@@ -6,6 +6,7 @@ config can nest it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,7 +17,8 @@ EXECUTOR_TYPES = ("none", "local", "slurm")
 class ExecutorConfig:
     """Scale-out of ``limo-convert`` with datatrove executors (README "Scale-out").
 
-    With ``type`` local or slurm every mission becomes its own LiMo dataset (a shard) under ``work_dir``,
+    With ``type`` local or slurm every mission (or, with ``shard_s``, every time window of a mission)
+    becomes its own LiMo dataset (a shard) under ``work_dir``,
     converted by a datatrove task, optionally labelled with geometric goals by a second datatrove stage,
     then all shards are merged into ``--root`` with LeRobot's ``aggregate_datasets``. Rerunning the same
     command resumes: finished, validated shards are kept, only missing ones are made.
@@ -25,7 +27,11 @@ class ExecutorConfig:
         type: "none" (one process, the default), "local" (datatrove LocalPipelineExecutor: worker processes
             on this machine) or "slurm" (SlurmPipelineExecutor: job arrays on a cluster, then a one-task
             aggregation job; the command returns once the jobs are submitted).
-        tasks: datatrove tasks; mission i goes to task i mod tasks. -1: one task per mission.
+        tasks: datatrove tasks; shard i goes to task i mod tasks. -1: one task per shard.
+        shard_s: cut each mission into time windows of about this many seconds, each its own shard, so
+            that a long mission is not the floor of the wall time. Rounded to whole cells of the episode
+            grid (``--writer.max_episode_frames / --writer.fps`` seconds, e.g. 50 s; a shorter value is
+            refused); the result equals a one-process conversion frame by frame. 0: one shard per mission.
         workers: tasks running at once (local: processes; slurm: the array's throttle). -1: all tasks.
         work_dir: shards, their completion markers and the datatrove logs; default ``.<root name>.scaleout``
             beside ``--root``. Keep it to resume; delete it once the dataset is complete.
@@ -45,6 +51,7 @@ class ExecutorConfig:
 
     type: str = "none"
     tasks: int = -1
+    shard_s: float = 0.0
     workers: int = -1
     work_dir: Path | None = None
     partition: str | None = None
@@ -64,6 +71,16 @@ class ExecutorConfig:
             raise ValueError(f"--executor.type must be one of {EXECUTOR_TYPES}, got {self.type!r}")
         if self.tasks == 0 or self.tasks < -1:
             raise ValueError(f"--executor.tasks must be >= 1 (or -1: one per mission), got {self.tasks}")
+        if not math.isfinite(self.shard_s) or self.shard_s < 0:
+            raise ValueError(
+                f"--executor.shard_s must be 0 (one shard per mission) or a positive number of seconds, "
+                f"got {self.shard_s}"
+            )
+        if self.shard_s > 0 and self.type == "none":
+            raise ValueError(
+                "--executor.shard_s cuts missions into shards of a scaled-out conversion; it needs "
+                "--executor.type=local or slurm"
+            )
         if self.workers == 0 or self.workers < -1:
             raise ValueError(f"--executor.workers must be >= 1 (or -1: all tasks), got {self.workers}")
         if self.type == "slurm" and not self.partition:

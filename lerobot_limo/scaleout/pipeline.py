@@ -2,7 +2,9 @@
 
 Stages (each a datatrove executor; on slurm each a job array depending on the one before):
 
-1. convert: every mission into its own LiMo shard (``ConvertMissions``), teleop slot and elevation maps;
+1. convert: every mission, or with ``--executor.shard_s`` every time window of a mission
+   (:mod:`lerobot_limo.scaleout.windows`), into its own LiMo shard (``ConvertMissions``), teleop slot and
+   elevation maps;
 2. label (only with ``--geometric.goals_per_frame`` > 0): K MPPI goals per frame into each shard
    (``LabelMissions``; on a GPU partition with ``--device=cuda``), frame ids offset so that labels equal a
    one-process conversion's;
@@ -36,17 +38,55 @@ from lerobot_limo.scaleout.shards import (
     ShardLayout,
     _digest,
     convert_fingerprint,
+    converted_missions,
     frame_offsets,
     label_fingerprint,
     validate_shard,
+)
+from lerobot_limo.scaleout.windows import (
+    cells_per_window,
+    combined_counts,
+    merge_window_metadata,
+    mission_span,
+    plan_windows,
 )
 
 logger = logging.getLogger("limo-convert")
 
 
+def check_shard_s(cfg) -> None:
+    """``--executor.shard_s`` against the episode grid: at least one cell (max_episode_frames / fps)."""
+    cell_s = cfg.writer.episode_cell_s
+    shard_s = cfg.executor.shard_s
+    if 0 < shard_s < cell_s:
+        raise ValueError(
+            f"--executor.shard_s={shard_s:g} is shorter than one episode cell, --writer.max_episode_frames / "
+            f"--writer.fps = {cell_s:g} s; pass 0 (one shard per mission) or a multiple of {cell_s:g}"
+        )
+    if shard_s > 0 and abs(cells_per_window(shard_s, cell_s) * cell_s - shard_s) > 1e-9:
+        logger.info(
+            "--executor.shard_s=%g rounded to %g s (whole episode cells of %g s)",
+            shard_s,
+            cells_per_window(shard_s, cell_s) * cell_s,
+            cell_s,
+        )
+
+
 def plan_missions(cfg) -> list[PlannedMission]:
-    """The missions to convert, in dataset order, with their splits (the same selection as one process)."""
-    planned = [PlannedMission(name, split) for name, split, _ in select_missions(cfg)]
+    """The shards to convert, in dataset order: the missions of a one-process run with their splits, each
+    cut into time windows with ``--executor.shard_s`` (spans from the recordings' indexes, no image read)."""
+    check_shard_s(cfg)
+    planned = []
+    for name, split, opener in select_missions(cfg):
+        span = None
+        if cfg.executor.shard_s > 0:
+            try:
+                span = mission_span(opener, cfg.assembly.key_camera)
+            except MissionError as err:  # the conversion of the mission reports it
+                logger.warning("mission %s: no time span (%s); one shard", name, err)
+        windows = plan_windows(cfg.executor.shard_s, cfg.writer.episode_cell_s, span)
+        for k, w in enumerate(windows):
+            planned.append(PlannedMission(name, split, k, len(windows), w.first_cell, w.end_cell))
     if not planned:
         raise MissionError(f"no missions to convert under {cfg.source.path}")
     return planned
@@ -68,29 +108,40 @@ def missing_missions(cfg, layout: ShardLayout, stage: str, missions: list[Planne
     """
     fingerprint = _stage_fingerprint(cfg, stage)
     if stage == CONVERT:
-        return [m.name for m in missions if layout.finished(CONVERT, m.name, fingerprint) is None]
+        return [
+            m.key
+            for m in missions
+            if layout.finished(CONVERT, m.key, fingerprint, window=m.window_fields) is None
+        ]
     offsets = frame_offsets(layout, missions, cfg)
     if len(offsets) < len(missions) and not cfg.skip_failed_missions:
-        return [m.name for m in missions]
+        return [m.key for m in missions]
     return [
-        m.name
+        m.key
         for m in missions
-        if m.name in offsets and layout.finished(LABEL, m.name, fingerprint, offsets[m.name]) is None
+        if m.key in offsets
+        and layout.finished(LABEL, m.key, fingerprint, offsets[m.key], m.window_fields) is None
     ]
 
 
 def _ranks_with_work(missions: list[PlannedMission], missing: list[str], tasks: int) -> list[int]:
     missing = set(missing)
-    return sorted({i % tasks for i, m in enumerate(missions) if m.name in missing})
+    return sorted({i % tasks for i, m in enumerate(missions) if m.key in missing})
 
 
 def _stage_failures(layout: ShardLayout, stage: str, missions: list[PlannedMission], cfg) -> dict[str, dict]:
+    """The failed shards of a stage, by mission (the first failed shard of each)."""
     fingerprint = _stage_fingerprint(cfg, stage)
     failures = {}
     for m in missions:
-        if stage == CONVERT and layout.finished(CONVERT, m.name, fingerprint) is not None:
+        if m.name in failures:
             continue
-        failure = layout.read_failure(stage, m.name)
+        if (
+            stage == CONVERT
+            and layout.finished(CONVERT, m.key, fingerprint, window=m.window_fields) is not None
+        ):
+            continue
+        failure = layout.read_failure(stage, m.key)
         if failure is not None:
             failures[m.name] = failure
     return failures
@@ -100,27 +151,46 @@ def _format_failures(failures: dict[str, dict]) -> str:
     return "; ".join(f"mission {name} ({f['stage']}): {f['error']}" for name, f in failures.items())
 
 
+def _mission_names(missions: list[PlannedMission]) -> list[str]:
+    return list(dict.fromkeys(m.name for m in missions))
+
+
 def _signature(cfg, layout: ShardLayout, missions: list[PlannedMission]) -> tuple[str, list[Shard], dict]:
-    """The finished shards the target should hold, their identity, and the failed missions."""
+    """The finished shards the target should hold, their identity, and the failed missions (a mission with
+    any unfinished shard is failed as a whole)."""
     stage = _final_stage(cfg)
     fingerprint = _stage_fingerprint(cfg, stage)
     offsets = frame_offsets(layout, missions, cfg) if stage == LABEL else {}
-    shards, failed, identity = [], {}, []
+    markers, failed = {}, {}
     for m in missions:
-        marker = layout.finished(stage, m.name, fingerprint, offsets.get(m.name) if stage == LABEL else None)
-        if marker is None:
-            failure = layout.read_failure(CONVERT, m.name) or layout.read_failure(LABEL, m.name)
+        marker = layout.finished(
+            stage, m.key, fingerprint, offsets.get(m.key) if stage == LABEL else None, m.window_fields
+        )
+        if marker is None and m.name not in failed:
+            failure = layout.read_failure(CONVERT, m.key) or layout.read_failure(LABEL, m.key)
             error = failure["error"] if failure else "shard not finished"
             failed[m.name] = {
                 "split": m.split,
                 "error": error,
                 "counts": MissionReport(m.name, m.split, error=error).to_dict(),
             }
+        markers[m.key] = marker
+    shards, identity = [], []
+    for m in missions:
+        marker = markers[m.key]
+        if m.name in failed or marker.get("empty"):
             continue
-        shards.append(Shard(m.name, layout.shard(stage, m.name)))
-        identity.append(
-            [m.name, m.split, marker["fingerprint"], marker["frames"], marker.get("frame_offset")]
-        )
+        shards.append(Shard(m.name, layout.shard(stage, m.key)))
+        identity.append([m.key, m.split, marker["fingerprint"], marker["frames"], marker.get("frame_offset")])
+    for name in _mission_names(missions):
+        if name not in failed and not any(s.mission == name for s in shards):
+            error = "no frames kept (every time window of the mission is empty)"
+            split = next(m.split for m in missions if m.name == name)
+            failed[name] = {
+                "split": split,
+                "error": error,
+                "counts": MissionReport(name, split, error=error).to_dict(),
+            }
     return _digest({"shards": identity, "repo_id": cfg.repo_id}), shards, failed
 
 
@@ -176,7 +246,7 @@ def aggregate_finished_shards(cfg, layout: ShardLayout) -> Path:
     signature, shards, failed = _signature(cfg, layout, missions)
     if failed and not cfg.skip_failed_missions:
         raise MissionError(
-            f"{len(failed)} of {len(missions)} mission(s) failed (finished shards are kept in {layout.work_dir}; "
+            f"{len(failed)} of {len(_mission_names(missions))} mission(s) failed (finished shards are kept in {layout.work_dir}; "
             f"fix or drop them and rerun, or pass --skip_failed_missions=true): "
             + "; ".join(f"mission {n}: {f['error']}" for n, f in failed.items())
         )
@@ -201,6 +271,7 @@ def aggregate_finished_shards(cfg, layout: ShardLayout) -> Path:
     logger.info("merging %d shard(s) into %s", len(shards), target)
     with lock_target(target):  # re-entrant under limo-convert's own lock; taken afresh by a slurm job
         aggregate_limo_shards(shards, target, cfg.repo_id, failed, scaleout)
+        merge_window_metadata(target, [(s.mission, s.root) for s in shards], cfg.assembly.key_camera)
         record_merged_files(target)
     return target
 
@@ -259,16 +330,31 @@ def merged_output_problem(target: Path, expected_frames: int) -> str | None:
 
 
 def mission_reports(cfg, layout: ShardLayout) -> list[MissionReport]:
-    """Per-mission reports (frames read / kept / dropped, or the error) from the shards' markers."""
+    """Per-mission reports (frames read / kept / dropped, or the error) from the shards' markers (a
+    windowed mission's windows combined)."""
     reports = []
-    fingerprint = convert_fingerprint(cfg)
-    for m in layout.read_plan():
-        marker = layout.finished(CONVERT, m.name, fingerprint)
-        failure = layout.read_failure(LABEL, m.name) if marker else layout.read_failure(CONVERT, m.name)
-        raw = (marker or {}).get("report") or {"mission": m.name, "split": m.split}
+    plan = layout.read_plan()
+    converted = converted_missions(layout, plan, cfg)
+    for name in _mission_names(plan):
+        shards = [m for m in plan if m.name == name]
+        split = shards[0].split
+        markers = converted.get(name)
+        failure = None
+        for m in shards:
+            failure = failure or (
+                layout.read_failure(LABEL, m.key) if markers else layout.read_failure(CONVERT, m.key)
+            )
+        if markers:
+            windows = [
+                (mk.get("report") or {"mission": name, "split": split}, mk.get("window_record"))
+                for mk in markers
+            ]
+            raw = combined_counts(windows, cfg.assembly.key_camera)
+        else:
+            raw = {"mission": name, "split": split}
         report = MissionReport(
-            mission=m.name,
-            split=m.split,
+            mission=name,
+            split=split,
             frames_read=raw.get("frames_read", 0),
             frames_kept=raw.get("frames_kept", 0),
             episodes=raw.get("episodes", 0),
@@ -312,7 +398,7 @@ def _run_local(cfg, layout: ShardLayout, missions: list[PlannedMission], tasks: 
         missing = missing_missions(cfg, layout, stage, missions)
         ranks = _ranks_with_work(missions, missing, tasks)
         if ranks:
-            logger.info("%s: %d mission(s) to do in %d of %d task(s)", stage, len(missing), len(ranks), tasks)
+            logger.info("%s: %d shard(s) to do in %d of %d task(s)", stage, len(missing), len(ranks), tasks)
             _forget_completions(layout, cfg, stage, ranks)
             LocalPipelineExecutor(
                 [_step(stage, cfg, layout)], **_executor_kwargs(cfg, layout, stage, tasks)
@@ -322,7 +408,7 @@ def _run_local(cfg, layout: ShardLayout, missions: list[PlannedMission], tasks: 
         failures = _stage_failures(layout, stage, missions, cfg)
         if failures and not cfg.skip_failed_missions:
             raise MissionError(
-                f"{len(failures)} of {len(missions)} mission(s) failed in the {stage} stage (finished shards are "
+                f"{len(failures)} of {len(_mission_names(missions))} mission(s) failed in the {stage} stage (finished shards are "
                 f"kept in {layout.work_dir}; rerun to retry, or pass --skip_failed_missions=true): "
                 + _format_failures(failures)
             )

@@ -2,12 +2,16 @@
 
 Layout of the work folder (``--executor.work_dir``)::
 
-    plan.json                     the missions (name, split), in dataset order, and the settings fingerprints
-    convert/<mission>/            one LiMo dataset per mission (teleop slot only, elevation stored)
-    convert/<mission>.done.json   written after the shard was validated: its fingerprint, frames, episodes
-    convert/<mission>.failed.json the mission's error, when its conversion failed
-    label/<mission>/ ...          the same for the geometric labelling stage (when --geometric.goals_per_frame > 0)
+    plan.json                     the shards (mission, split, time window), in dataset order, and the settings
+                                  fingerprints
+    convert/<shard>/              one LiMo dataset per shard (teleop slot only, elevation stored)
+    convert/<shard>.done.json     written after the shard was validated: its fingerprint, window, frames, episodes
+    convert/<shard>.failed.json   the shard's error, when its conversion failed
+    label/<shard>/ ...            the same for the geometric labelling stage (when --geometric.goals_per_frame > 0)
     logs/<stage>/                 datatrove's logs, stats and completion files
+
+A shard is a whole mission (``<shard>`` = the mission's name) or, with ``--executor.shard_s``, one time
+window of it (``<mission>@<window>``, :mod:`lerobot_limo.scaleout.windows`).
 
 A shard counts as finished only when its ``.done.json`` exists, names the current settings and still matches
 the folder (:func:`validate_shard`); everything else is (re)made. Shards are written by the converter and
@@ -16,8 +20,8 @@ interrupted task never leaves a half shard behind a marker.
 
 Labelling is a stage of its own so that every frame gets the labels a one-process run gives (paper IV-B,
 docs/DESIGN.md section 4): each frame's random stream is seeded by its index in the final dataset, which is
-known only once every mission is converted (the frame offset of a mission is the number of frames of the
-missions before it).
+known only once every shard is converted (the frame offset of a shard is the number of frames of the
+shards before it).
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from converters.mission import MissionError, TimeWindow
 from lerobot_limo.io_utils import LIMO_FRAMES_FILE, LIMO_META_FILE, json_default, write_json
 
 logger = logging.getLogger(__name__)
@@ -89,8 +94,38 @@ def label_fingerprint(cfg) -> str:
 
 @dataclass(frozen=True)
 class PlannedMission:
+    """One shard of the plan: a mission, its split, and which of its time windows (all of it by default).
+
+    Args:
+        name: the mission.
+        split: its split.
+        window: index of this window in the mission.
+        windows: windows of the mission (1: the shard is the whole mission).
+        first_cell: the window's first cell of the episode grid, None: from the mission's start.
+        end_cell: the cell after the window, None: to the mission's end.
+    """
+
     name: str
     split: str
+    window: int = 0
+    windows: int = 1
+    first_cell: int | None = None
+    end_cell: int | None = None
+
+    @property
+    def key(self) -> str:
+        """The shard's name in the work folder."""
+        return self.name if self.windows == 1 else f"{self.name}@{self.window:04d}"
+
+    def time_window(self, cell_s: float) -> TimeWindow | None:
+        """The converter's window, None for a whole mission."""
+        if self.first_cell is None and self.end_cell is None:
+            return None
+        return TimeWindow(cell_s, self.first_cell, self.end_cell)
+
+    @property
+    def window_fields(self) -> list:
+        return [self.first_cell, self.end_cell]
 
 
 class ShardLayout:
@@ -123,6 +158,7 @@ class ShardLayout:
             self.plan_file,
             {
                 "missions": [asdict(m) for m in missions],
+                "shard_s": cfg.executor.shard_s,
                 "convert_fingerprint": convert_fingerprint(cfg),
                 "label_fingerprint": label_fingerprint(cfg),
                 "goals_per_frame": cfg.geometric.goals_per_frame,
@@ -152,14 +188,27 @@ class ShardLayout:
         return json.loads(path.read_text()) if path.is_file() else None
 
     def finished(
-        self, stage: str, mission: str, fingerprint: str, frame_offset: int | None = None
+        self,
+        stage: str,
+        mission: str,
+        fingerprint: str,
+        frame_offset: int | None = None,
+        window: list | None = None,
     ) -> dict | None:
-        """The marker of a finished shard made with these settings (and offset), else None."""
+        """The marker of a finished shard made with these settings (offset and time window), else None.
+
+        ``mission`` is the shard's name (:attr:`PlannedMission.key`); ``window`` its ``[first_cell,
+        end_cell]`` (default: the whole mission).
+        """
         marker = self.read_marker(stage, mission)
         if marker is None or marker.get("fingerprint") != fingerprint:
             return None
         if frame_offset is not None and marker.get("frame_offset") != frame_offset:
             return None
+        if marker.get("window", [None, None]) != (window or [None, None]):
+            return None
+        if marker.get("empty"):
+            return marker  # a window that kept no frame: no folder
         try:
             summary = validate_shard(self.shard(stage, mission))
         except ShardError as err:
@@ -218,19 +267,27 @@ def _error_text(err: BaseException) -> str:
     return f"{type(err).__name__}: {err}"
 
 
-def _write_done(layout: ShardLayout, stage: str, mission: PlannedMission, fingerprint: str, **extra) -> dict:
-    summary = validate_shard(layout.shard(stage, mission.name))
+def _write_done(
+    layout: ShardLayout, stage: str, mission: PlannedMission, fingerprint: str, empty: bool = False, **extra
+) -> dict:
+    summary = (
+        {"frames": 0, "episodes": 0, "goal_slots": None}
+        if empty
+        else validate_shard(layout.shard(stage, mission.key))
+    )
     marker = {
         "mission": mission.name,
         "split": mission.split,
         "stage": stage,
         "fingerprint": fingerprint,
+        "window": mission.window_fields,
+        **({"empty": True} if empty else {}),
         **summary,
         **extra,
         "finished_at": datetime.now(UTC).isoformat(timespec="seconds"),
     }
-    layout.failure(stage, mission.name).unlink(missing_ok=True)
-    write_json(layout.marker(stage, mission.name), marker)
+    layout.failure(stage, mission.key).unlink(missing_ok=True)
+    write_json(layout.marker(stage, mission.key), marker)
     return marker
 
 
@@ -239,13 +296,14 @@ def _write_failure(layout: ShardLayout, stage: str, mission: PlannedMission, err
         "mission": mission.name,
         "split": mission.split,
         "stage": stage,
+        "window": mission.window_fields,
         "error": _error_text(err),
         "traceback": traceback.format_exc(limit=8),
         "failed_at": datetime.now(UTC).isoformat(timespec="seconds"),
     }
     layout.work_dir.joinpath(stage).mkdir(parents=True, exist_ok=True)
-    write_json(layout.failure(stage, mission.name), failure)
-    logger.error("%s of mission %s failed: %s", stage, mission.name, failure["error"])
+    write_json(layout.failure(stage, mission.key), failure)
+    logger.error("%s of shard %s failed: %s", stage, mission.key, failure["error"])
     return failure
 
 
@@ -268,16 +326,39 @@ def shard_convert_config(cfg, mission: PlannedMission, root: Path):
     )
 
 
+#: the writer's error when a conversion kept no frame (a time window in a recording gap, say)
+NO_FRAMES_KEPT = "no frames kept in any mission"
+
+
 def convert_mission_shard(cfg, layout: ShardLayout, mission: PlannedMission, convert_fn) -> dict:
-    """Convert one mission into its shard unless it is finished; returns its marker. Raises on failure."""
+    """Convert one shard (a mission or a time window of it) unless it is finished; returns its marker.
+    Raises on failure. A window that keeps no frame is finished and empty (no folder)."""
     fingerprint = convert_fingerprint(cfg)
-    if (marker := layout.finished(CONVERT, mission.name, fingerprint)) is not None:
+    if (
+        marker := layout.finished(CONVERT, mission.key, fingerprint, window=mission.window_fields)
+    ) is not None:
         return marker
-    layout.marker(CONVERT, mission.name).unlink(missing_ok=True)
-    root = layout.shard(CONVERT, mission.name)
-    _, reports = convert_fn(shard_convert_config(cfg, mission, root))
+    layout.marker(CONVERT, mission.key).unlink(missing_ok=True)
+    root = layout.shard(CONVERT, mission.key)
+    window = mission.time_window(cfg.writer.episode_cell_s)
+    shard_cfg = shard_convert_config(cfg, mission, root)
+    try:
+        _, reports = (
+            convert_fn(shard_cfg) if window is None else convert_fn(shard_cfg, windows={mission.name: window})
+        )
+    except MissionError as err:
+        if window is None or not str(err).startswith(NO_FRAMES_KEPT):
+            raise
+        logger.info("window %s keeps no frame: %s", mission.key, str(err).splitlines()[0])
+        return _write_done(layout, CONVERT, mission, fingerprint, empty=True, report=None)
+    entry = json.loads((root / LIMO_META_FILE).read_text())["missions"].get(mission.name, {})
     return _write_done(
-        layout, CONVERT, mission, fingerprint, report=reports[0].to_dict() if reports else None
+        layout,
+        CONVERT,
+        mission,
+        fingerprint,
+        report=reports[0].to_dict() if reports else None,
+        window_record=entry.get("window"),
     )
 
 
@@ -303,16 +384,34 @@ class OffsetFrameIds:
         return self.labeller.metadata()
 
 
-def frame_offsets(layout: ShardLayout, missions: list[PlannedMission], cfg) -> dict[str, int]:
-    """Index of each converted mission's first frame in the merged dataset (failed missions left out)."""
-    fingerprint, offsets, total = convert_fingerprint(cfg), {}, 0
-    for m in missions:
-        marker = layout.finished(CONVERT, m.name, fingerprint)
+def converted_missions(layout: ShardLayout, shards: list[PlannedMission], cfg) -> dict[str, list[dict]]:
+    """The convert markers of each mission whose every shard is finished (in dataset order)."""
+    fingerprint, markers, unfinished = convert_fingerprint(cfg), {}, set()
+    for m in shards:
+        marker = layout.finished(CONVERT, m.key, fingerprint, window=m.window_fields)
         if marker is None:
+            unfinished.add(m.name)
+        else:
+            markers.setdefault(m.name, []).append(marker)
+    return {name: found for name, found in markers.items() if name not in unfinished}
+
+
+def frame_offsets(layout: ShardLayout, missions: list[PlannedMission], cfg) -> dict[str, int]:
+    """Index of each converted shard's first frame in the merged dataset, by shard name (the shards of a
+    mission with an unfinished or failed shard are left out, as that mission is)."""
+    converted = converted_missions(layout, missions, cfg)
+    offsets, total = {}, 0
+    for m in missions:
+        if m.name not in converted:
             continue
-        offsets[m.name] = total
+        marker = converted[m.name][m.window]
+        offsets[m.key] = total
         total += marker["frames"]
     return offsets
+
+
+def convert_is_empty(layout: ShardLayout, mission: PlannedMission) -> bool:
+    return bool((layout.read_marker(CONVERT, mission.key) or {}).get("empty"))
 
 
 def label_mission_shard(cfg, layout: ShardLayout, mission: PlannedMission, frame_offset: int) -> dict:
@@ -321,13 +420,16 @@ def label_mission_shard(cfg, layout: ShardLayout, mission: PlannedMission, frame
     from lerobot_limo.planning.labeller import check_device
 
     fingerprint = label_fingerprint(cfg)
-    if (marker := layout.finished(LABEL, mission.name, fingerprint, frame_offset)) is not None:
+    key = mission.key
+    if (marker := layout.finished(LABEL, key, fingerprint, frame_offset, mission.window_fields)) is not None:
         return marker
-    layout.marker(LABEL, mission.name).unlink(missing_ok=True)
+    layout.marker(LABEL, key).unlink(missing_ok=True)
+    if convert_is_empty(layout, mission):
+        return _write_done(layout, LABEL, mission, fingerprint, empty=True, frame_offset=frame_offset)
     labeller = cfg.geometric.make_labeller(cfg.planner, check_device(cfg.device))
     report = label_dataset(
-        layout.shard(CONVERT, mission.name),
-        layout.shard(LABEL, mission.name),
+        layout.shard(CONVERT, key),
+        layout.shard(LABEL, key),
         OffsetFrameIds(labeller, frame_offset),
         output_repo_id=cfg.repo_id,
         overwrite=True,
@@ -336,7 +438,7 @@ def label_mission_shard(cfg, layout: ShardLayout, mission: PlannedMission, frame
     # The one-process converter counts the slots the labeller left empty in the mission's notes; so do we.
     summary = report.summary
     empty = (summary.frames - summary.frames_labelled) * labeller.goals_per_frame + summary.slots_dropped
-    meta_file = layout.shard(LABEL, mission.name) / LIMO_META_FILE
+    meta_file = layout.shard(LABEL, key) / LIMO_META_FILE
     meta = json.loads(meta_file.read_text())
     for entry in meta.get("missions", {}).values():
         if "counts" in entry:
@@ -350,24 +452,24 @@ def label_mission_shard(cfg, layout: ShardLayout, mission: PlannedMission, frame
 def run_stage_for_rank(
     stage: str, cfg, layout: ShardLayout, rank: int, world_size: int, convert_fn=None
 ) -> dict:
-    """The work of one datatrove task: its missions (``i % world_size == rank``) of one stage.
+    """The work of one datatrove task: its shards (``i % world_size == rank``) of one stage.
 
-    A mission that fails is recorded in ``<stage>/<mission>.failed.json`` (mission, error, traceback) and
-    the task goes on with its other missions, so one corrupt mission fails only its own shard.
+    A shard that fails is recorded in ``<stage>/<shard>.failed.json`` (mission, window, error, traceback)
+    and the task goes on with its other shards, so one corrupt mission fails only its own shards.
     """
     missions = layout.read_plan()
     mine = [m for i, m in enumerate(missions) if i % world_size == rank]
     offsets = frame_offsets(layout, missions, cfg) if stage == LABEL else {}
     counts = {"done": 0, "failed": 0, "skipped": 0}
     for mission in mine:
-        if stage == LABEL and mission.name not in offsets:
-            counts["skipped"] += 1  # its conversion failed
+        if stage == LABEL and mission.key not in offsets:
+            counts["skipped"] += 1  # its mission's conversion failed
             continue
         try:
             if stage == CONVERT:
                 convert_mission_shard(cfg, layout, mission, convert_fn)
             else:
-                label_mission_shard(cfg, layout, mission, offsets[mission.name])
+                label_mission_shard(cfg, layout, mission, offsets[mission.key])
             counts["done"] += 1
         except Exception as err:  # recorded for the report; the other missions go on
             _write_failure(layout, stage, mission, err)
