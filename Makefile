@@ -4,7 +4,7 @@ PYTHON ?= $(shell for p in python3.12 $(wildcard /root/.pyenv/versions/3.12*/bin
 VENV := .venv
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: test demo lint install clean ros
+.PHONY: test demo lint install clean ros slurm
 
 install: $(STAMP)
 
@@ -26,6 +26,11 @@ demo: $(STAMP)
 # (the same line is in .ci/run; lerobot_limo/ros/rospy_env.py names the same packages). Run as root.
 ros:
 	apt-get update && apt-get install -y ros-core python3-rospy python3-rosbag python3-sensor-msgs python3-nav-msgs python3-geometry-msgs python3-tf2-msgs python3-std-msgs python3-diagnostic-msgs
+
+# Debian's Slurm and munge for tests/test_slurm_cluster.py (it starts its own one-node cluster; the same
+# packages are in .ci/run). Run as root.
+slurm:
+	apt-get update && apt-get install -y slurmctld slurmd munge
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

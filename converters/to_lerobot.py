@@ -431,7 +431,9 @@ class LimoDatasetWriter:
             elapsed = item.stamp - self._segment_rows[0][0]
             gap = item.stamp - self._segment_last_stamp > cfg.max_frame_gap_s
             off_timing = abs(elapsed - self._segment_size * period) > 0.5 * period
-            if gap:
+            if new_cell:
+                pass  # a grid cut (not noted): a window's first episode cannot see the cell before
+            elif gap:
                 report.notes["new episode after a time gap"] += 1
             elif off_timing:
                 report.notes[

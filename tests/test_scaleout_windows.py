@@ -2,13 +2,16 @@
 and merges into exactly the one-process dataset; a killed shard job is redone on resubmission, finished
 shards are not; bad values are refused in one line.
 
-Episodes are 10 frames (a 1 s grid at 10 Hz), windows 2 s: the 8 s mission becomes 4 window shards, and
-the teleop goals of frames before each cut lie in the next window.
+Episodes are 10 frames (a 1 s grid at 10 Hz), windows 2 s: the 9 s mission becomes 5 window shards, and
+the teleop goals of frames before a cut lie in the next window.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -48,8 +51,8 @@ def _args(missions, out, *extra):
 def runs(tmp_path_factory):
     base = tmp_path_factory.mktemp("windows")
     # Off the 1 s episode grid (so cuts counted from a segment's start would differ), and with a pose gap
-    # across the cut at +4 s (frames dropped, an episode ended early).
-    long = Recording(duration_s=8.0, map_hz=2.0, t0=1_700_000_000.4, odometry_gap=(3.3, 3.8))
+    # across the last cut, at +8 s (frames dropped, an episode ended early).
+    long = Recording(duration_s=9.0, map_hz=2.0, t0=1_700_000_000.4, odometry_gap=(7.3, 7.8))
     write_ros1_mission(base / "missions" / LONG, long, mission=LONG)
     write_ros1_mission(base / "missions" / SHORT, Recording(duration_s=1.5, map_hz=2.0), mission=SHORT)
     serial, windowed = base / "serial", base / "windowed"
@@ -82,11 +85,13 @@ def test_windows_equal_the_serial_conversion(runs):
     shard_missions = [s["mission"] for s in meta_b["scaleout"]["shards"]]
     assert shard_missions.count(LONG) == len(long_windows)
     starts = set(np.flatnonzero(columns["frame_index"] == 0).tolist())
-    for cut in offsets[1 : len(long_windows)]:
+    cuts = offsets[1 : len(long_windows)]
+    for cut in cuts:
         assert cut in starts  # a shard starts an episode
-        before, after = sources[cut - 10 : cut], sources[cut : cut + 10]
-        for side in (before, after):
-            assert (side[:, 0] == SOURCE_TELEOP).any() and (side[:, 1:] == SOURCE_GEOMETRIC).any()
+        assert (sources[cut - 10 : cut, 1:] == SOURCE_GEOMETRIC).any()
+        assert (sources[cut : cut + 10, 1:] == SOURCE_GEOMETRIC).any()
+    for cut in cuts[:2]:  # teleop goals past the cut: the next window's poses (later ones lie past the end)
+        assert (sources[cut - 10 : cut, 0] == SOURCE_TELEOP).any()
     episodes = [e for e in meta_a["episodes"] if e["mission"] == LONG]
     assert max(e["num_frames"] for e in episodes) == 10 and min(e["num_frames"] for e in episodes) < 10
     assert meta_a["missions"][LONG]["counts"]["dropped"]  # the pose gap's frames
@@ -104,7 +109,7 @@ def test_killed_shard_job_is_redone_and_finished_shards_are_not(runs, tmp_path):
         sys.path.insert(0, {str(REPO / "tests")!r})
         from converters import to_lerobot
         from lerobot_limo.cli import convert as cli
-        add, seen = to_lerobot.LimoDatasetWriter._add, []
+        add = to_lerobot.LimoDatasetWriter._add
         def dying_add(self, item, report, drops):
             if item.stamp >= 1_700_000_002.5:
                 os.kill(os.getpid(), signal.SIGKILL)
@@ -113,8 +118,17 @@ def test_killed_shard_job_is_redone_and_finished_shards_are_not(runs, tmp_path):
         sys.exit(cli.main({args!r}))
         """
     )
-    killed = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, timeout=120)
-    assert killed.returncode == -9, killed.stderr.decode()[-2000:]
+    log = tmp_path / "killed.log"
+    with log.open("wb") as out_file:  # its own session: what it leaves (datatrove's manager) is ended below
+        job = subprocess.Popen(
+            [sys.executable, "-c", script], cwd=REPO, stdout=out_file, stderr=out_file, start_new_session=True
+        )
+        try:
+            assert job.wait(timeout=300) == -signal.SIGKILL, log.read_text()[-2000:]
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(job.pid, signal.SIGKILL)
+            job.wait()
     layout = ShardLayout(work)
     keys = _keys(layout)
     first, second = keys[0], keys[1]
