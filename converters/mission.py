@@ -179,6 +179,14 @@ class ReadLog:
                 listed.extend(round(float(t), 3) for t in list(times)[: max(room, 0)])
 
 
+def grid_origin(span: tuple[float, float] | None, fps: float) -> float:
+    """Where a mission's episode grid starts: half a frame period before the first time of its key camera
+    in the recording's index (``span``, :meth:`Mission.time_span`; 0 when unknown), so that frames lie
+    between grid lines, not on them. One function for the one-process writer and the scale-out's window
+    plan, so both cut on the same grid."""
+    return float(span[0]) - 0.5 / fps if span is not None else 0.0
+
+
 class Mission(ABC):
     """A recorded mission as the converter needs it. Subclasses: the readers in ``converters/``."""
 
@@ -280,8 +288,8 @@ class AssemblyConfig:
     elevation_tolerance_s: float = 0.25
 
 
-def time_cell(stamp: float, cell_s: float) -> int:
-    """The cell of the time grid ``k * cell_s`` (seconds since the epoch of the stamps) holding ``stamp``.
+def time_cell(stamp: float, cell_s: float, origin_s: float = 0.0) -> int:
+    """The cell of the time grid ``origin_s + k * cell_s`` (seconds) holding ``stamp``.
 
     Episodes never span two cells (the writer cuts a segment where its frames cross a grid line) and a
     scale-out time window is a range of whole cells, so a window holds whole episodes whatever frames are
@@ -300,28 +308,30 @@ class TimeWindow:
         cell_s: the episode grid (``WriterConfig.episode_cell_s``: max_episode_frames / fps seconds).
         first_cell: the first cell of the window, or None (from the mission's start).
         end_cell: the cell after the window, or None (to the mission's end).
+        origin_s: where the grid starts: the mission's :func:`grid_origin`.
     """
 
     cell_s: float
     first_cell: int | None = None
     end_cell: int | None = None
+    origin_s: float = 0.0
 
     def holds(self, stamp: float) -> bool:
         """Whether this window owns a frame or message at ``stamp`` (non-finite: the first window)."""
         if not math.isfinite(stamp):
             return self.first_cell is None
-        cell = time_cell(stamp, self.cell_s)
+        cell = time_cell(stamp, self.cell_s, self.origin_s)
         return (self.first_cell is None or cell >= self.first_cell) and (
             self.end_cell is None or cell < self.end_cell
         )
 
     @property
     def start_s(self) -> float:
-        return -math.inf if self.first_cell is None else self.first_cell * self.cell_s
+        return -math.inf if self.first_cell is None else self.origin_s + self.first_cell * self.cell_s
 
     @property
     def end_s(self) -> float:
-        return math.inf if self.end_cell is None else self.end_cell * self.cell_s
+        return math.inf if self.end_cell is None else self.origin_s + self.end_cell * self.cell_s
 
     @property
     def whole(self) -> bool:

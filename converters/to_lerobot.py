@@ -52,6 +52,7 @@ from converters.mission import (
     MissionError,
     TimeWindow,
     assemble_frames,
+    grid_origin,
     time_cell,
 )
 from converters.mission_split import MissionSplit
@@ -186,6 +187,7 @@ class LimoDatasetWriter:
         self._segment_last_stamp = -np.inf
         self._segment_rows: list[tuple[float, int, bool]] = []
         self._segment_index = 0
+        self._cell_origin = 0.0
         self._current: tuple[str, str] | None = None
         self._rows = FrameRows(
             self.config,
@@ -307,6 +309,11 @@ class LimoDatasetWriter:
                 )
             self._current = (mission.name, split)
             self._segment_index = 0
+            self._cell_origin = (
+                window.origin_s
+                if window is not None
+                else grid_origin(mission.time_span(self.assembly.key_camera), cfg.fps)
+            )
             self._rows.start_mission()
             with ThreadPoolExecutor(max_workers=max(1, cfg.decode_workers)) as pool:
 
@@ -427,7 +434,10 @@ class LimoDatasetWriter:
             # grid cell: a scale-out time window of whole cells cuts the same episodes).
             period = 1.0 / cfg.fps
             cell_s = cfg.episode_cell_s
-            new_cell = time_cell(item.stamp, cell_s) != time_cell(self._segment_rows[0][0], cell_s)
+            origin = self._cell_origin
+            new_cell = time_cell(item.stamp, cell_s, origin) != time_cell(
+                self._segment_rows[0][0], cell_s, origin
+            )
             elapsed = item.stamp - self._segment_rows[0][0]
             gap = item.stamp - self._segment_last_stamp > cfg.max_frame_gap_s
             off_timing = abs(elapsed - self._segment_size * period) > 0.5 * period
@@ -440,7 +450,7 @@ class LimoDatasetWriter:
                     f"new episode: a frame missing (dropped or not recorded) or more than half a frame period "
                     f"off the {cfg.fps} Hz timing"
                 ] += 1
-            if gap or off_timing or new_cell or self._segment_size >= cfg.max_episode_frames:
+            if gap or off_timing or new_cell:
                 self._close_segment(report, drops)
         ds = self._ensure_dataset()
         frame = {

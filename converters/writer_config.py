@@ -37,10 +37,12 @@ class WriterConfig:
         max_episode_frames: longer segments are split into several episodes of the mission; bounds the
             memory of LeRobot's episode buffer. The cuts lie on a time grid of the recording's clock, not
             counted from the segment's start: a segment is cut where its frames cross a multiple of
-            ``max_episode_frames / fps`` seconds (``episode_cell_s``, since the epoch of the stamps), so an
-            episode never spans a grid line (and never holds more than this many frames). The scale-out's
-            time windows (``--executor.shard_s``) are whole grid cells, so a windowed conversion cuts
-            the episodes a one-process run cuts.
+            ``max_episode_frames / fps`` seconds (``episode_cell_s``) after the mission's start (half a
+            frame before the first time of its key camera in the recording's index), so an episode never
+            spans a grid line. An episode holds at most this many frames, one more where the camera's
+            timing jitters across a grid line (a cut there would leave a one-frame episode to drop). The
+            scale-out's time windows (``--executor.shard_s``) are whole grid cells, so a windowed
+            conversion cuts the episodes a one-process run cuts.
         batch_size: frames per labelling / processing batch.
         decode_workers: threads decoding JPEGs (cv2 releases the GIL).
         prefetch_frames: decoded frames the reader thread may hold ahead of the writer.

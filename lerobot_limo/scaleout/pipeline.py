@@ -84,9 +84,9 @@ def plan_missions(cfg) -> list[PlannedMission]:
                 span = mission_span(opener, cfg.assembly.key_camera)
             except MissionError as err:  # the conversion of the mission reports it
                 logger.warning("mission %s: no time span (%s); one shard", name, err)
-        windows = plan_windows(cfg.executor.shard_s, cfg.writer.episode_cell_s, span)
+        windows = plan_windows(cfg.executor.shard_s, cfg.writer.episode_cell_s, span, cfg.writer.fps)
         for k, w in enumerate(windows):
-            planned.append(PlannedMission(name, split, k, len(windows), w.first_cell, w.end_cell))
+            planned.append(PlannedMission(name, split, k, len(windows), w.first_cell, w.end_cell, w.origin_s))
     if not planned:
         raise MissionError(f"no missions to convert under {cfg.source.path}")
     return planned

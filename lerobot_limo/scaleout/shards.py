@@ -103,6 +103,7 @@ class PlannedMission:
         windows: windows of the mission (1: the shard is the whole mission).
         first_cell: the window's first cell of the episode grid, None: from the mission's start.
         end_cell: the cell after the window, None: to the mission's end.
+        origin_s: the start of the mission's episode grid (`converters.mission.grid_origin`).
     """
 
     name: str
@@ -111,6 +112,7 @@ class PlannedMission:
     windows: int = 1
     first_cell: int | None = None
     end_cell: int | None = None
+    origin_s: float = 0.0
 
     @property
     def key(self) -> str:
@@ -121,11 +123,15 @@ class PlannedMission:
         """The converter's window, None for a whole mission."""
         if self.first_cell is None and self.end_cell is None:
             return None
-        return TimeWindow(cell_s, self.first_cell, self.end_cell)
+        return TimeWindow(cell_s, self.first_cell, self.end_cell, self.origin_s)
 
     @property
     def window_fields(self) -> list:
-        return [self.first_cell, self.end_cell]
+        """How a marker names the window: ``[first_cell, end_cell]`` (None: open), with the grid's origin
+        for a window of a cut mission."""
+        if self.windows == 1:
+            return [self.first_cell, self.end_cell]
+        return [self.first_cell, self.end_cell, self.origin_s]
 
 
 class ShardLayout:

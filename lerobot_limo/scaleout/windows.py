@@ -28,7 +28,7 @@ import logging
 from collections import Counter
 from pathlib import Path
 
-from converters.mission import TimeWindow, time_cell
+from converters.mission import TimeWindow, grid_origin, time_cell
 from lerobot_limo.io_utils import LIMO_META_FILE, write_json
 
 logger = logging.getLogger(__name__)
@@ -39,16 +39,19 @@ def cells_per_window(shard_s: float, cell_s: float) -> int:
     return max(1, round(shard_s / cell_s))
 
 
-def plan_windows(shard_s: float, cell_s: float, span: tuple[float, float] | None) -> list[TimeWindow]:
-    """The windows of a mission spanning ``span`` (seconds); one whole window when ``shard_s`` is 0 or the
-    span is unknown."""
+def plan_windows(
+    shard_s: float, cell_s: float, span: tuple[float, float] | None, fps: float
+) -> list[TimeWindow]:
+    """The windows of a mission spanning ``span`` (seconds, :meth:`Mission.time_span`; the episode grid
+    starts at `converters.mission.grid_origin`); one whole window when ``shard_s`` is 0 or the span is
+    unknown."""
     if shard_s <= 0 or span is None:
         return [TimeWindow(cell_s)]
     per = cells_per_window(shard_s, cell_s)
-    first, last = time_cell(span[0], cell_s), time_cell(span[1], cell_s)
-    count = (last - first) // per + 1
-    edges = [None] + [first + k * per for k in range(1, count)] + [None]
-    return [TimeWindow(cell_s, edges[k], edges[k + 1]) for k in range(count)]
+    origin = grid_origin(span, fps)
+    count = time_cell(span[1], cell_s, origin) // per + 1
+    edges = [None] + [k * per for k in range(1, count)] + [None]
+    return [TimeWindow(cell_s, edges[k], edges[k + 1], origin) for k in range(count)]
 
 
 def mission_span(opener, key_camera: str) -> tuple[float, float] | None:
@@ -58,11 +61,6 @@ def mission_span(opener, key_camera: str) -> tuple[float, float] | None:
         return mission.time_span(key_camera)
     finally:
         mission.close()
-
-
-def window_fields(window: TimeWindow) -> list:
-    """How a marker and the plan name a window: ``[first_cell, end_cell]`` (None: open)."""
-    return [window.first_cell, window.end_cell]
 
 
 # ---- one mission's report from its windows'
