@@ -296,7 +296,7 @@ def time_cell(stamp: float, cell_s: float, origin_s: float = 0.0) -> int:
     dropped, and a windowed conversion writes the episodes of a one-process run. The one definition keeps
     the writer's cuts and the windows' edges on the same floating-point grid.
     """
-    return math.floor(stamp / cell_s)
+    return math.floor((stamp - origin_s) / cell_s)
 
 
 @dataclass(frozen=True)

@@ -28,10 +28,13 @@ import logging
 from collections import Counter
 from pathlib import Path
 
-from converters.mission import TimeWindow, grid_origin, time_cell
+from converters.mission import MissionError, TimeWindow, grid_origin, time_cell
 from lerobot_limo.io_utils import LIMO_META_FILE, write_json
 
 logger = logging.getLogger(__name__)
+
+#: more windows than this for one mission means its index holds a bad time (a stamp of 0, say)
+MAX_WINDOWS = 100_000
 
 
 def cells_per_window(shard_s: float, cell_s: float) -> int:
@@ -50,6 +53,11 @@ def plan_windows(
     per = cells_per_window(shard_s, cell_s)
     origin = grid_origin(span, fps)
     count = time_cell(span[1], cell_s, origin) // per + 1
+    if not 1 <= count <= MAX_WINDOWS:
+        raise MissionError(
+            f"the recording's index spans {span[0]:.3f} to {span[1]:.3f} s: {count} windows of {per * cell_s:g} s "
+            f"(at most {MAX_WINDOWS}); check the recording's times or raise --executor.shard_s"
+        )
     edges = [None] + [k * per for k in range(1, count)] + [None]
     return [TimeWindow(cell_s, edges[k], edges[k + 1], origin) for k in range(count)]
 
