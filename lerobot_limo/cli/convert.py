@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     if cfg is None:
         return 1
     try:
-        if cfg.executor.enabled:  # datatrove tasks, one shard per mission, then one merge
+        if cfg.executor.enabled:  # datatrove tasks, one shard per mission (or time window), then one merge
             root, reports = convert_scaled(cfg)
         else:
             root, reports = convert(cfg)

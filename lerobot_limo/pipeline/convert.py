@@ -182,7 +182,8 @@ class ConvertConfig:
         device: where the labeller plans: "cpu" or "cuda" (or "cuda:N").
         progress: show progress bars.
         executor: scale-out over datatrove tasks (``--executor.type=local|slurm``, ``--executor.tasks``,
-            ``--executor.workers``, slurm fields): one shard per mission, then one merge into ``root``;
+            ``--executor.workers``, ``--executor.shard_s``, slurm fields): one shard per mission or per time
+            window of one, then one merge into ``root``;
             rerunning resumes (lerobot_limo/scaleout, the README's "Scale-out").
     """
 
