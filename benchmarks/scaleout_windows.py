@@ -52,12 +52,20 @@ def main() -> None:
     from lerobot_limo.sim.mission import generate_mission
 
     work = args.work or Path(tempfile.mkdtemp(prefix="limo-windows-"))
-    t = time.perf_counter()
-    generate_mission(work / "missions", seed=0, duration_s=args.duration, image_hw=tuple(args.image_hw))
-    print(f"generated a {args.duration:.0f} s mission in {time.perf_counter() - t:.1f} s ({work})")
+    bags = work / "missions" / "bags"
+    if not bags.is_dir():
+        t = time.perf_counter()
+        generate_mission(
+            work / "missions",
+            seed=0,
+            duration_s=args.duration,
+            image_hw=tuple(args.image_hw),
+            show_progress=False,
+        )
+        print(f"generated a {args.duration:.0f} s mission in {time.perf_counter() - t:.1f} s ({work})")
     rows = [
-        _run(work / "missions", work / "whole", 0.0, 1, args.image_hw),
-        _run(work / "missions", work / "windows", args.shard_s, 2, args.image_hw),
+        _run(bags, work / "whole", 0.0, 1, args.image_hw),
+        _run(bags, work / "windows", args.shard_s, 2, args.image_hw),
     ]
     assert rows[0]["frames"] == rows[1]["frames"] and rows[0]["episodes"] == rows[1]["episodes"]
     print("| shard_s | workers | frames | episodes | wall s | load (1 min) | speed-up |")
