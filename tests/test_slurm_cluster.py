@@ -19,9 +19,14 @@ from test_scaleout import FAST_PLANNER, _assert_same_frames
 from lerobot_limo.cli import convert as cli
 from lerobot_limo.scaleout.shards import LABEL, ShardLayout
 
-pytestmark = pytest.mark.skipif(
-    bool(MISSING), reason=f"no {', '.join(MISSING)}: install Slurm and munge with `{INSTALL_HINT}`"
-)
+pytestmark = [
+    pytest.mark.skipif(
+        bool(MISSING), reason=f"no {', '.join(MISSING)}: install Slurm and munge with `{INSTALL_HINT}`"
+    ),
+    pytest.mark.skipif(
+        os.geteuid() != 0, reason="slurmd starts jobs as their user: the one-node cluster runs as root"
+    ),
+]
 
 MISSION = "2024-11-02-17-18-32"
 REPO = Path(__file__).resolve().parents[1]
