@@ -338,6 +338,18 @@ class TimeWindow:
         """The window holds the whole mission."""
         return self.first_cell is None and self.end_cell is None
 
+    def record(self, reader_notes: dict, expected_frames: int | None) -> dict:
+        """What a window's shard records beside its mission's counts: the window, the reader's own notes
+        (every window reads them again) and the key images the recording's index lists (for the merge)."""
+        return {
+            "first_cell": self.first_cell,
+            "end_cell": self.end_cell,
+            "cell_s": self.cell_s,
+            "origin_s": self.origin_s,
+            "reader_notes": dict(reader_notes),
+            "expected_frames": expected_frames,
+        }
+
 
 def _reorder(
     records: Iterator[Record], window_s: float, drops: DropCounter, window: TimeWindow | None = None

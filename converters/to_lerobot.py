@@ -260,17 +260,9 @@ class LimoDatasetWriter:
         self, mission: Mission, split: str = "train", window: TimeWindow | None = None
     ) -> MissionReport:
         """Convert one mission into one or more episodes (contiguous segments). Returns its report.
-
-        ``window``: convert only the frames of this time window (a scale-out shard, ``--executor.shard_s``;
-        its cells must be those of ``config.episode_cell_s``); the report and the mission's metadata then
-        count that window's frames, and the reader's own notes under ``window`` (see
-        :mod:`lerobot_limo.scaleout.windows`).
-        """
+        ``window`` (cells of ``config.episode_cell_s``): only its frames (`lerobot_limo.scaleout.windows`)."""
         if window is not None and window.cell_s != self.config.episode_cell_s:
-            raise ValueError(
-                f"time window on a {window.cell_s} s grid; the writer cuts episodes every "
-                f"{self.config.episode_cell_s} s (max_episode_frames / fps)"
-            )
+            raise ValueError(f"time window on a {window.cell_s} s grid; episodes are cut every {self.config.episode_cell_s} s")
         if self._finalized:
             raise RuntimeError("the writer is finalized; create a new one")
         cfg = self.config
@@ -364,10 +356,8 @@ class LimoDatasetWriter:
         log = mission.read_log
         report.notes.update(log.counts)
         report.times.update({k: list(v) for k, v in log.times.items()})
-        expected = mission.expected_frames(self.assembly.key_camera)
-        windowed = window is not None and not window.whole
-        if windowed:
-            expected = None  # a window reads a part of them; the scale-out checks the whole mission
+        windowed = window is not None and not window.whole  # reads a part: the scale-out checks the count
+        expected = None if windowed else mission.expected_frames(self.assembly.key_camera)
         if report.error is None and expected is not None and report.frames_read != expected:
             # Never fewer frames than the recording holds with nothing said (the reader names its reasons).
             report.notes[
@@ -386,13 +376,8 @@ class LimoDatasetWriter:
             "counts": report.to_dict(),
         }
         if windowed:
-            self._missions[mission.name]["window"] = {
-                "first_cell": window.first_cell,
-                "end_cell": window.end_cell,
-                "cell_s": window.cell_s,
-                "reader_notes": dict(log.counts),
-                "expected_frames": mission.expected_frames(self.assembly.key_camera),
-            }
+            expected = mission.expected_frames(self.assembly.key_camera)
+            self._missions[mission.name]["window"] = window.record(log.counts, expected)
         return report
 
     def record_failed_mission(self, name: str, split: str, error: str) -> MissionReport:
@@ -429,12 +414,10 @@ class LimoDatasetWriter:
         if self._segment_size:
             # LeRobot's ``timestamp`` is frame_index / fps. An episode goes on only while that stays within
             # half a frame period of the source time since its first frame, so delta_timestamps pick the
-            # frames they name: a dropped (or never recorded) frame starts a new episode. A long segment is
-            # cut on the time grid of WriterConfig.episode_cell_s (every cut depends only on frames of one
-            # grid cell: a scale-out time window of whole cells cuts the same episodes).
+            # frames they name: a dropped (or never recorded) frame starts a new episode. Long segments
+            # are cut on the grid of WriterConfig.max_episode_frames (the scale-out's windows: whole cells).
             period = 1.0 / cfg.fps
-            cell_s = cfg.episode_cell_s
-            origin = self._cell_origin
+            cell_s, origin = cfg.episode_cell_s, self._cell_origin
             new_cell = time_cell(item.stamp, cell_s, origin) != time_cell(
                 self._segment_rows[0][0], cell_s, origin
             )
