@@ -11,7 +11,7 @@ JPEGs are decoded at reduced size in a thread pool and batches become rows in
 :class:`converters.frame_rows.FrameRows`; video is encoded while frames are added, by
 :mod:`converters.lerobot_writing` (LeRobot's writer with a streaming encoder that never drops a frame, and
 cheaper exact stats). The only per-mission growth is LeRobot's episode buffer, capped by ``max_episode_frames`` (a longer segment continues in a new episode of
-the same mission).
+the same mission, cut on a time grid of the recording's clock: `WriterConfig.max_episode_frames`).
 
 Safety: everything is written to ``.<name>.partial`` beside the target and renamed onto the target only
 after ``finalize()``; an exception or Ctrl-C removes the partial folder, so the target never holds a
@@ -44,7 +44,17 @@ from tqdm import tqdm
 
 from converters.frame_rows import FrameRow, FrameRows
 from converters.hub import dataset_card_text, load_limo_metadata, push_limo_dataset
-from converters.mission import AssemblyConfig, DropCounter, Frame, Mission, MissionError, assemble_frames
+from converters.mission import (
+    AssemblyConfig,
+    DropCounter,
+    Frame,
+    Mission,
+    MissionError,
+    TimeWindow,
+    assemble_frames,
+    grid_origin,
+    time_cell,
+)
 from converters.mission_split import MissionSplit
 from converters.prefetch import Prefetch
 from converters.reports import MissionReport, format_summary
@@ -177,6 +187,7 @@ class LimoDatasetWriter:
         self._segment_last_stamp = -np.inf
         self._segment_rows: list[tuple[float, int, bool]] = []
         self._segment_index = 0
+        self._cell_origin = 0.0
         self._current: tuple[str, str] | None = None
         self._rows = FrameRows(
             self.config,
@@ -245,8 +256,13 @@ class LimoDatasetWriter:
 
     # ---- missions
 
-    def add_mission(self, mission: Mission, split: str = "train") -> MissionReport:
-        """Convert one mission into one or more episodes (contiguous segments). Returns its report."""
+    def add_mission(
+        self, mission: Mission, split: str = "train", window: TimeWindow | None = None
+    ) -> MissionReport:
+        """Convert one mission into one or more episodes (contiguous segments). Returns its report.
+        ``window`` (cells of ``config.episode_cell_s``): only its frames (`lerobot_limo.scaleout.windows`)."""
+        if window is not None and window.cell_s != self.config.episode_cell_s:
+            raise ValueError(f"time window on a {window.cell_s} s grid; episodes are cut every {self.config.episode_cell_s} s")
         if self._finalized:
             raise RuntimeError("the writer is finalized; create a new one")
         cfg = self.config
@@ -285,13 +301,20 @@ class LimoDatasetWriter:
                 )
             self._current = (mission.name, split)
             self._segment_index = 0
+            self._cell_origin = (
+                window.origin_s
+                if window is not None
+                else grid_origin(mission.time_span(self.assembly.key_camera), cfg.fps)
+            )
             self._rows.start_mission()
             with ThreadPoolExecutor(max_workers=max(1, cfg.decode_workers)) as pool:
 
                 def decoded_frames():
                     cameras = tuple(cfg.cameras)
                     records = mission.records(cameras, read_maps)
-                    frames = assemble_frames(records, cameras, read_maps, self.assembly, read_drops, on_read)
+                    frames = assemble_frames(
+                        records, cameras, read_maps, self.assembly, read_drops, on_read, window
+                    )
                     return self._rows.decoded(frames, pool, mission, read_drops, read_notes)
 
                 # Reading, assembling and decoding run in a thread ahead of this one: they go on while this
@@ -333,7 +356,8 @@ class LimoDatasetWriter:
         log = mission.read_log
         report.notes.update(log.counts)
         report.times.update({k: list(v) for k, v in log.times.items()})
-        expected = mission.expected_frames(self.assembly.key_camera)
+        windowed = window is not None and not window.whole  # reads a part: the scale-out checks the count
+        expected = None if windowed else mission.expected_frames(self.assembly.key_camera)
         if report.error is None and expected is not None and report.frames_read != expected:
             # Never fewer frames than the recording holds with nothing said (the reader names its reasons).
             report.notes[
@@ -351,6 +375,9 @@ class LimoDatasetWriter:
             "pose_source": track.source if track is not None else None,
             "counts": report.to_dict(),
         }
+        if windowed:
+            expected = mission.expected_frames(self.assembly.key_camera)
+            self._missions[mission.name]["window"] = window.record(log.counts, expected)
         return report
 
     def record_failed_mission(self, name: str, split: str, error: str) -> MissionReport:
@@ -387,19 +414,26 @@ class LimoDatasetWriter:
         if self._segment_size:
             # LeRobot's ``timestamp`` is frame_index / fps. An episode goes on only while that stays within
             # half a frame period of the source time since its first frame, so delta_timestamps pick the
-            # frames they name: a dropped (or never recorded) frame starts a new episode.
+            # frames they name: a dropped (or never recorded) frame starts a new episode. Long segments
+            # are cut on the grid of WriterConfig.max_episode_frames (the scale-out's windows: whole cells).
             period = 1.0 / cfg.fps
+            cell_s, origin = cfg.episode_cell_s, self._cell_origin
+            new_cell = time_cell(item.stamp, cell_s, origin) != time_cell(
+                self._segment_rows[0][0], cell_s, origin
+            )
             elapsed = item.stamp - self._segment_rows[0][0]
             gap = item.stamp - self._segment_last_stamp > cfg.max_frame_gap_s
             off_timing = abs(elapsed - self._segment_size * period) > 0.5 * period
-            if gap:
+            if new_cell:
+                pass  # a grid cut (not noted): a window's first episode cannot see the cell before
+            elif gap:
                 report.notes["new episode after a time gap"] += 1
             elif off_timing:
                 report.notes[
                     f"new episode: a frame missing (dropped or not recorded) or more than half a frame period "
                     f"off the {cfg.fps} Hz timing"
                 ] += 1
-            if gap or off_timing or self._segment_size >= cfg.max_episode_frames:
+            if gap or off_timing or new_cell:
                 self._close_segment(report, drops)
         ds = self._ensure_dataset()
         frame = {
