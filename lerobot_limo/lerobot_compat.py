@@ -21,6 +21,11 @@ What the plugin replaces, and why:
   data file through pandas, which fails for multi-dimensional features once ``datasets`` is imported
   (pyarrow ``ArrowTypeError: Did not pass numpy.dtype object`` for ``observation.goal``, (G, 3)). The
   plugin's step does the same in Arrow (converters are not involved; see lerobot_limo/scaleout/aggregate.py).
+  LeRobot's aggregation is the scale-out's reference merge; its default merge
+  (lerobot_limo/scaleout/merge_files.py) places the shards' files itself, because LeRobot's concatenates
+  every video. It reads and writes the v3 layout through LeRobot's own ``load_info``/``write_info``,
+  ``load_tasks``/``write_tasks``, ``load_stats``, ``DatasetInfo`` (its fields and path templates),
+  ``update_chunk_file_indices`` (files per chunk folder) and ``write_table_one_row_group_per_episode``.
 
 Each is done by :func:`with_module_steps`: LeRobot's own function (the same code object, so a LeRobot fix
 to it is picked up), with the named module-level steps it calls resolved to the plugin's, for that copy
@@ -33,6 +38,7 @@ built a subclass that adds no state.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import importlib
 import inspect
@@ -91,8 +97,12 @@ class Reliance:
     parameters: tuple[str, ...] | None = None
     #: attributes (methods) the object must have
     attributes: tuple[str, ...] = ()
+    #: dataclass fields the object (a dataclass) must have
+    fields: tuple[str, ...] = ()
     why: str = ""
 
+
+_MERGE = "lerobot_limo/scaleout/merge_files.py reads and writes the v3 layout with it"
 
 RELIANCES = (
     Reliance(
@@ -165,6 +175,42 @@ RELIANCES = (
         ),
         why="lerobot_limo/scaleout/aggregate.py's aggregate_data_arrow is its drop-in",
     ),
+    *(
+        Reliance(f"lerobot.datasets.io_utils:{name}", parameters=parameters, why=_MERGE)
+        for name, parameters in (
+            ("load_info", ("local_dir",)),
+            ("write_info", ("info", "local_dir")),
+            ("load_tasks", ("local_dir",)),
+            ("write_tasks", ("tasks", "local_dir")),
+            ("load_stats", ("local_dir",)),
+            ("write_stats", ("stats", "local_dir")),
+            ("write_table_one_row_group_per_episode", ("table", "path")),
+        )
+    ),
+    Reliance(
+        "lerobot.datasets.utils:update_chunk_file_indices",
+        parameters=("chunk_idx", "file_idx", "chunks_size"),
+        why=_MERGE,
+    ),
+    Reliance(
+        "lerobot.datasets.utils:DatasetInfo",
+        attributes=("from_dict", "to_dict"),
+        fields=(
+            "codebase_version",
+            "fps",
+            "features",
+            "robot_type",
+            "total_episodes",
+            "total_frames",
+            "total_tasks",
+            "chunks_size",
+            "data_files_size_in_mb",
+            "data_path",
+            "video_path",
+            "splits",
+        ),
+        why=_MERGE,
+    ),
 )
 
 
@@ -218,6 +264,11 @@ def lerobot_problems() -> list[str]:
         missing = [name for name in reliance.attributes if not hasattr(obj, name)]
         if missing:
             problems.append(f"{where} has no {missing}")
+        if reliance.fields:
+            found = {f.name for f in dataclasses.fields(obj)} if dataclasses.is_dataclass(obj) else set()
+            missing = [name for name in reliance.fields if name not in found]
+            if missing:
+                problems.append(f"{where} has no field(s) {missing}")
     return problems
 
 

@@ -49,6 +49,7 @@ def test_each_mismatch_names_the_function(monkeypatch):
             Reliance(
                 "lerobot.datasets.video_utils:StreamingVideoEncoder", attributes=("pause",), why="a test"
             ),
+            Reliance("lerobot.datasets.utils:DatasetInfo", fields=("fps", "shards_per_chunk"), why="a test"),
         ),
     )
     problems = "\n".join(lerobot_problems())
@@ -57,6 +58,7 @@ def test_each_mismatch_names_the_function(monkeypatch):
     assert "takes ['repo_ids', 'aggr_repo_id', 'roots', 'aggr_root'], expected" in problems
     assert "lerobot.datasets.io_utils.no_such_function" in problems and "is gone" in problems
     assert "StreamingVideoEncoder" in problems and "has no ['pause']" in problems
+    assert "DatasetInfo" in problems and "has no field(s) ['shards_per_chunk']" in problems
     with pytest.raises(ImportError, match="aggregate_datasets"):
         lerobot_compat.require_compatible_lerobot()
 

@@ -1,26 +1,34 @@
-"""Merge LiMo shards into one LiMo dataset: LeRobot's dataset aggregation plus the LiMo metadata.
+"""Merge LiMo shards into one LiMo dataset: the LeRobot v3 files, then the stats and the LiMo metadata.
 
-:func:`aggregate_limo_shards` runs LeRobot's own ``lerobot.datasets.aggregate.aggregate_datasets`` (metadata
-checks, videos concatenated with shifted timestamps, per-episode metadata, tasks, info) with one step
-replaced: the data files. LeRobot's ``aggregate_data`` round-trips every data file through pandas, which
-fails for any multi-dimensional feature once ``datasets`` is imported (pyarrow ``ArrowTypeError: Did not pass
-numpy.dtype object`` for ``observation.goal``, shape (G, 3), and ``action``, (G, 50, 3));
-:func:`aggregate_data_arrow` shifts ``index`` and ``episode_index`` and maps ``task_index`` in Arrow instead,
-one destination file per source file (LeRobot's ``concatenate_data=False``), one row group per episode. The
-step is bound for that one call (:func:`lerobot_limo.lerobot_compat.with_module_steps`); nothing of LeRobot
-is copied or changed for anyone else.
+:func:`aggregate_limo_shards` has two ways to merge the LeRobot part, with the same result frame by frame:
 
-Two more things it leaves to us:
+- ``method="files"`` (the default, `lerobot_limo.scaleout.merge_files`): the shards' video files are linked
+  into the merged dataset's file numbering as they are (no video is read), data files are linked or get their
+  bookkeeping columns rewritten in Arrow, and ``meta/episodes``, ``info.json`` and ``tasks.parquet`` are
+  rewritten. Its cost grows with the number of shards and files; the only per-frame work is the data rewrite,
+  spread over threads.
+- ``method="lerobot"``: LeRobot's own ``lerobot.datasets.aggregate.aggregate_datasets`` (videos concatenated
+  with shifted timestamps, which re-muxes a growing file per shard) with one step replaced: the data files.
+  LeRobot's ``aggregate_data`` round-trips every data file through pandas, which fails for any
+  multi-dimensional feature once ``datasets`` is imported (pyarrow ``ArrowTypeError: Did not pass
+  numpy.dtype object`` for ``observation.goal``, shape (G, 3), and ``action``, (G, 50, 3));
+  :func:`aggregate_data_arrow` shifts ``index`` and ``episode_index`` and maps ``task_index`` in Arrow
+  instead, one destination file per source file (LeRobot's ``concatenate_data=False``), one row group per
+  episode. The step is bound for that one call (:func:`lerobot_limo.lerobot_compat.with_module_steps`);
+  nothing of LeRobot is copied or changed for anyone else. Kept as the reference (tests/test_scaleout_merge.py)
+  and for benchmarks/scaleout.py's side-by-side timing.
 
-- ``meta/stats.json``: it aggregates each shard's dataset stats as they are, so the stats of the
-  bookkeeping columns ``index`` and ``episode_index`` describe shard-local numbers (every shard starts at
-  0). We aggregate them again with each shard's stats shifted by its frame and episode offsets, which gives
-  what a one-process conversion writes.
+Both leave to us:
+
+- ``meta/stats.json``: each shard's dataset stats describe shard-local bookkeeping numbers (every shard's
+  ``index`` and ``episode_index`` start at 0, its tasks are numbered on their own). We aggregate them with
+  each shard's stats shifted by its frame and episode offsets (and ``task_index`` stats recomputed where a
+  shard's tasks are renumbered), which gives what a one-process conversion writes.
 - ``meta/limo.json`` and ``meta/limo_frames.parquet`` (missions, splits, labeller parameters, per-frame source
   times): concatenated in shard order with episode indices shifted; labeller counts are summed.
 
 The merged dataset is built in ``.<name>.aggregate`` beside the target and moved onto it only when complete
-(`lerobot_limo.io_utils.replace_folder`).
+(`lerobot_limo.io_utils.replace_folder`); an interrupted merge leaves the target as it was.
 """
 
 from __future__ import annotations
@@ -28,6 +36,7 @@ from __future__ import annotations
 import copy
 import json
 import logging
+import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +53,7 @@ _SHIFTED_STATS = ("min", "max", "mean", "q01", "q10", "q50", "q90", "q99")
 
 @dataclass
 class Shard:
-    """One finished shard: a LiMo dataset holding one mission."""
+    """One finished shard: a LiMo dataset (a mission, or a time window of one), merged in list order."""
 
     mission: str
     root: Path
@@ -58,15 +67,45 @@ def _shifted(stats: dict, key: str, offset: int) -> None:
             stats[key][stat] = np.asarray(value) + offset
 
 
-def merged_stats(shard_stats: list[dict], frame_offsets: list[int], episode_offsets: list[int]) -> dict:
-    """Dataset stats of the merged dataset from the shards' stats (index columns shifted first)."""
+def remapped_task_stats(stats: dict, task_indices: np.ndarray) -> dict:
+    """``stats`` of ``task_index`` (LeRobot's layout) for a shard whose tasks got other indices in the merge,
+    from the shard's frames' merged ``task_indices``."""
+    values = np.asarray(task_indices, dtype=np.float64)
+    out = {}
+    for stat, old in stats.items():
+        if stat == "count":
+            out[stat] = np.asarray(old)
+            continue
+        if stat in ("min", "max", "mean", "std"):
+            value = getattr(np, stat)(values)
+        elif stat.startswith("q") and stat[1:].isdigit():
+            value = np.quantile(values, int(stat[1:]) / 100)
+        else:
+            raise ValueError(f"unknown task_index stat {stat!r}")
+        out[stat] = np.full_like(np.asarray(old, dtype=np.float64), value)
+    return out
+
+
+def merged_stats(
+    shard_stats: list[dict],
+    frame_offsets: list[int],
+    episode_offsets: list[int],
+    task_indices: list[np.ndarray | None] | None = None,
+) -> dict:
+    """Dataset stats of the merged dataset from the shards' stats (index columns shifted first; a shard's
+    ``task_index`` stats recomputed from its frames' merged task indices where ``task_indices`` has them)."""
     from lerobot.datasets.compute_stats import aggregate_stats
 
     shifted = []
-    for stats, frames, episodes in zip(shard_stats, frame_offsets, episode_offsets, strict=True):
+    task_indices = task_indices or [None] * len(shard_stats)
+    for stats, frames, episodes, tasks in zip(
+        shard_stats, frame_offsets, episode_offsets, task_indices, strict=True
+    ):
         stats = copy.deepcopy(stats)
         _shifted(stats, "index", frames)
         _shifted(stats, "episode_index", episodes)
+        if tasks is not None and "task_index" in stats:
+            stats["task_index"] = remapped_task_stats(stats["task_index"], tasks)
         shifted.append(stats)
     return aggregate_stats(shifted)
 
@@ -201,24 +240,43 @@ def _lerobot_aggregate(repo_id: str, roots: list[Path], aggr_root: Path) -> None
     aggregate([repo_id] * len(roots), repo_id, roots=roots, aggr_root=aggr_root, concatenate_data=False)
 
 
+MERGE_METHODS = ("files", "lerobot")
+
+
 def aggregate_limo_shards(
     shards: list[Shard],
     target: str | Path,
     repo_id: str,
     failed_missions: dict[str, dict] | None = None,
     scaleout: dict | None = None,
+    *,
+    method: str = "files",
+    workers: int | None = None,
+    chunks_size: int | None = None,
 ) -> Path:
     """Merge ``shards`` (in this order) into the LiMo dataset ``target``; returns ``target``.
 
+    ``method="files"`` (the default) places the shards' files (`lerobot_limo.scaleout.merge_files`: videos
+    linked, data rows rewritten by ``workers`` threads, default the usable cores up to 8); ``"lerobot"``
+    runs LeRobot's ``aggregate_datasets`` (videos concatenated; kept as the reference and for
+    benchmarks/scaleout.py). ``chunks_size`` (files per chunk folder, "files" only) defaults to the shards'.
     The caller decides whether an existing ``target`` may be replaced (`check_overwritable`); it is replaced
     only once the merged dataset is complete.
     """
     import pyarrow.parquet as pq
-    from lerobot.datasets.io_utils import write_stats
-    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.datasets.io_utils import load_stats, write_stats
+
+    from lerobot_limo.scaleout.merge_files import (
+        merge_shard_files,
+        plan_merge,
+        read_shard,
+        shard_task_indices,
+    )
 
     if not shards:
         raise ValueError("no shards to aggregate")
+    if method not in MERGE_METHODS:
+        raise ValueError(f"merge method {method!r} is not one of {list(MERGE_METHODS)}")
     target = Path(target)
     staging = target.parent / f".{target.name}.aggregate"
     if staging.exists():
@@ -226,22 +284,30 @@ def aggregate_limo_shards(
         shutil.rmtree(staging)
     target.parent.mkdir(parents=True, exist_ok=True)
     try:
-        metas = [LeRobotDatasetMetadata(repo_id, root=s.root) for s in shards]
-        frame_offsets = (
-            np.concatenate([[0], np.cumsum([m.total_frames for m in metas])[:-1]]).astype(int).tolist()
-        )
-        episode_offsets = (
-            np.concatenate([[0], np.cumsum([m.total_episodes for m in metas])[:-1]]).astype(int).tolist()
-        )
-        _lerobot_aggregate(repo_id, [s.root for s in shards], staging)
-        write_stats(merged_stats([m.stats for m in metas], frame_offsets, episode_offsets), staging)
+        files = [read_shard(s.mission, s.root) for s in shards]
+        frame_offsets = np.cumsum([0] + [f.info.total_frames for f in files])[:-1].astype(int).tolist()
+        episode_offsets = np.cumsum([0] + [f.info.total_episodes for f in files])[:-1].astype(int).tolist()
+        plan_merge(files, chunks_size)  # offsets, task numbering, file numbers; checks the shards agree
+        if method == "files":
+            workers = workers or min(8, len(os.sched_getaffinity(0)))
+            merge_shard_files(files, staging, workers=workers, chunks_size=chunks_size)
+        else:
+            _lerobot_aggregate(repo_id, [s.root for s in shards], staging)
+        shard_stats = [load_stats(s.root) for s in shards]
+        tasks = [shard_task_indices(f) for f in files]
+        write_stats(merged_stats(shard_stats, frame_offsets, episode_offsets, tasks), staging)
         limo_metas = [json.loads((s.root / LIMO_META_FILE).read_text()) for s in shards]
         if scaleout is not None:
             scaleout = {
                 **scaleout,
                 "shards": [
-                    {"mission": s.mission, "frame_offset": f, "episode_offset": e, "frames": m.total_frames}
-                    for s, f, e, m in zip(shards, frame_offsets, episode_offsets, metas, strict=True)
+                    {
+                        "mission": s.mission,
+                        "frame_offset": fo,
+                        "episode_offset": eo,
+                        "frames": f.info.total_frames,
+                    }
+                    for s, fo, eo, f in zip(shards, frame_offsets, episode_offsets, files, strict=True)
                 ],
             }
         write_json(
