@@ -3,6 +3,13 @@ processes, the per-frame and per-plan costs, and from them an estimate for all o
 
     PYTHONPATH=. python benchmarks/scaleout.py --missions 4 --duration 20 --image_hw 320 480
 
+The merge against the number of shards and frames (``--merge_shards``; off by default): the placing merge
+(lerobot_limo/scaleout/merge_files.py) and LeRobot's aggregation side by side on the same shards, which are
+copies of a few converted missions (the merge needs datasets of one conversion's settings, not distinct
+missions):
+
+    PYTHONPATH=. python benchmarks/scaleout.py --merge_only --merge_shards 4 16 64 --merge_durations 10 40
+
 Missions are synthetic (lerobot_limo/sim). Conversion runs without geometric slots (one stage per
 mission, then the merge); labelling cost is measured separately with the default planner on maps of the
 converted dataset, since on a CPU it dominates and scales with cores, not with the converter.
@@ -13,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -61,6 +69,84 @@ def _convert(missions_dir: Path, out: Path, workers: int, tasks: int, image_hw) 
     }
 
 
+def _merge_shards(work: Path, duration: float, image_hw) -> list:
+    """Two synthetic missions of ``duration`` s converted into shards (the work folder's convert stage)."""
+    from lerobot_limo.scaleout.aggregate import Shard
+    from lerobot_limo.sim.mission import generate_missions
+
+    gen = work / f"merge_gen_{duration:g}"
+    generate_missions(
+        gen,
+        missions=2,
+        seed=20,
+        duration_s=duration,
+        image_hw=tuple(image_hw),
+        show_progress=False,
+        write_zarr=False,
+    )
+    out = work / f"merge_src_{duration:g}"
+    _convert(gen / "bags", out, 1, 2, image_hw)
+    convert = out.parent / f".{out.name}.scaleout" / "convert"
+    return [Shard(p.name, p) for p in sorted(convert.iterdir()) if p.is_dir()]
+
+
+def _time_merge(sources: list, shards: int, method: str, repeats: int, out: Path) -> dict:
+    from lerobot_limo.scaleout.aggregate import aggregate_limo_shards
+
+    picked = [sources[i % len(sources)] for i in range(shards)]
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        aggregate_limo_shards(picked, out, "bench/merge", method=method)
+        times.append(time.perf_counter() - t)
+        frames = json.loads((out / "meta" / "info.json").read_text())["total_frames"]
+        shutil.rmtree(out)
+    return {"method": method, "shards": shards, "frames": frames, "merge_s": statistics.median(times)}
+
+
+def _merge_rows(work: Path, args) -> list[dict]:
+    rows = []
+    for duration in args.merge_durations:
+        sources = _merge_shards(work, duration, args.image_hw)
+        for shards in args.merge_shards:
+            for method in ("files", "lerobot"):
+                repeats = args.merge_repeats if method == "files" or shards <= 16 else 1
+                row = {"shard_s": duration, **_time_merge(sources, shards, method, repeats, work / "merged")}
+                rows.append(row)
+                print(json.dumps(row))
+    return rows
+
+
+def merge_cost_model(rows: list[dict], method: str = "files") -> tuple[float, float, float]:
+    """Least-squares fit ``merge_s = fixed + per_shard * shards + per_frame * frames`` over ``rows``."""
+    import numpy as np
+
+    picked = [r for r in rows if r["method"] == method]
+    a = np.array([[1.0, r["shards"], r["frames"]] for r in picked])
+    b = np.array([r["merge_s"] for r in picked])
+    fixed, per_shard, per_frame = np.linalg.lstsq(a, b, rcond=None)[0]
+    return float(fixed), float(per_shard), float(per_frame)
+
+
+def _print_merge_table(rows: list[dict]) -> None:
+    print("\n| frames per shard (s of driving) | shards | frames | placing merge s | LeRobot's s | ratio |")
+    print("|---|---|---|---|---|---|")
+    by_key = {(r["shard_s"], r["shards"], r["method"]): r for r in rows}
+    for (shard_s, shards, method), r in by_key.items():
+        if method != "files":
+            continue
+        old = by_key[(shard_s, shards, "lerobot")]
+        print(
+            f"| {r['frames'] // shards} ({shard_s:g} s) | {shards} | {r['frames']} | {r['merge_s']:.2f} | "
+            f"{old['merge_s']:.2f} | {old['merge_s'] / r['merge_s']:.1f}x |"
+        )
+    for method in ("files", "lerobot"):
+        fixed, per_shard, per_frame = merge_cost_model(rows, method)
+        print(
+            f"{method}: merge_s ~ {fixed:.2f} + {1000 * per_shard:.1f} ms x shards + {1000 * per_frame:.3f} ms x frames"
+        )
+
+
 def _plan_rate(dataset: Path, frames: int, goals: int, threads: int) -> dict:
     import numpy as np
     import torch
@@ -90,7 +176,30 @@ def main() -> None:
     p.add_argument("--plan_frames", type=int, default=8, help="frames labelled for the per-plan cost")
     p.add_argument("--goals", type=int, default=10, help="goals per frame for the per-plan cost (paper: 10)")
     p.add_argument("--out", type=Path, default=None, help="write the numbers as JSON here")
+    p.add_argument(
+        "--merge_shards",
+        type=int,
+        nargs="*",
+        default=[],
+        help="shard counts for the merge timing (off: none)",
+    )
+    p.add_argument(
+        "--merge_durations", type=float, nargs="+", default=[10.0], help="seconds of driving per merged shard"
+    )
+    p.add_argument(
+        "--merge_repeats", type=int, default=3, help="merges per row (median; LeRobot's over 16: 1)"
+    )
+    p.add_argument(
+        "--merge_only", action="store_true", help="time only the merge (no conversion, no planner)"
+    )
     args = p.parse_args()
+    if args.merge_only:
+        work = Path(tempfile.mkdtemp(prefix="limo-merge-bench-"))
+        try:
+            _print_merge_table(_merge_rows(work, args))
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+        return
 
     from lerobot_limo.sim.mission import generate_missions
 

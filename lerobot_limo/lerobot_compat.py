@@ -25,7 +25,7 @@ What the plugin replaces, and why:
   (lerobot_limo/scaleout/merge_files.py) places the shards' files itself, because LeRobot's concatenates
   every video. It reads and writes the v3 layout through LeRobot's own ``load_info``/``write_info``,
   ``load_tasks``/``write_tasks``, ``load_stats``, ``DatasetInfo`` (its fields and path templates),
-  ``update_chunk_file_indices`` (files per chunk folder) and ``write_table_one_row_group_per_episode``.
+  and ``update_chunk_file_indices`` (files per chunk folder).
 
 Each is done by :func:`with_module_steps`: LeRobot's own function (the same code object, so a LeRobot fix
 to it is picked up), with the named module-level steps it calls resolved to the plugin's, for that copy
@@ -184,8 +184,12 @@ RELIANCES = (
             ("write_tasks", ("tasks", "local_dir")),
             ("load_stats", ("local_dir",)),
             ("write_stats", ("stats", "local_dir")),
-            ("write_table_one_row_group_per_episode", ("table", "path")),
         )
+    ),
+    Reliance(
+        "lerobot.datasets.io_utils:write_table_one_row_group_per_episode",
+        parameters=("table", "path"),
+        why="lerobot_limo/scaleout/aggregate.py's aggregate_data_arrow writes with it",
     ),
     Reliance(
         "lerobot.datasets.utils:update_chunk_file_indices",

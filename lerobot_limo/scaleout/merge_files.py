@@ -11,8 +11,9 @@ video frame:
 - data files get the next free numbers too; the file of a shard whose bookkeeping columns need no change
   (the first shard, with the same tasks) is linked, every other one is rewritten in Arrow with ``index``
   and ``episode_index`` shifted and ``task_index`` mapped, one row group per episode as LeRobot writes them.
-  This is the only step whose cost grows with frames; files are rewritten by ``workers`` threads (Arrow's
-  Parquet reader and writer release the GIL);
+  This is the only step whose cost grows with frames (about 1 ms per frame and core with 200 x 200 maps,
+  benchmarks/RESULTS.md "Scale-out"); files are rewritten by ``workers`` threads (Arrow's Parquet reader and
+  writer release the GIL);
 - ``meta/episodes`` is rewritten in Arrow: episode indices, ``dataset_from/to_index``, the new file numbers,
   and the per-episode stats of the bookkeeping columns (shifted, as LeRobot's own aggregation does);
 - ``meta/info.json`` (totals, the one ``train`` split LeRobot's aggregation writes), ``meta/tasks.parquet``
@@ -207,15 +208,29 @@ def shard_task_indices(shard: ShardFiles) -> np.ndarray | None:
     return lookup[np.concatenate([t.column("task_index").to_numpy() for t in columns])]
 
 
+def write_rows(table, path: Path) -> None:
+    """Data rows as LeRobot lays them out (snappy, one row group per episode), without dictionary pages
+    for the nested list columns: images of maps and trajectories are not worth a dictionary, and trying one
+    doubled the time of writing them."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    episodes = table.column("episode_index").to_numpy()
+    starts = np.concatenate(([0], np.flatnonzero(np.diff(episodes)) + 1, [len(episodes)]))
+    flat = [f.name for f in table.schema if not pa.types.is_nested(f.type)]
+    with pq.ParquetWriter(path, table.schema, compression="snappy", use_dictionary=flat) as writer:
+        for start, stop in zip(starts[:-1], starts[1:], strict=True):
+            writer.write_table(table.slice(start, stop - start))
+
+
 def _place_data_file(shard: ShardFiles, src: Path, dst: Path) -> None:
     import pyarrow.parquet as pq
-    from lerobot.datasets.io_utils import write_table_one_row_group_per_episode
 
     if shard.unchanged_rows():
         link_or_copy(src, dst)
         return
     dst.parent.mkdir(parents=True, exist_ok=True)
-    write_table_one_row_group_per_episode(_shifted_rows(pq.read_table(src), shard), dst)
+    write_rows(_shifted_rows(pq.read_table(src), shard), dst)
 
 
 def place_files(shards: list[ShardFiles], staging: Path, workers: int = 1) -> None:
