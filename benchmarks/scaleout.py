@@ -19,11 +19,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import statistics
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 # GrandTour as the paper uses it (docs/DESIGN.md section 6): 48 missions, about 6 h of front-camera data at
 # 10 Hz, and D_GEO's 1.29 M planned paths.
@@ -167,6 +171,114 @@ def _plan_rate(dataset: Path, frames: int, goals: int, threads: int) -> dict:
     return {"threads": threads, "plans": s.plans, "wall_s": wall, "plans_per_s": s.plans / wall}
 
 
+# ---------------------------------------------------------------- the fleet plan
+
+#: ASSUMPTIONS of the fleet plan (none of these was measured here; change them to the cluster's)
+ASSUMED_NODE_CORES = 32  # cores per CPU node; a task takes 2 cores, as measured on the 2-core VM
+ASSUMED_GPU_PLANS_PER_S = (200.0, 1000.0)  # MPPI plans/s of one GPU (no GPU measured)
+ASSUMED_MERGE_THREADS = 16  # data-rewrite threads of the merge node, linear from the measured 1-2
+ASSUMED_MERGE_IO_MB_S = 1000.0  # read + write throughput of the merge node's file system
+ASSUMED_DATA_KB_PER_FRAME = 150.0  # stored parquet bytes per frame (200 x 200 maps; synthetic maps measured)
+ASSUMED_FLEET_MISSION_H = 0.5  # average mission length of the fleet (2,000 missions for 1,000 h)
+
+PLANS_PER_FRAME = GRANDTOUR_PLANS / (GRANDTOUR_HOURS * 3600 * CAMERA_HZ)  # D_GEO: 5.97 plans per frame
+
+
+@dataclass
+class Costs:
+    """Measured costs the plan is built from (``source`` says where they come from)."""
+
+    convert_s_per_frame: float  # wall s per frame of one 2-core conversion task
+    plans_per_s: float  # plans/s of one 2-core labelling task on a CPU
+    merge: tuple[float, float, float]  # merge_s = fixed + per_shard * shards + per_frame * frames
+    merge_threads: int  # threads the merge ran with when measured
+    source: str
+
+
+@dataclass
+class Workload:
+    name: str
+    hours: float
+    missions: int
+
+    @property
+    def frames(self) -> float:
+        return self.hours * 3600 * CAMERA_HZ
+
+
+def _shards(w: Workload, shard_s: float) -> int:
+    """Time windows of ``shard_s``: every mission cut into whole windows and one shorter last window."""
+    return int(np.ceil(w.hours * 3600 / shard_s)) + w.missions
+
+
+def _merge_wall_s(costs: Costs, shards: int, frames: float) -> float:
+    fixed, per_shard, per_frame = costs.merge
+    cpu = per_frame * frames * costs.merge_threads / ASSUMED_MERGE_THREADS
+    io = 2 * frames * ASSUMED_DATA_KB_PER_FRAME / 1024 / ASSUMED_MERGE_IO_MB_S
+    return fixed + per_shard * shards + max(cpu, io)
+
+
+def plan_rows(costs: Costs, w: Workload, shard_s: float, nodes: int, gpu_rate: float | None) -> dict:
+    """Wall time and node-hours of ``w`` on ``nodes`` CPU nodes (and as many GPUs at ``gpu_rate``)."""
+    shards = _shards(w, shard_s)
+    window_frames = min(w.frames / shards, shard_s * CAMERA_HZ)
+    waves_cpu = int(np.ceil(shards / (nodes * ASSUMED_NODE_CORES // 2)))
+    convert_s = waves_cpu * window_frames * costs.convert_s_per_frame
+    window_plans = window_frames * PLANS_PER_FRAME
+    if gpu_rate is None:
+        label_s = waves_cpu * window_plans / costs.plans_per_s
+    else:
+        label_s = int(np.ceil(shards / nodes)) * window_plans / gpu_rate
+    merge_s = _merge_wall_s(costs, shards, w.frames)
+    # Were the data rows written with their merged offsets by the shard tasks (not built), the merge would
+    # link every file and write metadata only:
+    metadata_merge_s = costs.merge[0] + costs.merge[1] * shards
+    wall_s = convert_s + label_s + merge_s
+    return {
+        "shards": shards,
+        "convert_h": convert_s / 3600,
+        "label_h": label_s / 3600,
+        "merge_h": merge_s / 3600,
+        "metadata_merge_h": metadata_merge_s / 3600,
+        "wall_h": wall_s / 3600,
+        "cpu_node_h": (nodes * (convert_s + (label_s if gpu_rate is None else 0)) + merge_s) / 3600,
+        "gpu_h": nodes * label_s / 3600 if gpu_rate else 0.0,
+    }
+
+
+def fleet_plan(costs: Costs, shard_s: float) -> None:
+    """Print the plan for GrandTour and a 1,000 h fleet on N CPU nodes and on N CPU nodes + N GPUs."""
+    workloads = (
+        (Workload("GrandTour", GRANDTOUR_HOURS, GRANDTOUR_MISSIONS), (1, 4, 16)),
+        (Workload("fleet 1,000 h", 1000.0, int(1000 / ASSUMED_FLEET_MISSION_H)), (16, 64, 256)),
+    )
+    fixed, per_shard, per_frame = costs.merge
+    print(
+        f"\nFleet plan ({costs.source}): conversion {1000 * costs.convert_s_per_frame:.1f} ms/frame per 2-core "
+        f"task, labelling {costs.plans_per_s:.1f} plans/s per 2-core task, {PLANS_PER_FRAME:.2f} plans/frame, "
+        f"merge {fixed:.1f} s + {1000 * per_shard:.1f} ms/shard + {1000 * per_frame:.3f} ms/frame at "
+        f"{costs.merge_threads} thread(s); time windows of {shard_s:.0f} s. ASSUMED: {ASSUMED_NODE_CORES}-core "
+        f"nodes, GPUs at {' or '.join(f'{r:.0f}' for r in ASSUMED_GPU_PLANS_PER_S)} plans/s, merge data rewrite "
+        f"on {ASSUMED_MERGE_THREADS} threads and at most {ASSUMED_MERGE_IO_MB_S:.0f} MB/s "
+        f"({ASSUMED_DATA_KB_PER_FRAME:.0f} KB/frame), fleet missions of {ASSUMED_FLEET_MISSION_H} h."
+    )
+    print(
+        "\n| workload | frames | shards | N | labelling on | convert h | label h | merge h | wall h | "
+        "CPU node-h | GPU-h | merge h if metadata only |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for w, counts in workloads:
+        for gpu_rate in (None, *ASSUMED_GPU_PLANS_PER_S):
+            for n in counts:
+                r = plan_rows(costs, w, shard_s, n, gpu_rate)
+                where = f"{n} CPU nodes" if gpu_rate is None else f"{n} GPUs at {gpu_rate:.0f}/s (assumed)"
+                print(
+                    f"| {w.name} | {w.frames:,.0f} | {r['shards']} | {n} | {where} | {r['convert_h']:.2f} | "
+                    f"{r['label_h']:.2f} | {r['merge_h']:.2f} | {r['wall_h']:.2f} | {r['cpu_node_h']:.1f} | "
+                    f"{r['gpu_h']:.1f} | {r['metadata_merge_h']:.2f} |"
+                )
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--missions", type=int, default=4)
@@ -192,13 +304,45 @@ def main() -> None:
     p.add_argument(
         "--merge_only", action="store_true", help="time only the merge (no conversion, no planner)"
     )
+    p.add_argument(
+        "--plan_convert_ms",
+        type=float,
+        default=8.1,
+        help="with --merge_only: wall ms per frame of one 2-core conversion task for the fleet plan "
+        "(default: RESULTS 'Conversion', 48.4 s for 5994 frames of 1920 x 1280 bags, quiet machine)",
+    )
+    p.add_argument(
+        "--plan_plans_per_s",
+        type=float,
+        default=21.1,
+        help="with --merge_only: plans/s of one 2-core labelling task (default: RESULTS 'Final runs')",
+    )
+    p.add_argument(
+        "--plan_shard_s",
+        type=float,
+        default=300.0,
+        help="time window per shard (--executor.shard_s) in the plan",
+    )
     args = p.parse_args()
     if args.merge_only:
         work = Path(tempfile.mkdtemp(prefix="limo-merge-bench-"))
         try:
-            _print_merge_table(_merge_rows(work, args))
+            rows = _merge_rows(work, args)
         finally:
             shutil.rmtree(work, ignore_errors=True)
+        _print_merge_table(rows)
+        fleet_plan(
+            Costs(
+                convert_s_per_frame=args.plan_convert_ms / 1000,
+                plans_per_s=args.plan_plans_per_s,
+                merge=merge_cost_model(rows),
+                merge_threads=min(8, len(os.sched_getaffinity(0))),
+                source="--plan_convert_ms, --plan_plans_per_s and this run's merges",
+            ),
+            args.plan_shard_s,
+        )
+        if args.out:
+            args.out.write_text(json.dumps({"merge": rows}, indent=2))
         return
 
     from lerobot_limo.sim.mission import generate_missions
@@ -235,10 +379,6 @@ def main() -> None:
 
     one = runs[0]
     s_per_frame = one["task_s"] / one["frames"]  # one worker process, inside the task
-    plan_rate_core = plans[0]["plans_per_s"]  # one thread
-    frames_gt = GRANDTOUR_HOURS * 3600 * CAMERA_HZ
-    convert_h = frames_gt * s_per_frame / 3600
-    label_h = GRANDTOUR_PLANS / plan_rate_core / 3600
     print(
         "\n| workers | tasks | frames | wall s | in tasks s | merge s | frames/s | x real time | speed-up |"
     )
@@ -252,22 +392,17 @@ def main() -> None:
         f"\nper frame (1 worker, inside the task): {1000 * s_per_frame:.0f} ms; per plan (default planner): "
         + ", ".join(f"{r['plans_per_s']:.2f} plans/s at {r['threads']} thread(s)" for r in plans)
     )
-    print(
-        f"GrandTour ({GRANDTOUR_MISSIONS} missions, {GRANDTOUR_HOURS:.0f} h = {frames_gt:.0f} frames, "
-        f"{GRANDTOUR_PLANS:.3g} plans) in single-process core-hours: conversion {convert_h:.1f}, labelling {label_h:.1f}"
+    # The one-merge cost model from this run's merge (all of it counted per frame: an upper bound).
+    fleet_plan(
+        Costs(
+            convert_s_per_frame=s_per_frame,
+            plans_per_s=plans[-1]["plans_per_s"],
+            merge=(0.0, 0.0, one["merge_s"] / one["frames"]),
+            merge_threads=min(8, len(os.sched_getaffinity(0))),
+            source="this run",
+        ),
+        args.plan_shard_s,
     )
-    # One task = one mission shard on 2 cores (the converter's reader/decoder/writer threads; the labeller
-    # at 2 threads). Missions are the unit of work, so at most 48 tasks run at once.
-    task_h = frames_gt * s_per_frame / 3600 + GRANDTOUR_PLANS / plans[-1]["plans_per_s"] / 3600
-    print("\nN CPU nodes of 32 cores, 2-core tasks, perfect balance (the longest mission is a floor):")
-    for n in (1, 2, 3, 8):
-        print(
-            f"  {n:3d} node(s): {min(GRANDTOUR_MISSIONS, 16 * n)} tasks, ~{task_h / min(GRANDTOUR_MISSIONS, 16 * n):.1f} h"
-        )
-    print("N GPUs (ESTIMATE, no GPU measured here): labelling at an assumed R plans/s per GPU")
-    for rate in (200.0, 1000.0):
-        for n in (1, 4, 8):
-            print(f"  R={rate:.0f}, {n} GPU(s): labelling ~{GRANDTOUR_PLANS / rate / n / 3600:.2f} h")
     if args.out:
         args.out.write_text(json.dumps({"convert": runs, "plans": plans}, indent=2))
 
