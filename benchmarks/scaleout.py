@@ -94,61 +94,93 @@ def _merge_shards(work: Path, duration: float, image_hw) -> list:
     return [Shard(p.name, p) for p in sorted(convert.iterdir()) if p.is_dir()]
 
 
-def _time_merge(sources: list, shards: int, method: str, repeats: int, out: Path) -> dict:
+LINKED = "linked"  # the placing merge with every data file linked, not rewritten: its per-shard part alone
+
+
+def _merge_once(picked: list, method: str, out: Path) -> float:
+    from lerobot_limo.scaleout import merge_files
     from lerobot_limo.scaleout.aggregate import aggregate_limo_shards
 
-    picked = [sources[i % len(sources)] for i in range(shards)]
-    times = []
-    for _ in range(repeats):
+    place = merge_files._place_data_file
+    if method == LINKED:  # timing only: the output's data rows keep their shard-local indices
+        merge_files._place_data_file = lambda shard, src, dst: merge_files.link_or_copy(src, dst)
+    try:
         t = time.perf_counter()
-        aggregate_limo_shards(picked, out, "bench/merge", method=method)
-        times.append(time.perf_counter() - t)
-        frames = json.loads((out / "meta" / "info.json").read_text())["total_frames"]
+        aggregate_limo_shards(picked, out, "bench/merge", method="files" if method == LINKED else method)
+        return time.perf_counter() - t
+    finally:
+        merge_files._place_data_file = place
         shutil.rmtree(out)
-    return {"method": method, "shards": shards, "frames": frames, "merge_s": statistics.median(times)}
+
+
+def _load() -> float:
+    return os.getloadavg()[0]
 
 
 def _merge_rows(work: Path, args) -> list[dict]:
+    """Per shard size and count: the methods interleaved repeat by repeat (the load drifts), medians."""
     rows = []
     for duration in args.merge_durations:
         sources = _merge_shards(work, duration, args.image_hw)
+        frames_per_source = [
+            json.loads((s.root / "meta/info.json").read_text())["total_frames"] for s in sources
+        ]
         for shards in args.merge_shards:
-            for method in ("files", "lerobot"):
-                repeats = args.merge_repeats if method == "files" or shards <= 16 else 1
-                row = {"shard_s": duration, **_time_merge(sources, shards, method, repeats, work / "merged")}
+            picked = [sources[i % len(sources)] for i in range(shards)]
+            frames = sum(frames_per_source[i % len(sources)] for i in range(shards))
+            times = {m: [] for m in ("files", LINKED, "lerobot")}
+            loads = []
+            for repeat in range(args.merge_repeats):
+                for method in times:
+                    if method == "lerobot" and shards > 16 and repeat > 0:
+                        continue  # minutes each: once
+                    loads.append(_load())
+                    times[method].append(_merge_once(picked, method, work / "merged"))
+            for method, values in times.items():
+                row = {
+                    "shard_s": duration,
+                    "method": method,
+                    "shards": shards,
+                    "frames": frames,
+                    "merge_s": statistics.median(values),
+                    "runs": len(values),
+                    "load": statistics.median(loads),
+                }
                 rows.append(row)
                 print(json.dumps(row))
     return rows
 
 
-def merge_cost_model(rows: list[dict], method: str = "files") -> tuple[float, float, float]:
-    """Least-squares fit ``merge_s = fixed + per_shard * shards + per_frame * frames`` over ``rows``."""
-    import numpy as np
-
-    picked = [r for r in rows if r["method"] == method]
-    a = np.array([[1.0, r["shards"], r["frames"]] for r in picked])
-    b = np.array([r["merge_s"] for r in picked])
-    fixed, per_shard, per_frame = np.linalg.lstsq(a, b, rcond=None)[0]
-    return float(fixed), float(per_shard), float(per_frame)
+def merge_cost_model(rows: list[dict]) -> tuple[float, float, float]:
+    """The placing merge as ``fixed + per_shard * shards + per_frame * frames``: the per-shard part from
+    the linked-only merges, the per-frame part from what rewriting the data rows adds (medians over rows)."""
+    linked = {(r["shard_s"], r["shards"]): r for r in rows if r["method"] == LINKED}
+    files = [r for r in rows if r["method"] == "files"]
+    per_shard = statistics.median(linked[(r["shard_s"], r["shards"])]["merge_s"] / r["shards"] for r in files)
+    per_frame = statistics.median(
+        (r["merge_s"] - linked[(r["shard_s"], r["shards"])]["merge_s"]) / r["frames"] for r in files
+    )
+    return 0.0, per_shard, per_frame
 
 
 def _print_merge_table(rows: list[dict]) -> None:
-    print("\n| frames per shard (s of driving) | shards | frames | placing merge s | LeRobot's s | ratio |")
-    print("|---|---|---|---|---|---|")
+    print(
+        "\n| frames per shard (s of driving) | shards | frames | placing merge s | of which per-shard part s "
+        "| LeRobot's s | LeRobot / placing | 1-min load |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     by_key = {(r["shard_s"], r["shards"], r["method"]): r for r in rows}
     for (shard_s, shards, method), r in by_key.items():
         if method != "files":
             continue
-        old = by_key[(shard_s, shards, "lerobot")]
+        old, linked = by_key[(shard_s, shards, "lerobot")], by_key[(shard_s, shards, LINKED)]
         print(
             f"| {r['frames'] // shards} ({shard_s:g} s) | {shards} | {r['frames']} | {r['merge_s']:.2f} | "
-            f"{old['merge_s']:.2f} | {old['merge_s'] / r['merge_s']:.1f}x |"
+            f"{linked['merge_s']:.2f} | {old['merge_s']:.2f}{'' if old['runs'] > 1 else ' (1 run)'} | "
+            f"{old['merge_s'] / r['merge_s']:.1f}x | {r['load']:.1f} |"
         )
-    for method in ("files", "lerobot"):
-        fixed, per_shard, per_frame = merge_cost_model(rows, method)
-        print(
-            f"{method}: merge_s ~ {fixed:.2f} + {1000 * per_shard:.1f} ms x shards + {1000 * per_frame:.3f} ms x frames"
-        )
+    fixed, per_shard, per_frame = merge_cost_model(rows)
+    print(f"placing merge: ~ {1000 * per_shard:.1f} ms x shards + {1000 * per_frame:.3f} ms x frames")
 
 
 def _plan_rate(dataset: Path, frames: int, goals: int, threads: int) -> dict:
@@ -307,9 +339,10 @@ def main() -> None:
     p.add_argument(
         "--plan_convert_ms",
         type=float,
-        default=8.1,
+        default=9.1,
         help="with --merge_only: wall ms per frame of one 2-core conversion task for the fleet plan "
-        "(default: RESULTS 'Conversion', 48.4 s for 5994 frames of 1920 x 1280 bags, quiet machine)",
+        "(default: RESULTS 'Conversion', limo-convert end to end, 54.4 s for 5994 frames of 1920 x 1280 "
+        "bags with elevation, quiet 2-core machine)",
     )
     p.add_argument(
         "--plan_plans_per_s",

@@ -249,4 +249,11 @@ def test_shards_of_other_settings_are_refused(shards, tmp_path):
     (other / "meta/info.json").write_text(json.dumps(info))
     with pytest.raises(ValueError, match=r"shard odd has another fps than shard .*; shards of one merge"):
         aggregate_limo_shards([picked[0], Shard("odd", other)], tmp_path / "ds", "test/merge")
+    info["fps"] = 10
+    info["features"]["observation.state"]["names"] = ["a", "b", "c"]
+    (other / "meta/info.json").write_text(json.dumps(info))
+    with pytest.raises(
+        ValueError, match=r"another features than .* \(differing in \['observation.state'\]\)"
+    ):
+        aggregate_limo_shards([picked[0], Shard("odd", other)], tmp_path / "ds", "test/merge")
     assert not (tmp_path / "ds").exists()

@@ -99,12 +99,17 @@ def _check_compatible(shards: list[ShardFiles]) -> None:
     first = shards[0]
     for shard in shards[1:]:
         for what in ("codebase_version", "fps", "robot_type", "features", "data_path", "video_path"):
-            if getattr(shard.info, what) != getattr(first.info, what):
-                raise ValueError(
-                    f"shard {shard.name} has another {what} than shard {first.name} "
-                    f"({getattr(shard.info, what)!r} vs {getattr(first.info, what)!r}); shards of one merge "
-                    "must come from one conversion's settings"
-                )
+            mine, theirs = getattr(shard.info, what), getattr(first.info, what)
+            if mine == theirs:
+                continue
+            if isinstance(mine, dict) and isinstance(theirs, dict):
+                detail = f"differing in {sorted(k for k in mine.keys() | theirs.keys() if mine.get(k) != theirs.get(k))}"
+            else:
+                detail = f"{mine!r} vs {theirs!r}"
+            raise ValueError(
+                f"shard {shard.name} has another {what} than shard {first.name} ({detail}); shards of one "
+                "merge must come from one conversion's settings"
+            )
 
 
 def _numbering(chunks_size: int):
