@@ -191,7 +191,7 @@ def _plan_rate(dataset: Path, frames: int, goals: int, threads: int) -> dict:
     from lerobot_limo.planning.labeller import GeometricLabeller
 
     torch.set_num_threads(threads)
-    ds = LeRobotDataset("bench/scaleout", root=dataset)
+    ds = LeRobotDataset("bench/scaleout", root=dataset, video_backend="pyav")  # no torchcodec needed
     # Frames spread over the dataset (a mission's first maps are mostly unknown and would be skipped).
     picked = np.linspace(0, len(ds) - 1, frames).round().astype(int).tolist()
     elevation = np.asarray(ds.hf_dataset.with_format("numpy").select(picked)["observation.elevation"])

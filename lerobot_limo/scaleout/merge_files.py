@@ -19,6 +19,12 @@ video frame:
 - ``meta/info.json`` (totals, the one ``train`` split LeRobot's aggregation writes), ``meta/tasks.parquet``
   (the shards' tasks in order of first appearance) through LeRobot's own readers and writers.
 
+The data rewrite is left per frame because a shard must stay a valid LeRobot dataset of its own (0-based
+``index`` and ``episode_index``, which its own metadata and LeRobotDataset rely on): a stage that knows the
+offsets (the labelling stage does) could write the rows at their merged numbers beside its shard, and the
+merge would then link every file and write metadata only (not built: benchmarks/RESULTS.md "Scale-out" has
+what it would save).
+
 Everything else of a LiMo dataset (``meta/stats.json``, ``meta/limo.json``, ``meta/limo_frames.parquet``) is
 the caller's (`lerobot_limo.scaleout.aggregate`). The files are written into ``staging``, which the caller
 moves in place when complete. Hard links share the shards' bytes: shards are only ever replaced by renaming
