@@ -6,7 +6,9 @@
   into the merged dataset's file numbering as they are (no video is read), data files are linked or get their
   bookkeeping columns rewritten in Arrow, and ``meta/episodes``, ``info.json`` and ``tasks.parquet`` are
   rewritten. Its cost grows with the number of shards and files; the only per-frame work is the data rewrite,
-  spread over threads.
+  spread over threads, and none at all for shards whose rows were placed ahead at their merged numbers
+  (``placed``: the scale-out's parallel "place" stage, `lerobot_limo.scaleout.place`), whose data files are
+  linked: the merge then writes metadata only.
 - ``method="lerobot"``: LeRobot's own ``lerobot.datasets.aggregate.aggregate_datasets`` (videos concatenated
   with shifted timestamps, which re-muxes a growing file per shard) with one step replaced: the data files.
   LeRobot's ``aggregate_data`` round-trips every data file through pandas, which fails for any
@@ -253,6 +255,7 @@ def aggregate_limo_shards(
     method: str = "files",
     workers: int | None = None,
     chunks_size: int | None = None,
+    placed: list | None = None,
 ) -> Path:
     """Merge ``shards`` (in this order) into the LiMo dataset ``target``; returns ``target``.
 
@@ -260,6 +263,8 @@ def aggregate_limo_shards(
     linked, data rows rewritten by ``workers`` threads, default the usable cores up to 8); ``"lerobot"``
     runs LeRobot's ``aggregate_datasets`` (videos concatenated; kept as the reference and for
     benchmarks/scaleout.py). ``chunks_size`` (files per chunk folder, "files" only) defaults to the shards'.
+    ``placed`` ("files" only): per shard, a `merge_files.PlacedRows` (or None) where its data rows may have
+    been written ahead at their merged numbers; current ones are linked, the others rewritten here.
     The caller decides whether an existing ``target`` may be replaced (`check_overwritable`); it is replaced
     only once the merged dataset is complete.
     """
@@ -289,8 +294,16 @@ def aggregate_limo_shards(
         episode_offsets = np.cumsum([0] + [f.info.total_episodes for f in files])[:-1].astype(int).tolist()
         plan_merge(files, chunks_size)  # offsets, task numbering, file numbers; checks the shards agree
         if method == "files":
+            for f, where in zip(files, placed or [None] * len(files), strict=True):
+                f.placed = where
             workers = workers or min(8, len(os.sched_getaffinity(0)))
-            merge_shard_files(files, staging, workers=workers, chunks_size=chunks_size)
+            counts = merge_shard_files(files, staging, workers=workers, chunks_size=chunks_size)
+            logger.info(
+                "data files: %d placed ahead (linked), %d linked as they are, %d rewritten by the merge",
+                counts["placed"],
+                counts["linked"],
+                counts["rewritten"],
+            )
         else:
             _lerobot_aggregate(repo_id, [s.root for s in shards], staging)
         shard_stats = [load_stats(s.root) for s in shards]

@@ -19,11 +19,15 @@ video frame:
 - ``meta/info.json`` (totals, the one ``train`` split LeRobot's aggregation writes), ``meta/tasks.parquet``
   (the shards' tasks in order of first appearance) through LeRobot's own readers and writers.
 
-The data rewrite is left per frame because a shard must stay a valid LeRobot dataset of its own (0-based
-``index`` and ``episode_index``, which its own metadata and LeRobotDataset rely on): a stage that knows the
-offsets (the labelling stage does) could write the rows at their merged numbers beside its shard, and the
-merge would then link every file and write metadata only (not built: benchmarks/RESULTS.md "Scale-out" has
-what it would save).
+The data rewrite is per frame because a shard must stay a valid LeRobot dataset of its own (0-based
+``index`` and ``episode_index``, which its own metadata and LeRobotDataset rely on). It can be done ahead,
+in parallel, shard by shard (:func:`write_placed_rows`; the scale-out's "place" stage,
+`lerobot_limo.scaleout.place`): a shard's rows are written at their merged numbers into a folder of their
+own, with a marker naming what they depend on (:func:`placement_depends`: the shard's identity, its frame
+and episode offsets, its task map, its destination file numbers, ``chunks_size``). A shard whose
+:attr:`ShardFiles.placed` folder is current has its data files linked by the merge, which then writes
+metadata only; any other shard (none placed, a stale or missing placed file) is rewritten by the merge
+itself as before. :func:`merge_shard_files` returns how many data files it took from each source.
 
 Everything else of a LiMo dataset (``meta/stats.json``, ``meta/limo.json``, ``meta/limo_frames.parquet``) is
 the caller's (`lerobot_limo.scaleout.aggregate`). The files are written into ``staging``, which the caller
@@ -34,6 +38,8 @@ leaves the merged dataset whole).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import os
 import shutil
@@ -55,6 +61,25 @@ def _is_shifted_stat(stat: str) -> bool:
     return stat in _SHIFTED or (stat.startswith("q") and stat[1:].isdigit())
 
 
+@dataclass(frozen=True)
+class PlacedRows:
+    """Where a shard's data files are (or are to be) written at their merged numbers.
+
+    Args:
+        folder: the shard's placed files, in the dataset's ``data_path`` layout; its marker is
+            ``<folder>.done.json`` beside it.
+        source: identity of the shard version the rows are made from (the scale-out uses a digest of the
+            shard's completion marker): a redone shard makes its placed rows stale.
+    """
+
+    folder: Path
+    source: str
+
+    @property
+    def marker(self) -> Path:
+        return self.folder.with_name(f"{self.folder.name}.done.json")
+
+
 @dataclass
 class ShardFiles:
     """One shard as the merge sees it: its LeRobot metadata and where its files go."""
@@ -69,6 +94,8 @@ class ShardFiles:
     task_map: dict[int, int] = field(default_factory=dict)  # shard task_index -> merged task_index
     data_files: dict[tuple[int, int], tuple[int, int]] = field(default_factory=dict)
     video_files: dict[str, dict[tuple[int, int], tuple[int, int]]] = field(default_factory=dict)
+    chunks_size: int = 0  # files per chunk folder of the merged dataset (set by plan_merge)
+    placed: PlacedRows | None = None  # data rows written ahead at the merged numbers, if any
 
     @property
     def video_keys(self) -> list[str]:
@@ -153,6 +180,7 @@ def plan_merge(shards: list[ShardFiles], chunks_size: int | None = None) -> list
     frames = episodes = 0
     for shard in shards:
         shard.frame_offset, shard.episode_offset = frames, episodes
+        shard.chunks_size = chunks_size
         shard.task_map = {i: tasks.index(t) for i, t in enumerate(shard.tasks)}
         shard.data_files = {pair: next(data_numbers) for pair in _pairs(shard.episodes, "data")}
         shard.video_files = {
@@ -244,10 +272,88 @@ def _place_data_file(shard: ShardFiles, src: Path, dst: Path) -> None:
     write_rows(_shifted_rows(pq.read_table(src), shard), dst)
 
 
-def place_files(shards: list[ShardFiles], staging: Path, workers: int = 1) -> None:
-    """Put every shard's data and video files at their merged numbers under ``staging`` (planned first)."""
+# ---------------------------------------------------------------- data rows placed ahead, shard by shard
+
+
+def placement_depends(shard: ShardFiles) -> dict:
+    """What a shard's placed rows depend on (planned first; ``shard.placed`` set): JSON-ready."""
+    return {
+        "source": shard.placed.source,
+        "frame_offset": shard.frame_offset,
+        "episode_offset": shard.episode_offset,
+        "task_map": [[k, v] for k, v in sorted(shard.task_map.items())],
+        "data_files": [[*src, *dst] for src, dst in sorted(shard.data_files.items())],
+        "chunks_size": shard.chunks_size,
+        "data_path": shard.info.data_path,
+    }
+
+
+def _depends_digest(shard: ShardFiles) -> str:
+    return hashlib.sha256(json.dumps(placement_depends(shard), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _merged_data_path(shard: ShardFiles, dst: tuple[int, int]) -> str:
+    return shard.info.data_path.format(chunk_index=dst[0], file_index=dst[1])
+
+
+def placed_data_files(shard: ShardFiles) -> dict[tuple[int, int], Path] | None:
+    """The shard's placed data files by merged file number, when its placed folder is current (marker of
+    the same dependencies, every file there with its recorded size); None otherwise."""
+    if shard.placed is None:
+        return None
+    try:
+        marker = json.loads(shard.placed.marker.read_text())
+    except (OSError, ValueError):
+        return None
+    if marker.get("depends_digest") != _depends_digest(shard):
+        return None
+    files = {dst: shard.placed.folder / _merged_data_path(shard, dst) for dst in shard.data_files.values()}
+    sizes = marker.get("sizes", {})
+    for dst, path in files.items():
+        try:
+            if path.stat().st_size != sizes.get(_merged_data_path(shard, dst)):
+                return None
+        except OSError:
+            return None
+    return files
+
+
+def write_placed_rows(shard: ShardFiles) -> dict:
+    """Write a shard's data files at their merged numbers into ``shard.placed.folder`` (planned first),
+    then its marker; returns the marker. Built in a folder beside it and renamed when complete, so an
+    interruption leaves no placed folder behind a current marker."""
+    from lerobot_limo.io_utils import replace_folder, write_json
+
+    placed = shard.placed
+    placed.marker.unlink(missing_ok=True)
+    building = placed.folder.with_name(f".{placed.folder.name}.placing")
+    if building.exists():
+        shutil.rmtree(building)
+    sizes = {}
+    try:
+        for (sc, sf), dst in shard.data_files.items():
+            src = shard.root / shard.info.data_path.format(chunk_index=sc, file_index=sf)
+            rel = _merged_data_path(shard, dst)
+            _place_data_file(shard, src, building / rel)
+            sizes[rel] = (building / rel).stat().st_size
+    except BaseException:
+        shutil.rmtree(building, ignore_errors=True)
+        raise
+    replace_folder(building, placed.folder)
+    marker = {"depends_digest": _depends_digest(shard), "depends": placement_depends(shard), "sizes": sizes}
+    write_json(placed.marker, marker)
+    return marker
+
+
+def place_files(shards: list[ShardFiles], staging: Path, workers: int = 1) -> dict[str, int]:
+    """Put every shard's data and video files at their merged numbers under ``staging`` (planned first).
+
+    Returns how many data files were taken from placed rows (``placed``, linked), linked from a shard whose
+    rows need no change (``linked``), and rewritten here (``rewritten``).
+    """
     info = shards[0].info
     jobs = []
+    counts = {"placed": 0, "linked": 0, "rewritten": 0}
     for shard in shards:
         for key, numbers in shard.video_files.items():
             for (sc, sf), (dc, df) in numbers.items():
@@ -255,16 +361,26 @@ def place_files(shards: list[ShardFiles], staging: Path, workers: int = 1) -> No
                 link_or_copy(
                     src, staging / info.video_path.format(video_key=key, chunk_index=dc, file_index=df)
                 )
-        for (sc, sf), (dc, df) in shard.data_files.items():
+        ready = placed_data_files(shard)
+        if shard.placed is not None and ready is None:
+            logger.info("shard %s: no current placed rows; the merge rewrites them", shard.name)
+        for (sc, sf), dst in shard.data_files.items():
+            target = staging / _merged_data_path(shard, dst)
+            if ready is not None:
+                link_or_copy(ready[dst], target)
+                counts["placed"] += 1
+                continue
             src = shard.root / info.data_path.format(chunk_index=sc, file_index=sf)
-            jobs.append((shard, src, staging / info.data_path.format(chunk_index=dc, file_index=df)))
+            jobs.append((shard, src, target))
+            counts["linked" if shard.unchanged_rows() else "rewritten"] += 1
     if workers <= 1:
         for job in jobs:
             _place_data_file(*job)
-        return
+        return counts
     with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="limo-merge") as pool:
         for future in [pool.submit(_place_data_file, *job) for job in jobs]:
             future.result()  # the first failure is raised here; the caller removes staging
+    return counts
 
 
 # ---------------------------------------------------------------- meta/episodes
@@ -370,9 +486,10 @@ def merge_shard_files(
     workers: int = 1,
     chunks_size: int | None = None,
     episodes_file_size_in_mb: float | None = None,
-) -> None:
+) -> dict[str, int]:
     """Merge ``shards`` (in dataset order) into the LeRobot v3 dataset files under ``staging``: data,
     videos, ``meta/episodes``, ``meta/info.json`` and ``meta/tasks.parquet`` (see the module docstring).
+    Returns :func:`place_files`'s counts of data files placed ahead, linked and rewritten.
 
     ``chunks_size`` and ``episodes_file_size_in_mb`` default to the first shard's settings (files per chunk
     folder; LeRobot's data file size for the episodes files).
@@ -386,7 +503,7 @@ def merge_shard_files(
     tasks = plan_merge(shards, chunks_size)
     first = shards[0].info
     chunks_size = chunks_size or first.chunks_size
-    place_files(shards, staging, workers)
+    counts = place_files(shards, staging, workers)
     write_episodes(
         [merged_episodes_rows(s, tasks) for s in shards],
         staging,
@@ -404,3 +521,4 @@ def merge_shard_files(
     )
     write_info(info, staging)
     write_tasks(pd.DataFrame({"task_index": range(len(tasks))}, index=pd.Index(tasks, name="task")), staging)
+    return counts

@@ -8,8 +8,11 @@ Stages (each a datatrove executor; on slurm each a job array depending on the on
 2. label (only with ``--geometric.goals_per_frame`` > 0): K MPPI goals per frame into each shard
    (``LabelMissions``; on a GPU partition with ``--device=cuda``), frame ids offset so that labels equal a
    one-process conversion's;
-3. aggregate: LeRobot's ``aggregate_datasets`` into ``--root`` plus the merged LiMo metadata, written beside
-   the target and moved into place only when complete.
+3. place: every finished shard's data rows written at their merged numbers (``PlaceShards``,
+   :mod:`lerobot_limo.scaleout.place`), shards spread over the tasks;
+4. aggregate: the placed data files and the shards' videos linked into LeRobot v3's file numbering and the
+   metadata written (`lerobot_limo.scaleout.merge_files`; rows not placed are rewritten here), plus the
+   merged LiMo metadata, beside the target and moved into place only when complete.
 
 Resumable and idempotent: a shard whose completion marker names the current settings and which still
 validates is never redone; rerunning the same command after an interruption runs only the tasks with
@@ -30,6 +33,7 @@ from lerobot_limo.locking import lock_target
 from lerobot_limo.pipeline.convert import select_missions
 from lerobot_limo.scaleout.aggregate import Shard, aggregate_limo_shards
 from lerobot_limo.scaleout.interrupts import command_signals
+from lerobot_limo.scaleout.place import PLACE, place_for_rank, placed_rows, plan_placement, unplaced
 from lerobot_limo.scaleout.shards import (
     CONVERT,
     LABEL,
@@ -270,10 +274,17 @@ def aggregate_finished_shards(cfg, layout: ShardLayout) -> Path:
     }
     logger.info("merging %d shard(s) into %s", len(shards), target)
     with lock_target(target):  # re-entrant under limo-convert's own lock; taken afresh by a slurm job
-        aggregate_limo_shards(shards, target, cfg.repo_id, failed, scaleout)
+        placed = [placed_rows(layout, s) for s in shards]
+        aggregate_limo_shards(shards, target, cfg.repo_id, failed, scaleout, placed=placed)
         merge_window_metadata(target, [(s.mission, s.root) for s in shards], cfg.assembly.key_camera)
         record_merged_files(target)
     return target
+
+
+def place_finished_shards(cfg, layout: ShardLayout, rank: int = 0, world_size: int = 1) -> dict[str, int]:
+    """One place task: its share of the finished shards' data rows at their merged numbers."""
+    _, shards, _ = _signature(cfg, layout, layout.read_plan())
+    return place_for_rank(plan_placement(layout, shards), rank, world_size) if shards else {}
 
 
 # ---- the merge's own record: a resume checks the merged output it did not just write
@@ -384,11 +395,26 @@ def _forget_completions(layout: ShardLayout, cfg, stage: str, ranks: list[int]) 
 
 
 def _step(stage: str, cfg, layout: ShardLayout):
-    from lerobot_limo.scaleout.steps import AggregateShards, ConvertMissions, LabelMissions
+    from lerobot_limo.scaleout.steps import AggregateShards, ConvertMissions, LabelMissions, PlaceShards
 
-    return {CONVERT: ConvertMissions, LABEL: LabelMissions, "aggregate": AggregateShards}[stage](
-        cfg, layout.work_dir
-    )
+    steps = {CONVERT: ConvertMissions, LABEL: LabelMissions, PLACE: PlaceShards, "aggregate": AggregateShards}
+    return steps[stage](cfg, layout.work_dir)
+
+
+def _run_local_place(cfg, layout: ShardLayout, tasks: int) -> None:
+    """The place stage, for the shards whose placed rows are missing or stale."""
+    from datatrove.executor.local import LocalPipelineExecutor
+
+    _, shards, _ = _signature(cfg, layout, layout.read_plan())
+    todo = unplaced(plan_placement(layout, shards)) if shards else []
+    if not todo:
+        logger.info("%s: all %d shard(s) placed", PLACE, len(shards))
+        return
+    tasks = min(tasks, len(shards))
+    ranks = sorted({i % tasks for i in todo})
+    logger.info("%s: %d shard(s) to do in %d of %d task(s)", PLACE, len(todo), len(ranks), tasks)
+    _forget_completions(layout, cfg, PLACE, ranks)
+    LocalPipelineExecutor([_step(PLACE, cfg, layout)], **_executor_kwargs(cfg, layout, PLACE, tasks)).run()
 
 
 def _run_local(cfg, layout: ShardLayout, missions: list[PlannedMission], tasks: int) -> None:
@@ -412,6 +438,7 @@ def _run_local(cfg, layout: ShardLayout, missions: list[PlannedMission], tasks: 
                 f"kept in {layout.work_dir}; rerun to retry, or pass --skip_failed_missions=true): "
                 + _format_failures(failures)
             )
+    _run_local_place(cfg, layout, tasks)
 
 
 def _submit_slurm(cfg, layout: ShardLayout, missions: list[PlannedMission], tasks: int) -> None:
@@ -441,6 +468,16 @@ def _submit_slurm(cfg, layout: ShardLayout, missions: list[PlannedMission], task
             **_executor_kwargs(cfg, layout, stage, tasks),
             **common,
         )
+    # Placing: which shards it finds finished is known only when the last stage has run; every task looks.
+    _forget_completions(layout, cfg, PLACE, list(range(tasks)))
+    previous = SlurmPipelineExecutor(
+        [_step(PLACE, cfg, layout)],
+        partition=e.partition,
+        job_name=f"{e.job_name}-{PLACE}",
+        depends=previous,
+        **_executor_kwargs(cfg, layout, PLACE, tasks),
+        **common,
+    )
     _forget_completions(layout, cfg, "aggregate", [0])
     aggregate = SlurmPipelineExecutor(
         [_step("aggregate", cfg, layout)],

@@ -1,7 +1,8 @@
 """The datatrove pipeline steps of a scaled-out conversion (one per stage, plus the final aggregation).
 
 Each step receives no documents: a datatrove task of rank r converts (or labels) the missions
-``i % world_size == r`` of the work folder's plan into their shards (:mod:`lerobot_limo.scaleout.shards`).
+``i % world_size == r`` of the work folder's plan into their shards (:mod:`lerobot_limo.scaleout.shards`),
+or places the finished shards ``i % world_size == r`` (:mod:`lerobot_limo.scaleout.place`).
 The steps carry the whole ``limo-convert`` config, which datatrove pickles into each worker process or
 slurm job.
 """
@@ -56,6 +57,28 @@ class LabelMissions(_StageStep):
 
     name = "label missions"
     stage = LABEL
+
+
+class PlaceShards(PipelineStep):
+    """Write this task's finished shards' data rows at their merged numbers (the final merge links them)."""
+
+    type = "🤖 LiMo"
+    name = "place shards"
+
+    def __init__(self, cfg, work_dir: str | Path):
+        super().__init__()
+        self.cfg = cfg
+        self.work_dir = str(work_dir)
+
+    def run(self, data=None, rank: int = 0, world_size: int = 1):
+        from lerobot_limo.scaleout.pipeline import place_finished_shards
+
+        with worker_signals(), self.track_time(unit="task"):
+            counts = place_finished_shards(self.cfg, ShardLayout(self.work_dir), rank, world_size)
+        for key, value in counts.items():
+            self.stat_update(f"shards_{key}", value=value)
+        if data:
+            yield from data
 
 
 class AggregateShards(PipelineStep):
