@@ -4,11 +4,14 @@ processes, the per-frame and per-plan costs, and from them an estimate for all o
     PYTHONPATH=. python benchmarks/scaleout.py --missions 4 --duration 20 --image_hw 320 480
 
 The merge against the number of shards and frames (``--merge_shards``; off by default): the placing merge
-(lerobot_limo/scaleout/merge_files.py) and LeRobot's aggregation side by side on the same shards, which are
-copies of a few converted missions (the merge needs datasets of one conversion's settings, not distinct
-missions):
+(lerobot_limo/scaleout/merge_files.py), its final step alone once every shard's rows were placed ahead (the
+scale-out's place stage, lerobot_limo/scaleout/place.py: "metadata only"; the placing itself timed once per
+row, summed over shards, as one process would do it) and LeRobot's aggregation side by side on the same
+shards, which are copies of a few converted missions (the merge needs datasets of one conversion's
+settings, not distinct missions):
 
-    PYTHONPATH=. python benchmarks/scaleout.py --merge_only --merge_shards 4 16 64 --merge_durations 10 40
+    PYTHONPATH=. python benchmarks/scaleout.py --merge_only --merge_shards 4 16 64 --merge_durations 10 40 \
+        --merge_methods files metadata lerobot
 
 Missions are synthetic (lerobot_limo/sim). Conversion runs without geometric slots (one stage per
 mission, then the merge); labelling cost is measured separately with the default planner on maps of the
@@ -95,9 +98,26 @@ def _merge_shards(work: Path, duration: float, image_hw) -> list:
 
 
 LINKED = "linked"  # the placing merge with every data file linked, not rewritten: its per-shard part alone
+METADATA = "metadata"  # the final step once every shard's rows were placed ahead: links and metadata only
+MERGE_METHODS = ("files", LINKED, METADATA, "lerobot")
 
 
-def _merge_once(picked: list, method: str, out: Path) -> float:
+def _place_ahead(picked: list, folder: Path) -> tuple[list, float]:
+    """Every shard's rows written at their merged numbers into ``folder`` (what the place stage's tasks do,
+    here one after another); returns the merge's ``placed`` argument and the seconds it took."""
+    from lerobot_limo.scaleout.merge_files import PlacedRows, plan_merge, read_shard, write_placed_rows
+
+    files = [read_shard(s.mission, s.root) for s in picked]
+    plan_merge(files)
+    placed = [PlacedRows(folder / f"{i:05d}", "bench") for i in range(len(files))]
+    t = time.perf_counter()
+    for f, where in zip(files, placed, strict=True):
+        f.placed = where
+        write_placed_rows(f)
+    return placed, time.perf_counter() - t
+
+
+def _merge_once(picked: list, method: str, out: Path, placed: list | None = None) -> float:
     from lerobot_limo.scaleout import merge_files
     from lerobot_limo.scaleout.aggregate import aggregate_limo_shards
 
@@ -106,7 +126,13 @@ def _merge_once(picked: list, method: str, out: Path) -> float:
         merge_files._place_data_file = lambda shard, src, dst: merge_files.link_or_copy(src, dst)
     try:
         t = time.perf_counter()
-        aggregate_limo_shards(picked, out, "bench/merge", method="files" if method == LINKED else method)
+        aggregate_limo_shards(
+            picked,
+            out,
+            "bench/merge",
+            method="lerobot" if method == "lerobot" else "files",
+            placed=placed if method == METADATA else None,
+        )
         return time.perf_counter() - t
     finally:
         merge_files._place_data_file = place
@@ -128,14 +154,18 @@ def _merge_rows(work: Path, args) -> list[dict]:
         for shards in args.merge_shards:
             picked = [sources[i % len(sources)] for i in range(shards)]
             frames = sum(frames_per_source[i % len(sources)] for i in range(shards))
-            times = {m: [] for m in ("files", LINKED, "lerobot")}
-            loads = []
+            times = {m: [] for m in args.merge_methods}
+            loads = [_load()]
+            placed, place_s = None, None
+            if METADATA in times:
+                placed, place_s = _place_ahead(picked, work / "placed")
             for repeat in range(args.merge_repeats):
                 for method in times:
                     if method == "lerobot" and shards > 16 and repeat > 0:
                         continue  # minutes each: once
                     loads.append(_load())
-                    times[method].append(_merge_once(picked, method, work / "merged"))
+                    times[method].append(_merge_once(picked, method, work / "merged", placed))
+            shutil.rmtree(work / "placed", ignore_errors=True)
             for method, values in times.items():
                 row = {
                     "shard_s": duration,
@@ -145,6 +175,7 @@ def _merge_rows(work: Path, args) -> list[dict]:
                     "merge_s": statistics.median(values),
                     "runs": len(values),
                     "load": statistics.median(loads),
+                    **({"place_s": place_s} if method == METADATA else {}),
                 }
                 rows.append(row)
                 print(json.dumps(row))
@@ -153,8 +184,10 @@ def _merge_rows(work: Path, args) -> list[dict]:
 
 def merge_cost_model(rows: list[dict]) -> tuple[float, float, float]:
     """The placing merge as ``fixed + per_shard * shards + per_frame * frames``: the per-shard part from
-    the linked-only merges, the per-frame part from what rewriting the data rows adds (medians over rows)."""
-    linked = {(r["shard_s"], r["shards"]): r for r in rows if r["method"] == LINKED}
+    the metadata-only (else the linked-only) merges, the per-frame part from what rewriting the data rows
+    adds (medians over rows)."""
+    per_shard_method = METADATA if any(r["method"] == METADATA for r in rows) else LINKED
+    linked = {(r["shard_s"], r["shards"]): r for r in rows if r["method"] == per_shard_method}
     files = [r for r in rows if r["method"] == "files"]
     per_shard = statistics.median(linked[(r["shard_s"], r["shards"])]["merge_s"] / r["shards"] for r in files)
     per_frame = statistics.median(
@@ -163,7 +196,38 @@ def merge_cost_model(rows: list[dict]) -> tuple[float, float, float]:
     return 0.0, per_shard, per_frame
 
 
+def place_s_per_frame(rows: list[dict]) -> float:
+    """Seconds per frame of placing rows ahead, one process (median over rows; 0 without them)."""
+    placed = [r["place_s"] / r["frames"] for r in rows if r["method"] == METADATA]
+    return statistics.median(placed) if placed else 0.0
+
+
+def _print_metadata_table(rows: list[dict]) -> None:
+    by_key = {(r["shard_s"], r["shards"], r["method"]): r for r in rows}
+    print(
+        "\n| frames per shard (s of driving) | shards | frames | merge s (rewrites rows) | final step s "
+        "(rows placed ahead) | merge / final step | placing s (all shards, one process) | 1-min load |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for (shard_s, shards, method), r in by_key.items():
+        if method != METADATA or (shard_s, shards, "files") not in by_key:
+            continue
+        files = by_key[(shard_s, shards, "files")]
+        print(
+            f"| {r['frames'] // shards} ({shard_s:g} s) | {shards} | {r['frames']} | {files['merge_s']:.2f} | "
+            f"{r['merge_s']:.2f} | {files['merge_s'] / r['merge_s']:.1f}x | {r['place_s']:.2f} | {r['load']:.1f} |"
+        )
+    print(f"placing ahead: {1000 * place_s_per_frame(rows):.3f} ms x frames (one process)")
+
+
 def _print_merge_table(rows: list[dict]) -> None:
+    methods = {r["method"] for r in rows}
+    if METADATA in methods:
+        _print_metadata_table(rows)
+    if not {"files", LINKED, "lerobot"} <= methods:
+        fixed, per_shard, per_frame = merge_cost_model(rows)
+        print(f"placing merge: ~ {1000 * per_shard:.1f} ms x shards + {1000 * per_frame:.3f} ms x frames")
+        return
     print(
         "\n| frames per shard (s of driving) | shards | frames | placing merge s | of which per-shard part s "
         "| LeRobot's s | LeRobot / placing | 1-min load |"
@@ -225,6 +289,9 @@ class Costs:
     merge: tuple[float, float, float]  # merge_s = fixed + per_shard * shards + per_frame * frames
     merge_threads: int  # threads the merge ran with when measured
     source: str
+    place_s_per_frame: float = (
+        0.0  # one process placing rows ahead (0: not measured, the merge rewrites them)
+    )
 
 
 @dataclass
@@ -261,19 +328,25 @@ def plan_rows(costs: Costs, w: Workload, shard_s: float, nodes: int, gpu_rate: f
         label_s = waves_cpu * window_plans / costs.plans_per_s
     else:
         label_s = int(np.ceil(shards / nodes)) * window_plans / gpu_rate
-    merge_s = _merge_wall_s(costs, shards, w.frames)
-    # Were the data rows written with their merged offsets by the shard tasks (not built), the merge would
-    # link every file and write metadata only:
-    metadata_merge_s = costs.merge[0] + costs.merge[1] * shards
-    wall_s = convert_s + label_s + merge_s
+    # The merge that rewrites every data row itself (before the place stage), and the place stage's waves
+    # of one window each on the CPU nodes followed by the final step, which links files and writes metadata.
+    rewrite_merge_s = _merge_wall_s(costs, shards, w.frames)
+    if costs.place_s_per_frame > 0:
+        place_s = waves_cpu * window_frames * costs.place_s_per_frame
+        merge_s = costs.merge[0] + costs.merge[1] * shards
+    else:
+        place_s, merge_s = 0.0, rewrite_merge_s
+    wall_s = convert_s + label_s + place_s + merge_s
+    cpu_s = nodes * (convert_s + place_s + (label_s if gpu_rate is None else 0)) + merge_s
     return {
         "shards": shards,
         "convert_h": convert_s / 3600,
         "label_h": label_s / 3600,
+        "place_h": place_s / 3600,
         "merge_h": merge_s / 3600,
-        "metadata_merge_h": metadata_merge_s / 3600,
+        "rewrite_merge_h": rewrite_merge_s / 3600,
         "wall_h": wall_s / 3600,
-        "cpu_node_h": (nodes * (convert_s + (label_s if gpu_rate is None else 0)) + merge_s) / 3600,
+        "cpu_node_h": cpu_s / 3600,
         "gpu_h": nodes * label_s / 3600 if gpu_rate else 0.0,
     }
 
@@ -289,16 +362,17 @@ def fleet_plan(costs: Costs, shard_s: float) -> None:
         f"\nFleet plan ({costs.source}): conversion {1000 * costs.convert_s_per_frame:.1f} ms/frame per 2-core "
         f"task, labelling {costs.plans_per_s:.1f} plans/s per 2-core task, {PLANS_PER_FRAME:.2f} plans/frame, "
         f"merge {fixed:.1f} s + {1000 * per_shard:.1f} ms/shard + {1000 * per_frame:.3f} ms/frame at "
-        f"{costs.merge_threads} thread(s); time windows of {shard_s:.0f} s. ASSUMED: {ASSUMED_NODE_CORES}-core "
+        f"{costs.merge_threads} thread(s), placing rows ahead {1000 * costs.place_s_per_frame:.3f} ms/frame per "
+        f"task; time windows of {shard_s:.0f} s. ASSUMED: {ASSUMED_NODE_CORES}-core "
         f"nodes, GPUs at {' or '.join(f'{r:.0f}' for r in ASSUMED_GPU_PLANS_PER_S)} plans/s, merge data rewrite "
         f"on {ASSUMED_MERGE_THREADS} threads and at most {ASSUMED_MERGE_IO_MB_S:.0f} MB/s "
         f"({ASSUMED_DATA_KB_PER_FRAME:.0f} KB/frame), fleet missions of {ASSUMED_FLEET_MISSION_H} h."
     )
     print(
-        "\n| workload | frames | shards | N | labelling on | convert h | label h | merge h | wall h | "
-        "CPU node-h | GPU-h | merge h if metadata only |"
+        "\n| workload | frames | shards | N | labelling on | convert h | label h | place h | merge h | wall h | "
+        "CPU node-h | GPU-h | merge h if it rewrote the rows |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for w, counts in workloads:
         for gpu_rate in (None, *ASSUMED_GPU_PLANS_PER_S):
             for n in counts:
@@ -306,8 +380,8 @@ def fleet_plan(costs: Costs, shard_s: float) -> None:
                 where = f"{n} CPU nodes" if gpu_rate is None else f"{n} GPUs at {gpu_rate:.0f}/s (assumed)"
                 print(
                     f"| {w.name} | {w.frames:,.0f} | {r['shards']} | {n} | {where} | {r['convert_h']:.2f} | "
-                    f"{r['label_h']:.2f} | {r['merge_h']:.2f} | {r['wall_h']:.2f} | {r['cpu_node_h']:.1f} | "
-                    f"{r['gpu_h']:.1f} | {r['metadata_merge_h']:.2f} |"
+                    f"{r['label_h']:.2f} | {r['place_h']:.2f} | {r['merge_h']:.2f} | {r['wall_h']:.2f} | "
+                    f"{r['cpu_node_h']:.1f} | {r['gpu_h']:.1f} | {r['rewrite_merge_h']:.2f} |"
                 )
 
 
@@ -335,6 +409,15 @@ def main() -> None:
     )
     p.add_argument(
         "--merge_only", action="store_true", help="time only the merge (no conversion, no planner)"
+    )
+    p.add_argument(
+        "--merge_methods",
+        nargs="+",
+        choices=MERGE_METHODS,
+        default=list(MERGE_METHODS),
+        help="merges timed side by side: files (rewrites rows), linked (rows linked, timing only), metadata "
+        "(rows placed ahead, then the final step), lerobot (LeRobot's aggregation); files and linked or "
+        "metadata for the cost model",
     )
     p.add_argument(
         "--plan_convert_ms",
@@ -371,6 +454,7 @@ def main() -> None:
                 merge=merge_cost_model(rows),
                 merge_threads=min(8, len(os.sched_getaffinity(0))),
                 source="--plan_convert_ms, --plan_plans_per_s and this run's merges",
+                place_s_per_frame=place_s_per_frame(rows),
             ),
             args.plan_shard_s,
         )
