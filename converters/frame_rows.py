@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import Counter, deque
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -29,7 +29,6 @@ from converters.mission import (
     image_size,
     reduction_factor,
 )
-from converters.reports import MissionReport
 from converters.teleop import TeleopConfig, teleop_samples
 from converters.writer_config import LabelFrameFn, WriterConfig
 from lerobot_limo import dataset_schema as schema
@@ -144,8 +143,27 @@ class FrameRows:
             if (item := pop()) is not None:
                 yield item
 
+    def batches(
+        self, frames: Iterable, mission: Mission, track, map_track, notes: Counter, drops: DropCounter
+    ) -> Iterator[list[FrameRow]]:
+        """The rows of ``frames`` (``(frame, images)`` in order), one list per batch of ``config.batch_size``.
+
+        Run by the writer's row stage, a thread of its own between the reader and the writer thread: the
+        poses, teleop labels, map crops and the labeller's plans of the next batches are made while the
+        writer thread adds and saves the current ones. Its notes and drops go to ``notes`` and ``drops``,
+        counters of its own (the writer merges them into the mission's report).
+        """
+        batch: list = []
+        for item in frames:
+            batch.append(item)
+            if len(batch) >= self.config.batch_size:
+                yield self.rows(batch, mission, track, map_track, notes, drops)
+                batch = []
+        if batch:
+            yield self.rows(batch, mission, track, map_track, notes, drops)
+
     def rows(
-        self, batch, mission: Mission, track, map_track, report: MissionReport, drops: DropCounter
+        self, batch, mission: Mission, track, map_track, notes: Counter, drops: DropCounter
     ) -> list[FrameRow]:
         """The rows of one batch of ``(frame, images)``, in order; frames without a pose are dropped."""
         cfg = self.config
@@ -164,11 +182,11 @@ class FrameRows:
         teleop = teleop_samples(track, stamps, ids, mission.name, self.teleop, cfg.max_pose_gap_s)
         for reason in teleop.reasons:
             if reason is not None:
-                report.notes[f"teleop slot empty: {reason}"] += 1
+                notes[f"teleop slot empty: {reason}"] += 1
 
         elevation = None
         if cfg.with_elevation or self.label_frame is not None:
-            elevation = self._elevation_batch(batch, stamps, map_track, report)
+            elevation = self._elevation_batch(batch, stamps, map_track, notes)
         n, slots = len(batch), 1 + self.geometric_goals_per_frame
         goals = np.zeros((n, slots, 3), dtype=np.float32)
         sources = np.full((n, slots), schema.SOURCE_EMPTY, dtype=np.int64)
@@ -177,7 +195,7 @@ class FrameRows:
         paths[:, schema.TELEOP_SLOT] = teleop.paths
         sources[teleop.valid, schema.TELEOP_SLOT] = schema.SOURCE_TELEOP
         if self.geometric_goals_per_frame > 0 and self.label_frame is not None:
-            self._label(elevation, goals, sources, paths, report)
+            self._label(elevation, goals, sources, paths, notes)
         self.timings["labels_and_maps_s"] += time.perf_counter() - t_start
 
         return [
@@ -213,7 +231,7 @@ class FrameRows:
                 "(LeRobot's timestamps are frame_index / fps)"
             )
 
-    def _elevation_batch(self, batch, stamps, map_track, report) -> np.ndarray:
+    def _elevation_batch(self, batch, stamps, map_track, notes: Counter) -> np.ndarray:
         n = len(batch)
         out = np.full((n, *schema.ELEVATION_SHAPE), np.nan, dtype=np.float32)
         map_poses, map_ok = (None, np.zeros(n, bool))
@@ -223,7 +241,7 @@ class FrameRows:
             if frame.elevation is None:
                 if frame.elevation_undecodable:
                     continue  # counted by the reader
-                report.notes["elevation unknown: no map within the tolerance"] += 1
+                notes["elevation unknown: no map within the tolerance"] += 1
                 continue
             emap = frame.elevation.get()
             if emap.robot_centric:
@@ -240,12 +258,12 @@ class FrameRows:
                     f"{map_track.source!r} ({map_track.frame_id!r}); set elevation.pose to a source in {emap.frame_id!r}"
                 )
             if not map_ok[k]:
-                report.notes["elevation unknown: no map-frame pose at the image time"] += 1
+                notes["elevation unknown: no map-frame pose at the image time"] += 1
                 continue
             out[k] = robot_centric_crop(emap.grid, map_poses[k])
         return out
 
-    def _label(self, elevation, goals, sources, paths, report) -> None:
+    def _label(self, elevation, goals, sources, paths, notes: Counter) -> None:
         k_geo = self.geometric_goals_per_frame
         t = time.perf_counter()
         geo_goals, geo_paths = self.label_frame(elevation)
@@ -258,7 +276,7 @@ class FrameRows:
                 f"({n}, {k_geo}, 3) and ({n}, {k_geo}, {schema.NUM_WAYPOINTS}, 3)"
             )
         filled = np.isfinite(geo_goals).all(-1) & np.isfinite(geo_paths).all((-1, -2))
-        report.notes["geometric slots left empty by the labeller"] += int((~filled).sum())
+        notes["geometric slots left empty by the labeller"] += int((~filled).sum())
         goals[:, 1:] = np.where(filled[..., None], geo_goals, 0.0)
         paths[:, 1:] = np.where(filled[..., None, None], geo_paths, 0.0)
         sources[:, 1:] = np.where(filled, schema.SOURCE_GEOMETRIC, schema.SOURCE_EMPTY)

@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import contextlib
+import logging
 import queue
 import threading
 import time
 from collections.abc import Callable, Iterator
+
+logger = logging.getLogger(__name__)
+
+_POLL_S = 0.2  # how often a blocked put or get looks at the stop flag
 
 
 class Prefetch:
@@ -14,6 +19,8 @@ class Prefetch:
 
     An exception in the thread is raised in the consumer at the point the item would have come; ``close()``
     stops the thread and closes its iterator (so bag readers are closed in the thread that opened them).
+    Stages chain: the iterator of one Prefetch may consume another (the conversion's reader, then its row
+    stage), and a consumer of a closed Prefetch stops instead of waiting for items that never come.
     """
 
     def __init__(self, make_iterator: Callable[[], Iterator], maxsize: int, name: str):
@@ -25,7 +32,7 @@ class Prefetch:
     def _put(self, item) -> bool:
         while not self._stop.is_set():
             try:
-                self._queue.put(item, timeout=0.2)
+                self._queue.put(item, timeout=_POLL_S)
                 return True
             except queue.Full:
                 continue
@@ -55,8 +62,14 @@ class Prefetch:
             self._thread.start()
         while True:
             t = time.perf_counter()
-            kind, value = self._queue.get()
-            self.wait_s += time.perf_counter() - t
+            try:
+                kind, value = self._queue.get(timeout=_POLL_S)
+            except queue.Empty:
+                if self._stop.is_set():  # closed: nothing more will come
+                    return
+                continue
+            finally:
+                self.wait_s += time.perf_counter() - t
             if kind == "item":
                 yield value
             elif kind == "end":
@@ -64,10 +77,19 @@ class Prefetch:
             else:
                 raise value
 
-    def close(self) -> None:
+    def close(self, join_timeout_s: float | None = None) -> None:
+        """Stop the thread and wait for it; with ``join_timeout_s``, wait at most that long.
+
+        A thread still inside a long call (a planner batch) when the timeout passes is left to finish that
+        call on its own: it is a daemon, it stops at its next item, and nothing it computes is used.
+        """
         self._stop.set()
         with contextlib.suppress(queue.Empty):
             while True:
                 self._queue.get_nowait()
         if self._thread.is_alive():
-            self._thread.join()
+            self._thread.join(join_timeout_s)
+            if self._thread.is_alive():
+                logger.debug(
+                    "%s still busy after %.1f s; left to stop on its own", self._thread.name, join_timeout_s
+                )

@@ -7,8 +7,10 @@ map (nearest map within the tolerance, else all NaN).
 
 Streaming and memory: records are read once, in time order, with bounded buffers, by a reader thread
 (:class:`converters.prefetch.Prefetch`) that runs up to ``prefetch_frames`` frames ahead of the writer;
-JPEGs are decoded at reduced size in a thread pool and batches become rows in
-:class:`converters.frame_rows.FrameRows`; video is encoded while frames are added, by
+JPEGs are decoded at reduced size in a thread pool; a row stage, a thread of its own, turns batches into
+rows (:class:`converters.frame_rows.FrameRows`: poses, teleop, map crops and the ``label_frame`` hook's
+plans) up to ``ROW_BATCHES_AHEAD`` batches ahead, so that the labeller plans while this thread adds and
+saves frames; video is encoded while frames are added, by
 :mod:`converters.lerobot_writing` (LeRobot's writer with a streaming encoder that never drops a frame, and
 cheaper exact stats). The only per-mission growth is LeRobot's episode buffer, capped by ``max_episode_frames`` (a longer segment continues in a new episode of
 the same mission).
@@ -44,7 +46,7 @@ from tqdm import tqdm
 
 from converters.frame_rows import FrameRow, FrameRows
 from converters.hub import dataset_card_text, load_limo_metadata, push_limo_dataset
-from converters.mission import AssemblyConfig, DropCounter, Frame, Mission, MissionError, assemble_frames
+from converters.mission import AssemblyConfig, DropCounter, Mission, MissionError, assemble_frames
 from converters.mission_split import MissionSplit
 from converters.prefetch import Prefetch
 from converters.reports import MissionReport, format_summary
@@ -78,6 +80,11 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
+
+#: Batches of rows the row stage (poses, teleop, map crops, geometric labels) may hold ahead of the writer
+#: thread: enough that the labeller never waits for the writer, few enough to bound the memory (a batch of
+#: 16 frames holds about 10 MB of images and maps).
+ROW_BATCHES_AHEAD = 4
 
 
 #: Signals that end a conversion cleanly (the partial folder is removed, an old dataset stays in place).
@@ -259,6 +266,7 @@ class LimoDatasetWriter:
         drops = DropCounter()
         read_drops = DropCounter()  # counted by the reader thread (a Counter is not safe to share)
         read_notes = Counter()  # likewise
+        row_drops, row_notes = DropCounter(), Counter()  # counted by the row stage's thread
         progress = tqdm(
             desc=f"{mission.name}",
             total=mission.expected_frames(self.assembly.key_camera),
@@ -295,25 +303,33 @@ class LimoDatasetWriter:
                     return self._rows.decoded(frames, pool, mission, read_drops, read_notes)
 
                 # Reading, assembling and decoding run in a thread ahead of this one: they go on while this
-                # thread reads the pose tracks, creates the dataset (LeRobot's imports), adds frames and
-                # saves episodes (LeRobot's stats and parquet writing are single-threaded).
+                # thread reads the pose tracks and creates the dataset (LeRobot's imports). Then a row
+                # stage (poses, teleop labels, map crops, the labeller's plans) runs in a second thread,
+                # batches ahead, while this one adds frames and saves episodes (LeRobot's stats and
+                # parquet writing are single-threaded): the labeller plans at its own rate.
                 reader = Prefetch(
                     decoded_frames, maxsize=cfg.prefetch_frames, name=f"limo-read-{mission.name}"
                 )
                 reader.start()
+                row_stage = None
                 try:
                     track = mission.pose_track()
                     map_track = mission.map_pose_track() if read_maps else None
-                    self._ensure_dataset()
-                    batch: list[tuple[Frame, dict[str, np.ndarray]]] = []
-                    for frame, images in reader:
-                        batch.append((frame, images))
-                        if len(batch) >= cfg.batch_size:
-                            self._write_batch(batch, mission, track, map_track, report, drops)
-                            batch = []
-                    if batch:
-                        self._write_batch(batch, mission, track, map_track, report, drops)
+                    self._ensure_dataset()  # before the first plan: the partial folder exists from here
+
+                    def row_batches(track=track, map_track=map_track):
+                        return self._rows.batches(reader, mission, track, map_track, row_notes, row_drops)
+
+                    row_stage = Prefetch(
+                        row_batches, maxsize=ROW_BATCHES_AHEAD, name=f"limo-rows-{mission.name}"
+                    )
+                    for rows in row_stage:
+                        self._write_rows(rows, report, drops)
                 finally:
+                    if row_stage is not None:
+                        # not waiting out a planner batch on an error or Ctrl-C (the stage writes nothing)
+                        row_stage.close(join_timeout_s=1.0)
+                        self.timings["wait_rows_s"] += row_stage.wait_s
                     reader.close()
                     self.timings["wait_reader_s"] += reader.wait_s
             self._close_segment(report, drops)
@@ -329,7 +345,9 @@ class LimoDatasetWriter:
             mission.close()
         report.dropped.update(drops)
         report.dropped.update(read_drops)
+        report.dropped.update(row_drops)
         report.notes.update(read_notes)
+        report.notes.update(row_notes)
         log = mission.read_log
         report.notes.update(log.counts)
         report.times.update({k: list(v) for k, v in log.times.items()})
@@ -361,10 +379,7 @@ class LimoDatasetWriter:
         logger.error("skipping mission %s: %s", name, error)
         return report
 
-    def _write_batch(
-        self, batch, mission: Mission, track, map_track, report: MissionReport, drops: DropCounter
-    ) -> None:
-        rows = self._rows.rows(batch, mission, track, map_track, report, drops)
+    def _write_rows(self, rows: list[FrameRow], report: MissionReport, drops: DropCounter) -> None:
         t_add = time.perf_counter()
         for row in rows:
             self._add(row, report, drops)
