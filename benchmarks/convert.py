@@ -6,6 +6,9 @@ Usage::
     # the target as stated: a 10-minute mission, writer alone and limo-convert end to end
     flock /tmp/limo-bench.lock .venv/bin/python benchmarks/convert.py --durations 600 --repeats 3 \
         --configs elevation cli --skip_micro
+    # the labeller inside the conversion against the labeller alone on the same maps, in one process
+    flock /tmp/limo-bench.lock .venv/bin/python benchmarks/convert.py --durations 20 --repeats 3 \
+        --configs geometric --goals_per_frame 2 --threads 2 --skip_micro
 
 Missions are generated once with lerobot_limo/sim (not timed) and cached under --work_dir. Each
 conversion runs in a fresh subprocess (so its peak RSS is its own) through the same writer the CLI uses;
@@ -14,13 +17,17 @@ command with its defaults (startup, imports, metadata and summary included).
 Reported per configuration: median wall time and frames/s, the ratio to real time (input at 10 Hz), CPU
 milliseconds per frame (all threads: the cost independent of how many cores the shared machine gives us),
 peak RSS and the RSS of the imports alone, and the wall time of each stage (wait_decode_s in the reader thread,
-the others in the writer thread).
+labels_and_maps_s and label_frame_s in the row stage, the others in the writer thread).
+``geometric`` converts the mission once without labels (not timed), labels its stored maps with the default
+planner alone, batch by batch as the writer calls it, then converts it again with the labeller hooked in:
+plans per labeller second alone and inside the pipeline, and plans per conversion second.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -29,12 +36,46 @@ import time
 from pathlib import Path
 
 
+def _labeller(args):
+    """The geometric labeller of ``--configs geometric``: default planner, ``--goals_per_frame`` goals."""
+    from lerobot_limo.planning.config import PlannerConfig
+    from lerobot_limo.planning.labeller import GeometricLabeller
+
+    return GeometricLabeller(args.goals_per_frame, seed=0, planner_config=PlannerConfig(), device=args.device)
+
+
+def _label_alone(args, dataset: Path) -> dict:
+    """The labeller alone on the maps of ``dataset``, batch by batch as the writer calls it (one thread)."""
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    from converters.to_lerobot import WriterConfig
+
+    maps = []
+    for path in sorted((dataset / "data").glob("*/*.parquet")):
+        column = pq.read_table(path, columns=["observation.elevation"]).column(0).combine_chunks().storage
+        maps.append(column.flatten().flatten().to_numpy(zero_copy_only=False).reshape(-1, 200, 200))
+    maps = np.concatenate(maps)
+    batch = WriterConfig().batch_size
+    labeller = _labeller(args)
+    wall = time.perf_counter()
+    for start in range(0, len(maps), batch):
+        labeller(maps[start : start + batch])
+    wall = time.perf_counter() - wall
+    s = labeller.summary
+    return {"plans": s.plans, "wall_s": wall, "plans_per_s": s.plans / wall, "labeller_s": s.seconds}
+
+
 def _worker(args) -> None:
     rss_imports = 0.0
     from converters.grandtour_bags import GrandTourBagMission
     from converters.grandtour_zarr import GrandTourZarrMission
     from converters.to_lerobot import LimoDatasetWriter, WriterConfig
 
+    if args.goals_per_frame:
+        import torch
+
+        torch.set_num_threads(args.threads)  # thread counts are the benchmark's to set, not the library's
     rss_imports = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out = Path(args.out)
     cfg = WriterConfig(
@@ -43,26 +84,49 @@ def _worker(args) -> None:
         decode_workers=args.decode_workers,
         encoder_threads=args.encoder_threads,
     )
+    reader = GrandTourZarrMission if args.source == "zarr" else GrandTourBagMission
+    alone = None
+    if args.goals_per_frame:  # first the planner alone on this mission's maps, then in the pipeline
+        with LimoDatasetWriter("bench/maps", out, cfg, overwrite=True, show_progress=False) as writer:
+            writer.add_mission(reader(Path(args.worker)))
+        alone = _label_alone(args, out)
+    labeller = _labeller(args) if args.goals_per_frame else None
     wall, cpu, main_cpu = time.perf_counter(), time.process_time(), time.thread_time()
-    with LimoDatasetWriter("bench/convert", out, cfg, overwrite=True, show_progress=False) as writer:
-        reader = GrandTourZarrMission if args.source == "zarr" else GrandTourBagMission
+    with LimoDatasetWriter(
+        "bench/convert",
+        out,
+        cfg,
+        overwrite=True,
+        show_progress=False,
+        geometric_goals_per_frame=args.goals_per_frame,
+        label_frame=labeller,
+    ) as writer:
         report = writer.add_mission(reader(Path(args.worker)))
     wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     main_cpu = time.thread_time() - main_cpu
-    print(
-        json.dumps(
-            {
-                "frames": report.frames_kept,
-                "episodes": report.episodes,
-                "wall_s": wall,
-                "cpu_s": cpu,
-                "main_thread_cpu_s": main_cpu,
-                "rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                "rss_imports_mb": rss_imports,
-                "timings_s": dict(writer.timings),
-            }
-        )
-    )
+    result = {
+        "frames": report.frames_kept,
+        "episodes": report.episodes,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "main_thread_cpu_s": main_cpu,
+        "rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "rss_imports_mb": rss_imports,
+        "timings_s": dict(writer.timings),
+    }
+    if labeller is not None:
+        s = labeller.summary
+        result["labelling"] = {
+            "alone": alone,
+            "in_pipeline": {
+                "plans": s.plans,
+                "labeller_s": s.seconds,
+                "plans_per_labeller_s": s.plans / s.seconds,
+                "plans_per_conversion_s": s.plans / wall,
+            },
+            "load_1min": os.getloadavg()[0],
+        }
+    print(json.dumps(result))
 
 
 def _cli_child(argv: list[str]) -> None:
@@ -167,11 +231,20 @@ def main() -> None:
     parser.add_argument("--encoder_threads", type=int, default=None)
     parser.add_argument("--with_elevation", type=lambda s: s.lower() in ("1", "true", "yes"), default=True)
     parser.add_argument(
+        "--goals_per_frame",
+        type=int,
+        default=2,
+        help="K geometric goals per frame of the geometric config (default planner, fast mode)",
+    )
+    parser.add_argument("--threads", type=int, default=2, help="torch threads of the geometric config")
+    parser.add_argument("--device", default="cpu", help="where the geometric config plans (cpu, cuda)")
+    parser.add_argument(
         "--configs",
         nargs="+",
         default=["elevation", "no_elevation", "elevation_ep3000"],
         help="elevation (the default writer), no_elevation, elevation_ep3000, zarr (elevation, from the zarr "
-        "layout), cli (limo-convert end to end)",
+        "layout), cli (limo-convert end to end), geometric (elevation with --goals_per_frame MPPI goals per "
+        "frame: the labeller alone on the mission's maps, then inside the conversion, in one process)",
     )
     parser.add_argument("--skip_micro", action="store_true", help="skip the per-stage micro timings")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
@@ -194,7 +267,10 @@ def main() -> None:
         "no_elevation": ["--with_elevation", "false", "--max_episode_frames", "3000"],
         "elevation": ["--with_elevation", "true", "--max_episode_frames", "500"],
         "zarr": ["--with_elevation", "true", "--max_episode_frames", "500", "--source", "zarr"],
+        "geometric": ["--with_elevation", "true", "--max_episode_frames", "500"],
     }
+    geometric = ["--goals_per_frame", str(args.goals_per_frame), "--threads", str(args.threads)]
+    geometric += ["--device", args.device]
     rows = []
     for name in args.configs:
         for duration, bag_dir in missions.items():
@@ -215,6 +291,7 @@ def main() -> None:
                     "--decode_workers",
                     str(args.decode_workers),
                     *presets[name],
+                    *(geometric if name == "geometric" else ["--goals_per_frame", "0"]),
                 ]
                 proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
                 if proc.returncode != 0:
@@ -235,6 +312,8 @@ def main() -> None:
                 "rss_imports_mb": runs[0]["rss_imports_mb"],
                 "stage_wall_s": {k: round(v, 2) for k, v in runs[0]["timings_s"].items()},
             }
+            if name == "geometric":
+                row["labelling"] = [r["labelling"] for r in runs]
             rows.append(row)
             print(json.dumps(row), flush=True)
     print(
