@@ -5,21 +5,18 @@ the image time (``observation.state``, interpolated), the teleop sample in goal 
 goals in slots 1..K (filled by a ``label_frame`` hook, batched over frames), and the robot-centric elevation
 map (nearest map within the tolerance, else all NaN).
 
-Streaming and memory: records are read once, in time order, with bounded buffers, by a reader thread
-(:class:`converters.prefetch.Prefetch`) that runs up to ``prefetch_frames`` frames ahead of the writer;
-JPEGs are decoded at reduced size in a thread pool and batches become rows in
-:class:`converters.frame_rows.FrameRows`; video is encoded while frames are added, by
-:mod:`converters.lerobot_writing` (LeRobot's writer with a streaming encoder that never drops a frame, and
-cheaper exact stats). The only per-mission growth is LeRobot's episode buffer, capped by ``max_episode_frames`` (a longer segment continues in a new episode of
-the same mission, cut on a time grid of the recording's clock: `WriterConfig.max_episode_frames`).
+Streaming and memory: a reader thread (:class:`converters.prefetch.Prefetch`) reads records once, in time
+order, up to ``prefetch_frames`` frames ahead, decoding JPEGs at reduced size in a pool; a row stage thread
+(:class:`converters.frame_rows.FrameRows`: poses, teleop, map crops, the ``label_frame`` plans) runs
+``ROW_BATCHES_AHEAD`` batches ahead, so the labeller plans while this thread adds and saves frames; video is
+encoded as frames are added (:mod:`converters.lerobot_writing`). Per mission only LeRobot's episode buffer
+grows, capped by ``max_episode_frames`` (longer segments are cut on a time grid of the recording's clock).
 
 Safety: everything is written to ``.<name>.partial`` beside the target and renamed onto the target only
 after ``finalize()``; an exception or Ctrl-C removes the partial folder, so the target never holds a
 half-written dataset. An existing target is refused unless ``overwrite=True``.
 
-This module owns the episodes and the files; its configuration is
-:class:`converters.writer_config.WriterConfig`, its per-mission reports :mod:`converters.reports`, the upload
-:mod:`converters.hub`.
+Configuration: `converters.writer_config.WriterConfig`; reports `converters.reports`; upload `converters.hub`.
 
 Extra metadata: ``meta/limo.json`` (schema version, goal slots, per-episode mission, split, segment and time
 range, per-mission source, topics and counts) and ``meta/limo_frames.parquet`` (per frame: episode, frame
@@ -47,7 +44,6 @@ from converters.hub import dataset_card_text, load_limo_metadata, push_limo_data
 from converters.mission import (
     AssemblyConfig,
     DropCounter,
-    Frame,
     Mission,
     MissionError,
     TimeWindow,
@@ -88,6 +84,11 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
+
+#: Batches of rows the row stage (poses, teleop, map crops, geometric labels) may hold ahead of the writer
+#: thread: enough that the labeller never waits for the writer, few enough to bound the memory (a batch of
+#: 16 frames holds about 10 MB of images and maps).
+ROW_BATCHES_AHEAD = 4
 
 
 #: Signals that end a conversion cleanly (the partial folder is removed, an old dataset stays in place).
@@ -189,14 +190,8 @@ class LimoDatasetWriter:
         self._segment_index = 0
         self._cell_origin = 0.0
         self._current: tuple[str, str] | None = None
-        self._rows = FrameRows(
-            self.config,
-            self.teleop,
-            self.assembly.key_camera,
-            self.geometric_goals_per_frame,
-            self.label_frame,
-            self.timings,
-        )
+        key, k = self.assembly.key_camera, self.geometric_goals_per_frame
+        self._rows = FrameRows(self.config, self.teleop, key, k, self.label_frame, self.timings)
 
     @property
     def num_goal_slots(self) -> int:
@@ -261,11 +256,13 @@ class LimoDatasetWriter:
     ) -> MissionReport:
         """Convert one mission into one or more episodes (contiguous segments). Returns its report.
         ``window`` (cells of ``config.episode_cell_s``): only its frames (`lerobot_limo.scaleout.windows`)."""
-        if window is not None and window.cell_s != self.config.episode_cell_s:
-            raise ValueError(f"time window on a {window.cell_s} s grid; episodes are cut every {self.config.episode_cell_s} s")
+        cfg = self.config
+        if window is not None and window.cell_s != cfg.episode_cell_s:
+            raise ValueError(
+                f"a {window.cell_s} s window grid; episodes are cut every {cfg.episode_cell_s} s"
+            )
         if self._finalized:
             raise RuntimeError("the writer is finalized; create a new one")
-        cfg = self.config
         report = MissionReport(mission=mission.name, split=split)
         self.reports.append(report)
         if mission.name in self._missions:
@@ -275,6 +272,7 @@ class LimoDatasetWriter:
         drops = DropCounter()
         read_drops = DropCounter()  # counted by the reader thread (a Counter is not safe to share)
         read_notes = Counter()  # likewise
+        row_drops, row_notes = DropCounter(), Counter()  # counted by the row stage's thread
         progress = tqdm(
             desc=f"{mission.name}",
             total=mission.expected_frames(self.assembly.key_camera),
@@ -317,26 +315,32 @@ class LimoDatasetWriter:
                     )
                     return self._rows.decoded(frames, pool, mission, read_drops, read_notes)
 
-                # Reading, assembling and decoding run in a thread ahead of this one: they go on while this
-                # thread reads the pose tracks, creates the dataset (LeRobot's imports), adds frames and
-                # saves episodes (LeRobot's stats and parquet writing are single-threaded).
+                # Reading and decoding go on while this thread reads the pose tracks and creates the
+                # dataset; the row stage (incl. the labeller) runs batches ahead while this one adds frames
+                # and saves episodes (LeRobot's stats and parquet writing are single-threaded).
                 reader = Prefetch(
                     decoded_frames, maxsize=cfg.prefetch_frames, name=f"limo-read-{mission.name}"
                 )
                 reader.start()
+                row_stage = None
                 try:
                     track = mission.pose_track()
                     map_track = mission.map_pose_track() if read_maps else None
-                    self._ensure_dataset()
-                    batch: list[tuple[Frame, dict[str, np.ndarray]]] = []
-                    for frame, images in reader:
-                        batch.append((frame, images))
-                        if len(batch) >= cfg.batch_size:
-                            self._write_batch(batch, mission, track, map_track, report, drops)
-                            batch = []
-                    if batch:
-                        self._write_batch(batch, mission, track, map_track, report, drops)
+                    self._ensure_dataset()  # before the first plan: the partial folder exists from here
+
+                    def row_batches(track=track, map_track=map_track):
+                        return self._rows.batches(reader, mission, track, map_track, row_notes, row_drops)
+
+                    row_stage = Prefetch(
+                        row_batches, maxsize=ROW_BATCHES_AHEAD, name=f"limo-rows-{mission.name}"
+                    )
+                    for rows in row_stage:
+                        self._write_rows(rows, report, drops)
                 finally:
+                    if row_stage is not None:
+                        # not waiting out a planner batch on an error or Ctrl-C (the stage writes nothing)
+                        row_stage.close(join_timeout_s=1.0)
+                        self.timings["wait_rows_s"] += row_stage.wait_s
                     reader.close()
                     self.timings["wait_reader_s"] += reader.wait_s
             self._close_segment(report, drops)
@@ -350,11 +354,11 @@ class LimoDatasetWriter:
             progress.close()
             camera_infos = self._camera_infos(mission)
             mission.close()
-        report.dropped.update(drops)
-        report.dropped.update(read_drops)
-        report.notes.update(read_notes)
         log = mission.read_log
-        report.notes.update(log.counts)
+        for counter in (drops, read_drops, row_drops):
+            report.dropped.update(counter)
+        for notes in (read_notes, row_notes, log.counts):
+            report.notes.update(notes)
         report.times.update({k: list(v) for k, v in log.times.items()})
         windowed = window is not None and not window.whole  # reads a part: the scale-out checks the count
         expected = None if windowed else mission.expected_frames(self.assembly.key_camera)
@@ -388,10 +392,7 @@ class LimoDatasetWriter:
         logger.error("skipping mission %s: %s", name, error)
         return report
 
-    def _write_batch(
-        self, batch, mission: Mission, track, map_track, report: MissionReport, drops: DropCounter
-    ) -> None:
-        rows = self._rows.rows(batch, mission, track, map_track, report, drops)
+    def _write_rows(self, rows: list[FrameRow], report: MissionReport, drops: DropCounter) -> None:
         t_add = time.perf_counter()
         for row in rows:
             self._add(row, report, drops)
