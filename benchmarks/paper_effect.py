@@ -82,6 +82,13 @@ class PaperEffectConfig:
         planner_population / planner_iterations: MPPI samples and iterations for the labels and the oracle
             (released planner: 512 and 15; lowered for a CPU budget).
         train_steps / batch_size / learning_rate: lerobot-train settings (one-cycle schedule to this peak).
+        train_episodes: train on the first n training missions only (0: all ``train_missions``): the
+            frames-per-seed ablation on the same dataset.
+        train_flags: extra lerobot-train flags for every trained policy, for ablations of LimoConfig fields
+            outside ``backbone`` (e.g. ``['--policy.path_velocity_loss_weight=0']``,
+            ``['--policy.use_amp=true']``).
+        train_d_tel: also train the D_TEL policy (K = 0); false trains only the K > 0 policies (ablations
+            that only need D_AUG; the per-seed orderings need both).
         eval_frame_stride: evaluate every n-th held-out frame.
         closed_loop_episodes: closed-loop episodes per trained policy and for the straight line (0: skip the
             stage).
@@ -111,6 +118,9 @@ class PaperEffectConfig:
     train_steps: int = 800
     batch_size: int = 8
     learning_rate: float = 1e-3
+    train_episodes: int = 0
+    train_flags: list[str] = field(default_factory=list)
+    train_d_tel: bool = True
     eval_frame_stride: int = 1
     closed_loop_episodes: int = 20
     closed_loop_planner_episodes: int = 10
@@ -134,13 +144,20 @@ class PaperEffectConfig:
             raise ValueError(f"--ablation_goals {bad} outside 0..goals_per_frame={self.goals_per_frame}")
         if self.train_steps < 2:
             raise ValueError(f"--train_steps must be >= 2 (one-cycle schedule), got {self.train_steps}")
+        if not 0 <= self.train_episodes <= self.train_missions:
+            raise ValueError(
+                f"--train_episodes must be in 0..train_missions={self.train_missions}, got {self.train_episodes}"
+            )
+        bad = [f for f in self.train_flags if not f.startswith("--") or "=" not in f]
+        if bad:
+            raise ValueError(f"--train_flags {bad}: expected lerobot-train flags like '--policy.field=value'")
 
     @property
     def trained_goals(self) -> list[int]:
         """Geometric goals per frame of every trained policy, in training order: 0 (D_TEL) and K (D_AUG)
         first, so an interrupted run already has the main comparison, then the rest of the ablation."""
         rest = sorted(set(self.ablation_goals) - {0, self.goals_per_frame})
-        return [0, self.goals_per_frame, *rest]
+        return [0, self.goals_per_frame, *rest] if self.train_d_tel else [self.goals_per_frame, *rest]
 
 
 def policy_name(k: int, cfg: PaperEffectConfig) -> str:
@@ -299,12 +316,15 @@ def train(cfg: PaperEffectConfig, seed: int, k: int, dataset: dict, folder: Path
     """One lerobot-train run on D_TEL (k = 0) or teleop + the first k geometric slots per frame."""
     sources = "[teleop]" if k == 0 else "[teleop, geometric]"
     run_dir = folder / "run"
+    episodes = dataset["episodes"]["train"]
+    if cfg.train_episodes:
+        episodes = episodes[: cfg.train_episodes]
     command = [
         str(Path(sys.executable).with_name("lerobot-train")),
         "--policy.type=limo",
         f"--dataset.repo_id={REPO_ID}",
         f"--dataset.root={dataset['root']}",
-        f"--dataset.episodes=[{', '.join(str(e) for e in dataset['episodes']['train'])}]",
+        f"--dataset.episodes=[{', '.join(str(e) for e in episodes)}]",
         f"--output_dir={run_dir}",
         f"--job_name=paper_effect_s{seed}_k{k}",
         f"--policy.device={cfg.device}",
@@ -319,6 +339,7 @@ def train(cfg: PaperEffectConfig, seed: int, k: int, dataset: dict, folder: Path
         f"--save_freq={cfg.train_steps}",
         f"--log_freq={max(cfg.train_steps // 10, 1)}",
         f"--seed={seed}",
+        *cfg.train_flags,
     ]
     if 0 < k < cfg.goals_per_frame:
         command.append(f"--policy.train_geometric_goals_per_frame={k}")
@@ -542,17 +563,36 @@ def aggregate_closed_loop(per_seed: dict) -> dict:
     return {method: {metric: spread(v) for metric, v in ms.items()} for method, ms in out.items()}
 
 
+SPL_MARGIN_POINTS = 10.0  # issue 19: D_AUG-trained at least this many SPL points above D_TEL-trained
+CLOSED_LOOP_COLLISION_RATIO = 0.6  # issue 19: D_AUG-trained collides on at most this share of the line's
+
+
 def hypothesis_checks(ev: dict) -> dict:
-    """The paper's ordering on D_AUG goals, for one seed's evaluation."""
+    """The paper's ordering for one seed: open loop on D_AUG goals (D_AUG-trained above D_TEL-trained, by
+    ``SPL_MARGIN_POINTS`` too; at least the straight line's SPL with fewer collisions) and, where the seed
+    has a closed loop, D_AUG-trained colliding on at most ``CLOSED_LOOP_COLLISION_RATIO`` of the straight
+    line's episodes with at least its success."""
     aug = ev["goal_sets"]["d_aug"]["methods"]
     d_aug, d_tel, line = aug.get("limo_d_aug"), aug.get("limo_d_tel"), aug.get("straight_line")
     if not (d_aug and d_tel and line):
         return {}
-    return {
+    checks = {
         "d_aug_spl_above_d_tel": d_aug["spl"] > d_tel["spl"],
+        f"d_aug_spl_{SPL_MARGIN_POINTS:.0f}_points_above_d_tel": d_aug["spl"]
+        >= d_tel["spl"] + SPL_MARGIN_POINTS,
         "d_aug_spl_at_least_straight_line": d_aug["spl"] >= line["spl"],
         "d_aug_fewer_collisions_than_straight_line": d_aug["collision"] < line["collision"],
     }
+    closed = ev.get("closed_loop", {}).get("methods", {})
+    cl_aug, cl_line = closed.get("limo_d_aug"), closed.get("straight_line")
+    if cl_aug and cl_line:
+        checks[f"closed_loop_d_aug_collisions_at_most_{CLOSED_LOOP_COLLISION_RATIO}x_straight_line"] = (
+            cl_aug["collision_pct"] <= CLOSED_LOOP_COLLISION_RATIO * cl_line["collision_pct"]
+        )
+        checks["closed_loop_d_aug_success_at_least_straight_line"] = (
+            cl_aug["success_pct"] >= cl_line["success_pct"]
+        )
+    return checks
 
 
 def _cell(stats: dict, metric: str) -> str:
@@ -701,6 +741,11 @@ def run_seed(cfg: PaperEffectConfig, seed: int, bar) -> tuple[dict, dict]:
             "lr": cfg.learning_rate,
             "backbone": asdict(cfg.backbone),
         }
+        # Only when set, so that runs from before these options keep their fingerprints (and are reused).
+        if cfg.train_episodes:
+            train_settings["train_episodes"] = cfg.train_episodes
+        if cfg.train_flags:
+            train_settings["train_flags"] = list(cfg.train_flags)
         s_train = Stage(base / f"train_k{k}", train_settings)
         done = run_stage(
             s_train,

@@ -4,8 +4,9 @@ The step is lerobot-train's own (lerobot/scripts/lerobot_train.py, 0.6.1): a bat
 over the LeRobotDataset (video decoding happens here), the LiMo preprocessor, ``policy.forward`` under the
 autocast Accelerate uses for ``--policy.use_amp=true`` (bf16 on a CPU), backward, gradient clipping and the
 AdamW step. Each stage is timed separately; the forward pass is split into the backbone (DINOv2) and the
-rest (goal tokens, decoder, loss) with forward hooks. fp32 and bf16 run round-robin on the same batches,
-so load from other processes hits both alike; medians per stage.
+rest (goal tokens, decoder, loss) with forward hooks. Every case (precision x DataLoader workers) runs
+round-robin, so load from other processes hits all alike; medians per stage. fp32 and bf16 share batches
+of one loader.
 
 bf16 is timed as bf16 also on a CPU that only emulates it (``LIMO_CPU_BF16=force``; plain use_amp falls
 back to fp32 there, lerobot_limo/cpu_features.py), and the report names the CPU's bf16 flags.
@@ -16,7 +17,8 @@ back to fp32 there, lerobot_limo/cpu_features.py), and the report names the CPU'
     .venv/bin/limo-convert --source.type=grandtour_bags --source.path=/tmp/tt/synth/bags \\
         --repo_id=local/tt --root=/tmp/tt/dataset --geometric.goals_per_frame=4 \\
         --writer.image_height=112 --writer.image_width=168 --writer.fps=3
-    PYTHONPATH=. .venv/bin/python benchmarks/train_throughput.py --root=/tmp/tt/dataset --network=small
+    PYTHONPATH=. .venv/bin/python benchmarks/train_throughput.py --root=/tmp/tt/dataset --network=small \\
+        --num_workers 0 1
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ def small_network() -> dict:
     return asdict(DemoPolicyConfig())
 
 
-def build(root: Path, network: str, batch_size: int, num_workers: int):
+def build(root: Path, network: str, batch_size: int, workers: list[int]):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from lerobot.policies.factory import make_pre_post_processors
     from lerobot.utils.feature_utils import dataset_to_policy_features
@@ -63,11 +65,19 @@ def build(root: Path, network: str, batch_size: int, num_workers: int):
     config = LimoConfig(device="cpu", input_features=inputs, output_features=outputs, **overrides)
     policy = LimoPolicy(config).train()
     preprocessor, _ = make_pre_post_processors(config, dataset_stats=dataset.meta.stats)
-    loader = torch.utils.data.DataLoader(
-        dataset, batch_size=batch_size, shuffle=True, num_workers=num_workers, drop_last=True
-    )
+    loaders = {
+        n: torch.utils.data.DataLoader(
+            dataset,
+            batch_size=batch_size,
+            shuffle=True,
+            num_workers=n,
+            drop_last=True,
+            persistent_workers=n > 0,
+        )
+        for n in workers
+    }
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=config.optimizer_lr)
-    return dataset, policy, preprocessor, loader, optimizer
+    return dataset, policy, preprocessor, loaders, optimizer
 
 
 class BackboneTimer:
@@ -122,52 +132,70 @@ def main() -> None:
     parser.add_argument("--root", type=Path, required=True, help="a LiMo dataset (limo-convert's output)")
     parser.add_argument("--network", choices=("small", "default"), default="small", help="demo's or paper's")
     parser.add_argument("--batch_size", type=int, default=8)
-    parser.add_argument("--num_workers", type=int, default=0, help="DataLoader workers (0: decode inline)")
-    parser.add_argument("--steps", type=int, default=12, help="timed steps per precision")
+    parser.add_argument(
+        "--num_workers",
+        type=int,
+        nargs="+",
+        default=[0],
+        help="DataLoader workers (0: decode inline); several values are timed side by side, e.g. 0 1",
+    )
+    parser.add_argument(
+        "--precisions",
+        nargs="+",
+        choices=("fp32", "bf16"),
+        default=["fp32", "bf16"],
+        help="timed side by side",
+    )
+    parser.add_argument("--steps", type=int, default=12, help="timed steps per case")
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    from lerobot_limo.cpu_features import cpu_bf16_description
+    from lerobot_limo.cpu_features import cpu_bf16_description, cpu_flags
 
-    dataset, policy, preprocessor, loader, optimizer = build(
+    dataset, policy, preprocessor, loaders, optimizer = build(
         args.root, args.network, args.batch_size, args.num_workers
     )
     backbone = BackboneTimer(policy.model.backbone)
-    batches = endless(loader)
-    results: dict[str, dict[str, list[float]]] = {"fp32": defaultdict(list), "bf16": defaultdict(list)}
+    batches = {n: endless(loader) for n, loader in loaders.items()}
+    cases = [(p, n) for n in args.num_workers for p in args.precisions]
+    results: dict[tuple, dict[str, list[float]]] = {case: defaultdict(list) for case in cases}
     for i in range(args.warmup + args.steps):
-        for name in ("fp32", "bf16"):
-            times = step(policy, preprocessor, batches, optimizer, name == "bf16", backbone)
+        for precision, workers in cases:
+            times = step(policy, preprocessor, batches[workers], optimizer, precision == "bf16", backbone)
             if i >= args.warmup:
                 for stage, seconds in times.items():
-                    results[name][stage].append(seconds)
+                    results[(precision, workers)][stage].append(seconds)
 
     load = os.getloadavg()[0]
     params = sum(p.numel() for p in policy.parameters())
     trainable = sum(p.numel() for p in policy.get_optim_params())
+    flags = sorted(cpu_flags() & {"avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile", "avx512_vnni"})
     print(
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, CPU bf16: "
-        f"{cpu_bf16_description()}, torch {torch.__version__}, {args.threads} threads, 1-min load {load:.1f}; "
-        f"network {args.network} ({params / 1e6:.2f} M parameters, {trainable / 1e6:.2f} M trained), "
-        f"images {tuple(policy.config.image_size)}, batch {args.batch_size}, {args.num_workers} workers, "
-        f"{len(dataset)} frames; {args.steps} steps per precision after {args.warmup} warm-up, round-robin, medians"
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, CPU flags "
+        f"{' '.join(flags) or '-'}, CPU bf16: {cpu_bf16_description()}, torch {torch.__version__}, "
+        f"{args.threads} threads, 1-min load {load:.1f}; network {args.network} ({params / 1e6:.2f} M parameters, "
+        f"{trainable / 1e6:.2f} M trained), images {tuple(policy.config.image_size)}, batch {args.batch_size}, "
+        f"{len(dataset)} frames; {args.steps} steps per case after {args.warmup} warm-up, round-robin, medians"
     )
-    print("| stage | fp32 ms | bf16 ms | fp32 share | bf16 / fp32 |")
-    print("|---|---|---|---|---|")
-    medians = {n: {s: statistics.median(r[s]) * 1e3 for s in STAGES} for n, r in results.items()}
-    total = {n: sum(m.values()) for n, m in medians.items()}
+    names = [f"{p}, {n} workers" for p, n in cases]
+    medians = {c: {s: statistics.median(r[s]) * 1e3 for s in STAGES} for c, r in results.items()}
+    total = {c: sum(m.values()) for c, m in medians.items()}
+    first = cases[0]
+    print("| stage | " + " | ".join(f"{n} ms" for n in names) + f" | share ({names[0]}) |")
+    print("|---|" + "---|" * (len(cases) + 1))
     for stage in STAGES:
-        fp32, bf16 = medians["fp32"][stage], medians["bf16"][stage]
-        ratio = f"{bf16 / fp32:.2f}" if fp32 > 0.05 else "-"
-        print(f"| {stage} | {fp32:.1f} | {bf16:.1f} | {100 * fp32 / total['fp32']:.0f} % | {ratio} |")
-    print(
-        f"| **step** | **{total['fp32']:.1f}** | **{total['bf16']:.1f}** | 100 % | "
-        f"**{total['bf16'] / total['fp32']:.2f}** |"
-    )
-    for name in ("fp32", "bf16"):
-        print(f"{name}: {1e3 * args.batch_size / total[name]:.1f} training samples/s")
+        cells = [f"{medians[c][stage]:.1f}" for c in cases]
+        print(
+            f"| {stage} | " + " | ".join(cells) + f" | {100 * medians[first][stage] / total[first]:.0f} % |"
+        )
+    print("| **step** | " + " | ".join(f"**{total[c]:.1f}**" for c in cases) + " | 100 % |")
+    for case, name in zip(cases, names, strict=True):
+        print(
+            f"{name}: {1e3 * args.batch_size / total[case]:.2f} training samples/s "
+            f"(step time {total[case] / total[first]:.2f}x {names[0]}'s)"
+        )
 
 
 if __name__ == "__main__":

@@ -1,0 +1,141 @@
+"""benchmarks/paper_effect.py's ablation options (train_episodes, train_flags, train_d_tel) and the per-seed
+orderings of issue 19 (SPL margin over D_TEL, closed-loop collisions against the straight line)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def pe():
+    spec = importlib.util.spec_from_file_location(
+        "paper_effect_under_test", ROOT / "benchmarks" / "paper_effect.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    yield module
+    sys.modules.pop(spec.name, None)
+
+
+def _train_command(pe, tmp_path, monkeypatch, **options) -> list[str]:
+    cfg = pe.PaperEffectConfig(output_dir=tmp_path, train_missions=3, **options)
+    seen = {}
+
+    def fake_run(command, env, log_path, steps, desc, progress):
+        seen["command"] = command
+        log_path.write_text("")
+        return 0
+
+    monkeypatch.setattr(pe, "_run_logged", fake_run)
+    dataset = {"root": str(tmp_path / "ds"), "episodes": {"train": [0, 1, 2], "test": [3]}}
+    pe.train(cfg, 0, cfg.goals_per_frame, dataset, tmp_path)
+    return seen["command"]
+
+
+def test_train_episodes_and_flags_reach_lerobot_train(pe, tmp_path, monkeypatch):
+    default = _train_command(pe, tmp_path, monkeypatch)
+    assert "--dataset.episodes=[0, 1, 2]" in default
+    ablated = _train_command(
+        pe, tmp_path, monkeypatch, train_episodes=2, train_flags=["--policy.path_velocity_loss_weight=0"]
+    )
+    assert "--dataset.episodes=[0, 1]" in ablated
+    assert ablated[-1] == "--policy.path_velocity_loss_weight=0"
+    assert set(ablated) - set(default) == {
+        "--dataset.episodes=[0, 1]",
+        "--policy.path_velocity_loss_weight=0",
+    }
+
+
+def test_train_d_tel_false_trains_only_the_geometric_policies(pe, tmp_path):
+    cfg = pe.PaperEffectConfig(output_dir=tmp_path, ablation_goals=[0, 4, 10], train_d_tel=False)
+    assert cfg.trained_goals == [10, 4]
+    assert pe.PaperEffectConfig(output_dir=tmp_path, ablation_goals=[0, 4, 10]).trained_goals == [0, 10, 4]
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"train_episodes": 5}, "--train_episodes must be in 0..train_missions=4"),
+        ({"train_flags": ["policy.use_amp=true"]}, "--train_flags"),
+        ({"train_flags": ["--policy.use_amp"]}, "--train_flags"),
+    ],
+)
+def test_bad_ablation_options_are_one_clear_error(pe, tmp_path, options, message):
+    with pytest.raises(ValueError, match=message.replace("[", r"\[").replace(".", r"\.")):
+        pe.PaperEffectConfig(output_dir=tmp_path, **options)
+
+
+def test_default_options_keep_earlier_fingerprints(pe, tmp_path):
+    # A run started before the ablation options existed must still be reused stage by stage: the train
+    # stage's settings gain keys only when an option is set.
+    captured = []
+    real_stage = pe.Stage
+
+    class Recording(real_stage):
+        def __init__(self, folder, settings):
+            captured.append((Path(folder).name, settings))
+            super().__init__(folder, settings)
+
+        def done(self):
+            return {"result": {}, "seconds": 0}  # every stage "already done": nothing runs
+
+    cfg = pe.PaperEffectConfig(output_dir=tmp_path, seeds=[0], ablation_goals=[0, 10], closed_loop_episodes=0)
+    pe.Stage = Recording
+    try:
+        pe.run_seed(cfg, 0, bar=type("Bar", (), {"update": lambda self: None, "write": print})())
+    finally:
+        pe.Stage = real_stage
+    train = dict(captured)["train_k10"]
+    assert set(train) == {"upstream", "k", "steps", "batch", "lr", "backbone"}
+
+
+def _seed_eval(d_aug_spl, d_tel_spl, line_spl, d_aug_col, line_col, closed=None):
+    def m(spl, col):
+        return {"spl": spl, "collision": col}
+
+    ev = {
+        "goal_sets": {
+            "d_aug": {
+                "methods": {
+                    "limo_d_aug": m(d_aug_spl, d_aug_col),
+                    "limo_d_tel": m(d_tel_spl, 20.0),
+                    "straight_line": m(line_spl, line_col),
+                }
+            }
+        }
+    }
+    if closed is not None:
+        ev["closed_loop"] = {"methods": closed}
+    return ev
+
+
+def test_hypothesis_checks_spl_margin_and_closed_loop(pe):
+    checks = pe.hypothesis_checks(_seed_eval(75.0, 60.0, 80.0, 15.0, 20.0))
+    assert checks["d_aug_spl_above_d_tel"] and checks["d_aug_spl_10_points_above_d_tel"]
+    assert not checks["d_aug_spl_at_least_straight_line"]
+    assert checks["d_aug_fewer_collisions_than_straight_line"]
+    assert not any(name.startswith("closed_loop") for name in checks)  # no closed loop in this seed
+
+    near = pe.hypothesis_checks(_seed_eval(65.0, 60.0, 60.0, 15.0, 20.0))
+    assert near["d_aug_spl_above_d_tel"] and not near["d_aug_spl_10_points_above_d_tel"]
+
+    def cl(col, succ):
+        return {"collision_pct": col, "success_pct": succ}
+
+    held = pe.hypothesis_checks(
+        _seed_eval(75, 60, 80, 15, 20, {"limo_d_aug": cl(24.0, 70.0), "straight_line": cl(40.0, 60.0)})
+    )
+    assert held["closed_loop_d_aug_collisions_at_most_0.6x_straight_line"]
+    assert held["closed_loop_d_aug_success_at_least_straight_line"]
+    failed = pe.hypothesis_checks(
+        _seed_eval(75, 60, 80, 15, 20, {"limo_d_aug": cl(25.0, 55.0), "straight_line": cl(40.0, 60.0)})
+    )
+    assert not failed["closed_loop_d_aug_collisions_at_most_0.6x_straight_line"]
+    assert not failed["closed_loop_d_aug_success_at_least_straight_line"]
