@@ -9,6 +9,9 @@ collision check, the policy excluded) with the straight line driving.
                                                   # straight line and the planner ignore the image)
     python benchmarks/closed_loop.py --episodes 0 --time-env 5 --difficulties mixed   # env speed, 308 x 476
     python benchmarks/closed_loop.py --episodes 10 --planner --planner-population 128 --planner-iterations 8
+    python benchmarks/closed_loop.py --episodes 0 --time-env 0 --picture docs/closed_loop.png \
+        --picture-checkpoint RUN/checkpoints/last/pretrained_model --picture-seed 100007 --image 112 168
+                                                  # the straight line and a trained LiMo on one world
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -64,6 +68,71 @@ def save_frame(path: str, seed: int, step: int = 12) -> None:
     cv2.imwrite(path, env.render()[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 9])
 
 
+def last_video_frame(videos_dir: Path) -> np.ndarray:
+    """The last frame (RGB) of the one episode video lerobot-eval wrote under ``videos_dir``."""
+    import cv2
+
+    videos = sorted(Path(videos_dir).rglob("*.mp4"))
+    if not videos:
+        raise FileNotFoundError(f"no episode video under {videos_dir}")
+    capture = cv2.VideoCapture(str(videos[0]))
+    frame = None
+    while True:
+        ok, image = capture.read()
+        if not ok:
+            break
+        frame = image
+    capture.release()
+    if frame is None:
+        raise RuntimeError(f"{videos[0]}: no frame could be read")
+    return frame[..., ::-1]
+
+
+def save_comparison(
+    path: str, checkpoint: str, seed: int, config: LimoNavConfig, label: str, scale: int = 3
+) -> dict[str, str]:
+    """One world and goal (episode ``seed``), the straight line and the LiMo ``checkpoint`` driving it:
+    the last video frame of each (camera, bird's-eye panel with the goal and the footprint, red after a
+    collision) side by side, ``scale`` times enlarged, as a PNG. Returns each method's outcome."""
+    import tempfile
+
+    import cv2
+
+    from lerobot_limo.baselines.configuration_limo_straight_line import LimoStraightLineConfig
+    from lerobot_limo.baselines.modeling_limo_straight_line import LimoStraightLinePolicy
+    from lerobot_limo.evaluation.methods import load_policy
+
+    policy, pre, post = load_policy(checkpoint, "cpu")
+    runs = [
+        ("straight line (<= 5 m)", LimoStraightLinePolicy(LimoStraightLineConfig(device="cpu")), None, None),
+        (label, policy, pre, post),
+    ]
+    panels, outcomes = [], {}
+    for name, method, method_pre, method_post in runs:
+        with tempfile.TemporaryDirectory() as videos:
+            out = rollout(
+                method,
+                config,
+                n_episodes=1,
+                seed=seed,
+                preprocessor=method_pre,
+                postprocessor=method_post,
+                videos_dir=videos,
+                max_episodes_rendered=1,
+            )
+            frame = last_video_frame(Path(videos))
+        outcome = out["limo_nav"]["per_episode"][0]["outcome"]
+        outcomes[name] = outcome
+        frame = cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+        title = np.full((28, frame.shape[1], 3), 255, np.uint8)
+        cv2.putText(title, f"{name}: {outcome}", (6, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
+        panels.append(np.concatenate([title, frame], axis=0))
+    gap = np.full((panels[0].shape[0], 8, 3), 255, np.uint8)
+    image = np.concatenate([panels[0], gap, panels[1]], axis=1)
+    cv2.imwrite(path, image[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    return outcomes
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -80,8 +149,17 @@ def main(argv=None):
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--output", default=None, help="write the results as JSON here")
     parser.add_argument("--frame", default=None, help="also save a video frame PNG here (README)")
+    parser.add_argument(
+        "--picture", default=None, help="save the straight line and --picture-checkpoint on one world here"
+    )
+    parser.add_argument("--picture-checkpoint", default=None, help="a LiMo pretrained_model folder")
+    parser.add_argument("--picture-seed", type=int, default=1000, help="the episode seed of that world")
+    parser.add_argument("--picture-label", default="LiMo trained on D_AUG", help="the checkpoint's title")
+    parser.add_argument("--picture-world-m", type=float, default=40.0, help="world side (paper_effect: 40)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.picture and not args.picture_checkpoint:
+        parser.error("--picture needs --picture-checkpoint (a LiMo pretrained_model folder)")
 
     from lerobot_limo.baselines.configuration_limo_planner import LimoPlannerConfig
     from lerobot_limo.baselines.configuration_limo_straight_line import LimoStraightLineConfig
@@ -91,6 +169,19 @@ def main(argv=None):
 
     if args.frame:
         save_frame(args.frame, args.seed)
+    if args.picture:
+        config = LimoNavConfig(
+            difficulty="mixed",
+            image_height=args.image[0],
+            image_width=args.image[1],
+            world_size_m=args.picture_world_m,
+        )
+        outcomes = save_comparison(
+            args.picture, args.picture_checkpoint, args.picture_seed, config, args.picture_label
+        )
+        print(
+            f"picture {args.picture} (episode seed {args.picture_seed}): {json.dumps(outcomes)}", flush=True
+        )
     results = {"args": vars(args), "difficulties": {}}
     for difficulty in args.difficulties:
         config = LimoNavConfig(difficulty=difficulty, image_height=args.image[0], image_width=args.image[1])

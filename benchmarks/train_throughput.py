@@ -36,6 +36,8 @@ os.environ.setdefault("LIMO_CPU_BF16", "force")  # time bf16 itself, also where 
 
 import torch  # noqa: E402
 
+CLOCK = {"now": time.perf_counter}  # --cpu_time: time.process_time
+
 STAGES = ("data", "preprocess", "forward: backbone", "forward: decoder + loss", "backward", "optimizer")
 
 
@@ -48,23 +50,65 @@ def small_network() -> dict:
     return asdict(DemoPolicyConfig())
 
 
-def build(root: Path, network: str, batch_size: int, workers: list[int]):
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+class RandomFrames(torch.utils.data.Dataset):
+    """Random frames in the dataset's layout (image, goal slots, their sources, target paths), for timing the
+    network without a dataset (``--root`` left out): the data stage then costs nothing."""
+
+    def __init__(self, config, num_frames: int, slots: int):
+        self.config, self.num_frames, self.slots = config, num_frames, slots
+
+    def __len__(self) -> int:
+        return self.num_frames
+
+    def __getitem__(self, index: int) -> dict:
+        from lerobot_limo.dataset_schema import GOAL_KEY, GOAL_SOURCE_KEY
+
+        gen = torch.Generator().manual_seed(index)
+        sources = torch.ones(self.slots, dtype=torch.int64)
+        sources[0] = 0  # the teleop slot, then geometric ones
+        sample = {
+            key: torch.rand(3, *self.config.image_size, generator=gen) for key in self.config.image_keys
+        }
+        sample[GOAL_KEY] = torch.randn(self.slots, 3, generator=gen) * 3
+        sample[GOAL_SOURCE_KEY] = sources
+        sample["action"] = torch.randn(self.slots, self.config.num_waypoints, 3, generator=gen)
+        return sample
+
+
+def build(root: Path | None, network: str, batch_size: int, workers: list[int], slots: int):
+    from lerobot.configs import FeatureType, PolicyFeature
     from lerobot.policies.factory import make_pre_post_processors
-    from lerobot.utils.feature_utils import dataset_to_policy_features
 
     from lerobot_limo.configuration_limo import LimoConfig
+    from lerobot_limo.dataset_schema import GOAL_KEY, GOAL_SOURCE_KEY
     from lerobot_limo.modeling_limo import LimoPolicy
-    from lerobot_limo.video_backend import video_backend
 
-    dataset = LeRobotDataset("local/train_throughput", root=root, video_backend=video_backend())
-    features = dataset_to_policy_features(dataset.meta.features)
-    inputs = {k: f for k, f in features.items() if k != "action"}
-    outputs = {"action": features["action"]}
     overrides = small_network() if network == "small" else {"pretrained_backbone": ""}
+    if root is None:
+        size = LimoConfig(**overrides).image_size
+        inputs = {
+            "observation.images.front": PolicyFeature(FeatureType.VISUAL, (3, *size)),
+            GOAL_KEY: PolicyFeature(FeatureType.STATE, (slots, 3)),
+            GOAL_SOURCE_KEY: PolicyFeature(FeatureType.STATE, (slots,)),
+        }
+        outputs = {"action": PolicyFeature(FeatureType.ACTION, (slots, LimoConfig().num_waypoints, 3))}
+        stats = None
+    else:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+        from lerobot.utils.feature_utils import dataset_to_policy_features
+
+        from lerobot_limo.video_backend import video_backend
+
+        dataset = LeRobotDataset("local/train_throughput", root=root, video_backend=video_backend())
+        features = dataset_to_policy_features(dataset.meta.features)
+        inputs = {k: f for k, f in features.items() if k != "action"}
+        outputs = {"action": features["action"]}
+        stats = dataset.meta.stats
     config = LimoConfig(device="cpu", input_features=inputs, output_features=outputs, **overrides)
+    if root is None:
+        dataset = RandomFrames(config, num_frames=64 * batch_size, slots=slots)
     policy = LimoPolicy(config).train()
-    preprocessor, _ = make_pre_post_processors(config, dataset_stats=dataset.meta.stats)
+    preprocessor, _ = make_pre_post_processors(config, dataset_stats=stats)
     loaders = {
         n: torch.utils.data.DataLoader(
             dataset,
@@ -90,29 +134,29 @@ class BackboneTimer:
         module.register_forward_hook(self._post)
 
     def _pre(self, *_):
-        self._start = time.perf_counter()
+        self._start = CLOCK["now"]()
 
     def _post(self, *_):
-        self.seconds += time.perf_counter() - self._start
+        self.seconds += CLOCK["now"]() - self._start
 
 
 def step(policy, preprocessor, batches, optimizer, bf16: bool, backbone: BackboneTimer) -> dict[str, float]:
     times = {}
-    t0 = time.perf_counter()
+    t0 = CLOCK["now"]()
     batch = next(batches)
-    t1 = time.perf_counter()
+    t1 = CLOCK["now"]()
     batch = preprocessor(batch)
-    t2 = time.perf_counter()
+    t2 = CLOCK["now"]()
     backbone.seconds = 0.0
     with torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else nullcontext():
         loss, _ = policy.forward(batch)
-    t3 = time.perf_counter()
+    t3 = CLOCK["now"]()
     optimizer.zero_grad()
     loss.backward()
-    t4 = time.perf_counter()
+    t4 = CLOCK["now"]()
     torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
     optimizer.step()
-    t5 = time.perf_counter()
+    t5 = CLOCK["now"]()
     times["data"] = t1 - t0
     times["preprocess"] = t2 - t1
     times["forward: backbone"] = backbone.seconds
@@ -129,7 +173,12 @@ def endless(loader):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--root", type=Path, required=True, help="a LiMo dataset (limo-convert's output)")
+    parser.add_argument(
+        "--root",
+        type=Path,
+        help="a LiMo dataset (limo-convert's output); left out: random frames (no decoding)",
+    )
+    parser.add_argument("--goal_slots", type=int, default=11, help="goal slots per random frame (no --root)")
     parser.add_argument("--network", choices=("small", "default"), default="small", help="demo's or paper's")
     parser.add_argument("--batch_size", type=int, default=8)
     parser.add_argument(
@@ -149,13 +198,20 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=12, help="timed steps per case")
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
+    parser.add_argument(
+        "--cpu_time",
+        action="store_true",
+        help="time with this process's CPU time (a shared machine; DataLoader workers' decoding not counted)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.cpu_time:
+        CLOCK["now"] = time.process_time
 
     from lerobot_limo.cpu_features import cpu_bf16_description, cpu_flags
 
     dataset, policy, preprocessor, loaders, optimizer = build(
-        args.root, args.network, args.batch_size, args.num_workers
+        args.root, args.network, args.batch_size, args.num_workers, args.goal_slots
     )
     backbone = BackboneTimer(policy.model.backbone)
     batches = {n: endless(loader) for n, loader in loaders.items()}
@@ -177,7 +233,7 @@ def main() -> None:
         f"{' '.join(flags) or '-'}, CPU bf16: {cpu_bf16_description()}, torch {torch.__version__}, "
         f"{args.threads} threads, 1-min load {load:.1f}; network {args.network} ({params / 1e6:.2f} M parameters, "
         f"{trainable / 1e6:.2f} M trained), images {tuple(policy.config.image_size)}, batch {args.batch_size}, "
-        f"{len(dataset)} frames; {args.steps} steps per case after {args.warmup} warm-up, round-robin, medians"
+        f"{len(dataset)} {'dataset' if args.root else 'random'} frames; {args.steps} steps per case after {args.warmup} warm-up, round-robin, medians of {'process CPU time' if args.cpu_time else 'wall time'}"
     )
     names = [f"{p}, {n} workers" for p, n in cases]
     medians = {c: {s: statistics.median(r[s]) * 1e3 for s in STAGES} for c, r in results.items()}

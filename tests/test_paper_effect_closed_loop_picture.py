@@ -1,0 +1,40 @@
+"""benchmarks/closed_loop.py --picture: the straight line and a LiMo checkpoint on one world, side by side."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import cv2
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _closed_loop_module():
+    spec = importlib.util.spec_from_file_location(
+        "closed_loop_under_test", ROOT / "benchmarks" / "closed_loop.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_picture_shows_both_methods_on_one_world(tmp_path):
+    from limo_policy_helpers import save_tiny_checkpoint
+
+    from lerobot_limo.envs import LimoNavConfig
+
+    module = _closed_loop_module()
+    checkpoint = save_tiny_checkpoint(tmp_path / "ckpt", num_slots=1)
+    config = LimoNavConfig(image_height=32, image_width=48, world_size_m=16, episode_time_s=1.0)
+    out = tmp_path / "picture.png"
+    outcomes = module.save_comparison(str(out), str(checkpoint), 1000, config, "tiny LiMo", scale=2)
+    assert list(outcomes) == ["straight line (<= 5 m)", "tiny LiMo"]
+    assert all(o in ("success", "collision", "timeout") for o in outcomes.values()), outcomes
+    image = cv2.imread(str(out))
+    assert image is not None
+    # Two panels (camera + bird's-eye, each 32 px tall, twice enlarged) with a title bar and a gap.
+    assert image.shape[0] == 28 + 2 * 32
+    assert image.shape[1] == 2 * (2 * (48 + 32)) + 8
