@@ -94,6 +94,8 @@ class PaperEffectConfig:
             stage).
         closed_loop_planner_episodes: closed-loop episodes of the oracle planner (slow: one MPPI plan per
             step); 0 leaves it out.
+        closed_loop_d_tel: also run the D_TEL-trained policy closed loop (the orderings need only the
+            D_AUG-trained one and the straight line; false saves a third of the stage).
         closed_loop_world_m: side of the closed-loop worlds (the missions' worlds: 40 m).
         device: "cpu" or "cuda" (labelling, training, evaluation).
         backbone: the small network (`lerobot_limo.small_network.SmallNetworkConfig`, LimoConfig's field
@@ -124,6 +126,7 @@ class PaperEffectConfig:
     eval_frame_stride: int = 1
     closed_loop_episodes: int = 20
     closed_loop_planner_episodes: int = 10
+    closed_loop_d_tel: bool = True
     closed_loop_world_m: float = 40.0
     device: str = "cpu"
     backbone: SmallNetworkConfig = field(default_factory=SmallNetworkConfig)
@@ -504,7 +507,7 @@ def closed_loop(cfg: PaperEffectConfig, seed: int, trained: dict, folder: Path) 
     )
     start_seed = CLOSED_LOOP_SEED_BASE + 1000 * seed
     runs = []
-    for k in (0, cfg.goals_per_frame):
+    for k in (0, cfg.goals_per_frame) if cfg.closed_loop_d_tel else (cfg.goals_per_frame,):
         if k in trained:
             policy, pre, post = load_policy(trained[k]["checkpoint"], cfg.device)
             runs.append((policy_name(k, cfg), policy, pre, post, cfg.closed_loop_episodes))
@@ -775,7 +778,11 @@ def run_seed(cfg: PaperEffectConfig, seed: int, bar) -> tuple[dict, dict]:
     result = dict(ev["result"])
     if cfg.closed_loop_episodes > 0:
         cl_settings = {
-            "trained": {k: trained[k]["fingerprint"] for k in (0, cfg.goals_per_frame) if k in trained},
+            "trained": {
+                k: trained[k]["fingerprint"]
+                for k in (0, cfg.goals_per_frame)
+                if k in trained and (k or cfg.closed_loop_d_tel)
+            },
             "episodes": [cfg.closed_loop_episodes, cfg.closed_loop_planner_episodes],
             "world_m": cfg.closed_loop_world_m,
             "difficulty": cfg.difficulty,

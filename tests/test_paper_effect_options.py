@@ -72,28 +72,37 @@ def test_bad_ablation_options_are_one_clear_error(pe, tmp_path, options, message
         pe.PaperEffectConfig(output_dir=tmp_path, **options)
 
 
-def test_default_options_keep_earlier_fingerprints(pe, tmp_path):
-    # A run started before the ablation options existed must still be reused stage by stage: the train
-    # stage's settings gain keys only when an option is set.
-    captured = []
+def _stage_settings(pe, tmp_path, **options) -> dict[str, dict]:
+    """Every stage's settings of one seed, with every stage "already done" so that nothing runs."""
+    captured = {}
     real_stage = pe.Stage
 
     class Recording(real_stage):
         def __init__(self, folder, settings):
-            captured.append((Path(folder).name, settings))
+            captured[Path(folder).name] = settings
             super().__init__(folder, settings)
 
         def done(self):
-            return {"result": {}, "seconds": 0}  # every stage "already done": nothing runs
+            return {"result": {}, "seconds": 0}
 
-    cfg = pe.PaperEffectConfig(output_dir=tmp_path, seeds=[0], ablation_goals=[0, 10], closed_loop_episodes=0)
+    cfg = pe.PaperEffectConfig(output_dir=tmp_path, seeds=[0], ablation_goals=[0, 10], **options)
     pe.Stage = Recording
     try:
         pe.run_seed(cfg, 0, bar=type("Bar", (), {"update": lambda self: None, "write": print})())
     finally:
         pe.Stage = real_stage
-    train = dict(captured)["train_k10"]
-    assert set(train) == {"upstream", "k", "steps", "batch", "lr", "backbone"}
+    return captured
+
+
+def test_default_options_keep_earlier_fingerprints(pe, tmp_path):
+    # A run started before the ablation options existed must still be reused stage by stage: the train
+    # and closed-loop stages' settings gain or lose keys only when an option is set.
+    default = _stage_settings(pe, tmp_path)
+    assert set(default["train_k10"]) == {"upstream", "k", "steps", "batch", "lr", "backbone"}
+    assert set(default["closed_loop"]["trained"]) == {0, 10}
+    ablated = _stage_settings(pe, tmp_path, train_flags=["--policy.use_amp=true"], closed_loop_d_tel=False)
+    assert ablated["train_k10"]["train_flags"] == ["--policy.use_amp=true"]
+    assert set(ablated["closed_loop"]["trained"]) == {10}
 
 
 def _seed_eval(d_aug_spl, d_tel_spl, line_spl, d_aug_col, line_col, closed=None):
