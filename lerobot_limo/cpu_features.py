@@ -4,7 +4,7 @@ bf16 autocast pays on a CPU only where the hardware has bf16 dot products: AMX (
 AVX-512 BF16 (``avx512_bf16``) on x86, the BF16 extension (``bf16``) on Arm. Elsewhere PyTorch emulates
 bf16 and a LiMo step gets slower than fp32 (2.2x at inference on a 2-core Xeon without AMX), so use_amp
 falls back to fp32 there, with one warning that names the missing CPU flags. ``avx512_bf16`` without AMX
-(an AMD EPYC) is enough for the paper's network: bf16 inference 1.8x and training 1.4x faster than fp32;
+(an AMD EPYC) is enough for the paper's network: bf16 inference 1.8x and training 1.75x faster than fp32;
 the demo's small network gains nothing there (its matmuls are too small: training 1.2x slower), which is
 why limo-demo and benchmarks/paper_effect.py train it in fp32 (benchmarks/RESULTS.md, "Inference" and
 "Training throughput").
