@@ -158,6 +158,10 @@ def test_native_bf16_flags_keep_amp_and_arm_is_recognised(monkeypatch):
     monkeypatch.setattr(cpu_features.platform, "machine", lambda: "x86_64")
     monkeypatch.setattr(cpu_features, "cpu_flags", lambda: frozenset({"avx512f", "amx_bf16"}))
     assert tiny_config(num_slots=2, use_amp=True).use_amp is True
+    # AVX-512 BF16 without AMX (an AMD EPYC): bf16 measured 1.8x faster at inference, 1.75x in training of
+    # the paper's network (benchmarks/RESULTS.md), so it counts as native.
+    monkeypatch.setattr(cpu_features, "cpu_flags", lambda: frozenset({"avx512f", "avx512_bf16"}))
+    assert tiny_config(num_slots=2, use_amp=True).use_amp is True
     monkeypatch.setattr(cpu_features.platform, "machine", lambda: "aarch64")
     assert not cpu_features.has_native_bf16(frozenset({"asimd", "sve"}))
     assert cpu_features.has_native_bf16(frozenset({"asimd", "bf16"}))
