@@ -4,8 +4,9 @@ The step is lerobot-train's own (lerobot/scripts/lerobot_train.py, 0.6.1): a bat
 over the LeRobotDataset (video decoding happens here), the LiMo preprocessor, ``policy.forward`` under the
 autocast Accelerate uses for ``--policy.use_amp=true`` (bf16 on a CPU), backward, gradient clipping and the
 AdamW step. Each stage is timed separately; the forward pass is split into the backbone (DINOv2) and the
-rest (goal tokens, decoder, loss) with forward hooks. fp32 and bf16 run round-robin on the same batches,
-so load from other processes hits both alike; medians per stage.
+rest (goal tokens, decoder, loss) with forward hooks. Every case (precision x DataLoader workers) runs
+round-robin, so load from other processes hits all alike; medians per stage. fp32 and bf16 share batches
+of one loader.
 
 bf16 is timed as bf16 also on a CPU that only emulates it (``LIMO_CPU_BF16=force``; plain use_amp falls
 back to fp32 there, lerobot_limo/cpu_features.py), and the report names the CPU's bf16 flags.
@@ -16,7 +17,8 @@ back to fp32 there, lerobot_limo/cpu_features.py), and the report names the CPU'
     .venv/bin/limo-convert --source.type=grandtour_bags --source.path=/tmp/tt/synth/bags \\
         --repo_id=local/tt --root=/tmp/tt/dataset --geometric.goals_per_frame=4 \\
         --writer.image_height=112 --writer.image_width=168 --writer.fps=3
-    PYTHONPATH=. .venv/bin/python benchmarks/train_throughput.py --root=/tmp/tt/dataset --network=small
+    PYTHONPATH=. .venv/bin/python benchmarks/train_throughput.py --root=/tmp/tt/dataset --network=small \\
+        --num_workers 0 1
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ os.environ.setdefault("LIMO_CPU_BF16", "force")  # time bf16 itself, also where 
 
 import torch  # noqa: E402
 
+CLOCK = {"now": time.perf_counter}  # --cpu_time: time.process_time
+
 STAGES = ("data", "preprocess", "forward: backbone", "forward: decoder + loss", "backward", "optimizer")
 
 
@@ -46,28 +50,78 @@ def small_network() -> dict:
     return asdict(DemoPolicyConfig())
 
 
-def build(root: Path, network: str, batch_size: int, num_workers: int):
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+class RandomFrames(torch.utils.data.Dataset):
+    """Random frames in the dataset's layout (image, goal slots, their sources, target paths), for timing the
+    network without a dataset (``--root`` left out): the data stage then costs nothing."""
+
+    def __init__(self, config, num_frames: int, slots: int):
+        self.config, self.num_frames, self.slots = config, num_frames, slots
+
+    def __len__(self) -> int:
+        return self.num_frames
+
+    def __getitem__(self, index: int) -> dict:
+        from lerobot_limo.dataset_schema import GOAL_KEY, GOAL_SOURCE_KEY
+
+        gen = torch.Generator().manual_seed(index)
+        sources = torch.ones(self.slots, dtype=torch.int64)
+        sources[0] = 0  # the teleop slot, then geometric ones
+        sample = {
+            key: torch.rand(3, *self.config.image_size, generator=gen) for key in self.config.image_keys
+        }
+        sample[GOAL_KEY] = torch.randn(self.slots, 3, generator=gen) * 3
+        sample[GOAL_SOURCE_KEY] = sources
+        sample["action"] = torch.randn(self.slots, self.config.num_waypoints, 3, generator=gen)
+        return sample
+
+
+def build(root: Path | None, network: str, batch_size: int, workers: list[int], slots: int):
+    from lerobot.configs import FeatureType, PolicyFeature
     from lerobot.policies.factory import make_pre_post_processors
-    from lerobot.utils.feature_utils import dataset_to_policy_features
 
     from lerobot_limo.configuration_limo import LimoConfig
+    from lerobot_limo.dataset_schema import GOAL_KEY, GOAL_SOURCE_KEY
     from lerobot_limo.modeling_limo import LimoPolicy
-    from lerobot_limo.video_backend import video_backend
 
-    dataset = LeRobotDataset("local/train_throughput", root=root, video_backend=video_backend())
-    features = dataset_to_policy_features(dataset.meta.features)
-    inputs = {k: f for k, f in features.items() if k != "action"}
-    outputs = {"action": features["action"]}
     overrides = small_network() if network == "small" else {"pretrained_backbone": ""}
+    if root is None:
+        size = LimoConfig(**overrides).image_size
+        inputs = {
+            "observation.images.front": PolicyFeature(FeatureType.VISUAL, (3, *size)),
+            GOAL_KEY: PolicyFeature(FeatureType.STATE, (slots, 3)),
+            GOAL_SOURCE_KEY: PolicyFeature(FeatureType.STATE, (slots,)),
+        }
+        outputs = {"action": PolicyFeature(FeatureType.ACTION, (slots, LimoConfig().num_waypoints, 3))}
+        stats = None
+    else:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+        from lerobot.utils.feature_utils import dataset_to_policy_features
+
+        from lerobot_limo.video_backend import video_backend
+
+        dataset = LeRobotDataset("local/train_throughput", root=root, video_backend=video_backend())
+        features = dataset_to_policy_features(dataset.meta.features)
+        inputs = {k: f for k, f in features.items() if k != "action"}
+        outputs = {"action": features["action"]}
+        stats = dataset.meta.stats
     config = LimoConfig(device="cpu", input_features=inputs, output_features=outputs, **overrides)
+    if root is None:
+        dataset = RandomFrames(config, num_frames=64 * batch_size, slots=slots)
     policy = LimoPolicy(config).train()
-    preprocessor, _ = make_pre_post_processors(config, dataset_stats=dataset.meta.stats)
-    loader = torch.utils.data.DataLoader(
-        dataset, batch_size=batch_size, shuffle=True, num_workers=num_workers, drop_last=True
-    )
+    preprocessor, _ = make_pre_post_processors(config, dataset_stats=stats)
+    loaders = {
+        n: torch.utils.data.DataLoader(
+            dataset,
+            batch_size=batch_size,
+            shuffle=True,
+            num_workers=n,
+            drop_last=True,
+            persistent_workers=n > 0,
+        )
+        for n in workers
+    }
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=config.optimizer_lr)
-    return dataset, policy, preprocessor, loader, optimizer
+    return dataset, policy, preprocessor, loaders, optimizer
 
 
 class BackboneTimer:
@@ -80,29 +134,29 @@ class BackboneTimer:
         module.register_forward_hook(self._post)
 
     def _pre(self, *_):
-        self._start = time.perf_counter()
+        self._start = CLOCK["now"]()
 
     def _post(self, *_):
-        self.seconds += time.perf_counter() - self._start
+        self.seconds += CLOCK["now"]() - self._start
 
 
 def step(policy, preprocessor, batches, optimizer, bf16: bool, backbone: BackboneTimer) -> dict[str, float]:
     times = {}
-    t0 = time.perf_counter()
+    t0 = CLOCK["now"]()
     batch = next(batches)
-    t1 = time.perf_counter()
+    t1 = CLOCK["now"]()
     batch = preprocessor(batch)
-    t2 = time.perf_counter()
+    t2 = CLOCK["now"]()
     backbone.seconds = 0.0
     with torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else nullcontext():
         loss, _ = policy.forward(batch)
-    t3 = time.perf_counter()
+    t3 = CLOCK["now"]()
     optimizer.zero_grad()
     loss.backward()
-    t4 = time.perf_counter()
+    t4 = CLOCK["now"]()
     torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
     optimizer.step()
-    t5 = time.perf_counter()
+    t5 = CLOCK["now"]()
     times["data"] = t1 - t0
     times["preprocess"] = t2 - t1
     times["forward: backbone"] = backbone.seconds
@@ -119,55 +173,85 @@ def endless(loader):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--root", type=Path, required=True, help="a LiMo dataset (limo-convert's output)")
+    parser.add_argument(
+        "--root",
+        type=Path,
+        help="a LiMo dataset (limo-convert's output); left out: random frames (no decoding)",
+    )
+    parser.add_argument("--goal_slots", type=int, default=11, help="goal slots per random frame (no --root)")
     parser.add_argument("--network", choices=("small", "default"), default="small", help="demo's or paper's")
     parser.add_argument("--batch_size", type=int, default=8)
-    parser.add_argument("--num_workers", type=int, default=0, help="DataLoader workers (0: decode inline)")
-    parser.add_argument("--steps", type=int, default=12, help="timed steps per precision")
+    parser.add_argument(
+        "--num_workers",
+        type=int,
+        nargs="+",
+        default=[0],
+        help="DataLoader workers (0: decode inline); several values are timed side by side, e.g. 0 1",
+    )
+    parser.add_argument(
+        "--precisions",
+        nargs="+",
+        choices=("fp32", "bf16"),
+        default=["fp32", "bf16"],
+        help="timed side by side",
+    )
+    parser.add_argument("--steps", type=int, default=12, help="timed steps per case")
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads")
+    parser.add_argument(
+        "--cpu_time",
+        action="store_true",
+        help="time with this process's CPU time (a shared machine; DataLoader workers' decoding not counted)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.cpu_time:
+        CLOCK["now"] = time.process_time
 
-    from lerobot_limo.cpu_features import cpu_bf16_description
+    from lerobot_limo.cpu_features import cpu_bf16_description, cpu_flags
 
-    dataset, policy, preprocessor, loader, optimizer = build(
-        args.root, args.network, args.batch_size, args.num_workers
+    dataset, policy, preprocessor, loaders, optimizer = build(
+        args.root, args.network, args.batch_size, args.num_workers, args.goal_slots
     )
     backbone = BackboneTimer(policy.model.backbone)
-    batches = endless(loader)
-    results: dict[str, dict[str, list[float]]] = {"fp32": defaultdict(list), "bf16": defaultdict(list)}
+    batches = {n: endless(loader) for n, loader in loaders.items()}
+    cases = [(p, n) for n in args.num_workers for p in args.precisions]
+    results: dict[tuple, dict[str, list[float]]] = {case: defaultdict(list) for case in cases}
     for i in range(args.warmup + args.steps):
-        for name in ("fp32", "bf16"):
-            times = step(policy, preprocessor, batches, optimizer, name == "bf16", backbone)
+        for precision, workers in cases:
+            times = step(policy, preprocessor, batches[workers], optimizer, precision == "bf16", backbone)
             if i >= args.warmup:
                 for stage, seconds in times.items():
-                    results[name][stage].append(seconds)
+                    results[(precision, workers)][stage].append(seconds)
 
     load = os.getloadavg()[0]
     params = sum(p.numel() for p in policy.parameters())
     trainable = sum(p.numel() for p in policy.get_optim_params())
+    flags = sorted(cpu_flags() & {"avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile", "avx512_vnni"})
     print(
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, CPU bf16: "
-        f"{cpu_bf16_description()}, torch {torch.__version__}, {args.threads} threads, 1-min load {load:.1f}; "
-        f"network {args.network} ({params / 1e6:.2f} M parameters, {trainable / 1e6:.2f} M trained), "
-        f"images {tuple(policy.config.image_size)}, batch {args.batch_size}, {args.num_workers} workers, "
-        f"{len(dataset)} frames; {args.steps} steps per precision after {args.warmup} warm-up, round-robin, medians"
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, CPU flags "
+        f"{' '.join(flags) or '-'}, CPU bf16: {cpu_bf16_description()}, torch {torch.__version__}, "
+        f"{args.threads} threads, 1-min load {load:.1f}; network {args.network} ({params / 1e6:.2f} M parameters, "
+        f"{trainable / 1e6:.2f} M trained), images {tuple(policy.config.image_size)}, batch {args.batch_size}, "
+        f"{len(dataset)} {'dataset' if args.root else 'random'} frames; {args.steps} steps per case after {args.warmup} warm-up, round-robin, medians of {'process CPU time' if args.cpu_time else 'wall time'}"
     )
-    print("| stage | fp32 ms | bf16 ms | fp32 share | bf16 / fp32 |")
-    print("|---|---|---|---|---|")
-    medians = {n: {s: statistics.median(r[s]) * 1e3 for s in STAGES} for n, r in results.items()}
-    total = {n: sum(m.values()) for n, m in medians.items()}
+    names = [f"{p}, {n} workers" for p, n in cases]
+    medians = {c: {s: statistics.median(r[s]) * 1e3 for s in STAGES} for c, r in results.items()}
+    total = {c: sum(m.values()) for c, m in medians.items()}
+    first = cases[0]
+    print("| stage | " + " | ".join(f"{n} ms" for n in names) + f" | share ({names[0]}) |")
+    print("|---|" + "---|" * (len(cases) + 1))
     for stage in STAGES:
-        fp32, bf16 = medians["fp32"][stage], medians["bf16"][stage]
-        ratio = f"{bf16 / fp32:.2f}" if fp32 > 0.05 else "-"
-        print(f"| {stage} | {fp32:.1f} | {bf16:.1f} | {100 * fp32 / total['fp32']:.0f} % | {ratio} |")
-    print(
-        f"| **step** | **{total['fp32']:.1f}** | **{total['bf16']:.1f}** | 100 % | "
-        f"**{total['bf16'] / total['fp32']:.2f}** |"
-    )
-    for name in ("fp32", "bf16"):
-        print(f"{name}: {1e3 * args.batch_size / total[name]:.1f} training samples/s")
+        cells = [f"{medians[c][stage]:.1f}" for c in cases]
+        print(
+            f"| {stage} | " + " | ".join(cells) + f" | {100 * medians[first][stage] / total[first]:.0f} % |"
+        )
+    print("| **step** | " + " | ".join(f"**{total[c]:.1f}**" for c in cases) + " | 100 % |")
+    for case, name in zip(cases, names, strict=True):
+        print(
+            f"{name}: {1e3 * args.batch_size / total[case]:.2f} training samples/s "
+            f"(step time {total[case] / total[first]:.2f}x {names[0]}'s)"
+        )
 
 
 if __name__ == "__main__":
