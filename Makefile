@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 test: $(STAMP)
-	HF_HUB_OFFLINE=1 $(VENV)/bin/python -m pytest -q tests
+	HF_HUB_OFFLINE=1 $(VENV)/bin/python -m pytest -q -n 2 --dist loadfile tests
 
 # The zero-download demo (about 5 minutes on a quiet 2-core CPU); pass flags with DEMO_ARGS="--device=cuda ...".
 demo: $(STAMP)
