@@ -31,7 +31,11 @@ FAST_PLANNER = [
 LOCAL = ["--executor.type=local", "--executor.tasks=2", "--executor.workers=2"]
 
 
-def _args(missions, out, *extra):
+EPISODES_OF_10 = ["--writer.max_episode_frames=10"]  # a 1 s episode grid: windows of a few seconds
+
+
+def convert_args(missions, out, *extra):
+    """limo-convert's flags for the small test missions (32 x 48 images, no progress bars)."""
     return [
         "--source.type=grandtour_bags",
         f"--source.path={missions}",
@@ -44,8 +48,23 @@ def _args(missions, out, *extra):
     ]
 
 
+def fake_sbatch(tmp_path, monkeypatch) -> None:
+    """An ``sbatch`` on PATH that only records each job script (job_<n>.sh) and its flags (job_<n>.args)."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    sbatch = bin_dir / "sbatch"
+    sbatch.write_text(
+        "#!/bin/sh\n"
+        f"n=$(ls {tmp_path}/job_*.sh 2>/dev/null | wc -l); n=$((n + 1))\n"
+        f'for last; do :; done; cp "$last" {tmp_path}/job_$n.sh; echo "$@" > {tmp_path}/job_$n.args\n'
+        'echo "Submitted batch job $((100 + n))"\n'
+    )
+    sbatch.chmod(sbatch.stat().st_mode | stat.S_IEXEC)
+    monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+
+
 def _labelled(missions, out, *extra):
-    return _args(missions, out, "--geometric.goals_per_frame=1", *FAST_PLANNER, *extra)
+    return convert_args(missions, out, "--geometric.goals_per_frame=1", *FAST_PLANNER, *extra)
 
 
 @pytest.fixture(scope="module")
@@ -157,14 +176,14 @@ def test_corrupt_mission_fails_only_its_shard(runs, tmp_path, capsys):
     bag.write_bytes(bag.read_bytes()[: bag.stat().st_size // 2])
     out = tmp_path / "ds"
     layout = ShardLayout(tmp_path / ".ds.scaleout")
-    assert cli.main(_args(missions, out, *LOCAL)) == 1
+    assert cli.main(convert_args(missions, out, *LOCAL)) == 1
     err = capsys.readouterr().err
     assert f"mission {BROKEN}" in err and "truncated or corrupt" in err
     assert not out.exists()
     assert layout.read_failure(CONVERT, BROKEN)["mission"] == BROKEN
     finished = {m: layout.marker(CONVERT, m).stat().st_mtime_ns for m in MISSIONS}
     # Keeping the others: the finished shards are not redone, the broken mission is recorded.
-    assert cli.main(_args(missions, out, *LOCAL, "--skip_failed_missions=true")) == 0
+    assert cli.main(convert_args(missions, out, *LOCAL, "--skip_failed_missions=true")) == 0
     assert {m: layout.marker(CONVERT, m).stat().st_mtime_ns for m in MISSIONS} == finished
     printed = capsys.readouterr().out
     assert f"{BROKEN} [train]: read 0, kept 0, ERROR" in printed
@@ -178,17 +197,7 @@ def test_corrupt_mission_fails_only_its_shard(runs, tmp_path, capsys):
 def test_slurm_submits_job_arrays_in_order(tmp_path, monkeypatch, capsys):
     for name in MISSIONS:  # only listed: nothing runs here, the jobs would
         write_ros1_mission(tmp_path / "missions" / name, Recording(duration_s=2.5), mission=name)
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    sbatch = bin_dir / "sbatch"
-    sbatch.write_text(
-        "#!/bin/sh\n"
-        f"n=$(ls {tmp_path}/job_*.sh 2>/dev/null | wc -l); n=$((n + 1))\n"
-        f'for last; do :; done; cp "$last" {tmp_path}/job_$n.sh; echo "$@" > {tmp_path}/job_$n.args\n'
-        'echo "Submitted batch job $((100 + n))"\n'
-    )
-    sbatch.chmod(sbatch.stat().st_mode | stat.S_IEXEC)
-    monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+    fake_sbatch(tmp_path, monkeypatch)
     out = tmp_path / "ds"
     flags = [
         "--executor.type=slurm",

@@ -11,13 +11,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
-import stat
 
 import pytest
 from convert_testing import Recording, write_ros1_mission
-from test_scaleout import _assert_same_frames
+from test_scaleout import EPISODES_OF_10, _assert_same_frames, convert_args, fake_sbatch
 
 from lerobot_limo.cli import convert as cli
 from lerobot_limo.scaleout import merge_files
@@ -30,17 +28,7 @@ WINDOWED = ["--executor.type=local", "--executor.tasks=2", "--executor.workers=2
 
 
 def _args(missions, out, *extra):
-    return [
-        "--source.type=grandtour_bags",
-        f"--source.path={missions}",
-        "--repo_id=test/scaleout",
-        f"--root={out}",
-        "--writer.image_height=32",
-        "--writer.image_width=48",
-        "--writer.max_episode_frames=10",
-        "--progress=false",
-        *extra,
-    ]
+    return convert_args(missions, out, *EPISODES_OF_10, *extra)
 
 
 @pytest.fixture(scope="module")
@@ -135,17 +123,7 @@ def test_resume_redoes_only_a_deleted_or_stale_placed_shard(runs):
 
 def test_slurm_runs_the_place_array_between_the_last_stage_and_the_merge(tmp_path, monkeypatch):
     write_ros1_mission(tmp_path / "missions" / SHORT, Recording(duration_s=1.5), mission=SHORT)
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    sbatch = bin_dir / "sbatch"
-    sbatch.write_text(
-        "#!/bin/sh\n"
-        f"n=$(ls {tmp_path}/job_*.sh 2>/dev/null | wc -l); n=$((n + 1))\n"
-        f'for last; do :; done; cp "$last" {tmp_path}/job_$n.sh; echo "$@" > {tmp_path}/job_$n.args\n'
-        'echo "Submitted batch job $((100 + n))"\n'
-    )
-    sbatch.chmod(sbatch.stat().st_mode | stat.S_IEXEC)
-    monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+    fake_sbatch(tmp_path, monkeypatch)
     flags = ["--executor.type=slurm", "--executor.tasks=2", "--executor.partition=cpu"]
     assert cli.main(_args(tmp_path / "missions", tmp_path / "ds", *flags)) == 0
     jobs = {}  # job name -> (job id, sbatch arguments)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from convert_testing import Recording, write_ros1_mission
-from test_scaleout import FAST_PLANNER, _assert_same_frames
+from test_scaleout import EPISODES_OF_10, FAST_PLANNER, _assert_same_frames, convert_args
 
 from lerobot_limo.cli import convert as cli
 from lerobot_limo.dataset_schema import SOURCE_GEOMETRIC, SOURCE_TELEOP
@@ -32,19 +32,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _args(missions, out, *extra):
-    return [
-        "--source.type=grandtour_bags",
-        f"--source.path={missions}",
-        "--repo_id=test/scaleout",
-        f"--root={out}",
-        "--writer.image_height=32",
-        "--writer.image_width=48",
-        "--writer.max_episode_frames=10",
-        "--geometric.goals_per_frame=1",
-        *FAST_PLANNER,
-        "--progress=false",
-        *extra,
-    ]
+    return convert_args(
+        missions, out, *EPISODES_OF_10, "--geometric.goals_per_frame=1", *FAST_PLANNER, *extra
+    )
 
 
 @pytest.fixture(scope="module")

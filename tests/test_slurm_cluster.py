@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from convert_testing import Recording, write_ros1_mission
 from slurm_testing import INSTALL_HINT, MISSING, OneNodeCluster
-from test_scaleout import FAST_PLANNER, _assert_same_frames
+from test_scaleout import EPISODES_OF_10, FAST_PLANNER, _assert_same_frames, convert_args
 
 from lerobot_limo.cli import convert as cli
 from lerobot_limo.scaleout.shards import LABEL, ShardLayout
@@ -33,19 +33,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _args(missions, out, *extra):
-    return [
-        "--source.type=grandtour_bags",
-        f"--source.path={missions}",
-        "--repo_id=test/scaleout",
-        f"--root={out}",
-        "--writer.image_height=32",
-        "--writer.image_width=48",
-        "--writer.max_episode_frames=10",
-        "--geometric.goals_per_frame=1",
-        *FAST_PLANNER,
-        "--progress=false",
-        *extra,
-    ]
+    return convert_args(
+        missions, out, *EPISODES_OF_10, "--geometric.goals_per_frame=1", *FAST_PLANNER, *extra
+    )
 
 
 def test_windowed_conversion_on_a_real_slurm_cluster(tmp_path, monkeypatch):
