@@ -29,6 +29,7 @@ import argparse
 import json
 import os
 import resource
+import shlex
 import statistics
 import subprocess
 import sys
@@ -137,10 +138,11 @@ def _cli_child(argv: list[str]) -> None:
     print(json.dumps({"rc": code, "rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 
 
-def _cli_run(bag_dir: Path, out: Path) -> dict:
-    """``limo-convert`` end to end in a fresh process: interpreter start and imports included, CLI defaults."""
+def _cli_run(bag_dir: Path, out: Path, flags: str = "") -> dict:
+    """``limo-convert`` end to end in a fresh process: interpreter start and imports included, CLI defaults
+    and ``flags`` (``--cli_flags``)."""
     argv = ["--source.type=grandtour_bags", f"--source.path={bag_dir}", f"--root={out}"]
-    argv += ["--overwrite=true", "--progress=false"]
+    argv += ["--overwrite=true", "--progress=false", *shlex.split(flags)]
     cmd = [sys.executable, __file__, "--cli_child", *argv]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     wall = time.perf_counter()
@@ -229,6 +231,12 @@ def main() -> None:
     parser.add_argument("--decode_workers", type=int, default=2)
     parser.add_argument("--max_episode_frames", type=int, default=500)
     parser.add_argument("--encoder_threads", type=int, default=None)
+    parser.add_argument(
+        "--cli_flags",
+        default="",
+        help="extra limo-convert flags of the cli config, one string, e.g. "
+        "'--writer.vcodec=h264 --writer.video_preset=ultrafast'",
+    )
     parser.add_argument("--with_elevation", type=lambda s: s.lower() in ("1", "true", "yes"), default=True)
     parser.add_argument(
         "--goals_per_frame",
@@ -279,7 +287,7 @@ def main() -> None:
             runs = []
             for _ in range(args.repeats):
                 if name == "cli":
-                    runs.append(_cli_run(bag_dir, args.work_dir / "out"))
+                    runs.append(_cli_run(bag_dir, args.work_dir / "out", args.cli_flags))
                     continue
                 cmd = [
                     sys.executable,

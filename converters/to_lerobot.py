@@ -243,7 +243,7 @@ class LimoDatasetWriter:
             robot_type="anymal_d",
             use_videos=True,
             streaming_encoding=True,
-            rgb_encoder=RGBEncoderConfig(vcodec=cfg.vcodec),
+            rgb_encoder=RGBEncoderConfig(vcodec=cfg.vcodec, preset=cfg.encoder_preset),
             encoder_threads=cfg.encoder_threads,
             video_backend=video_backend(),  # chosen without LeRobot's noisy torchcodec probe
         )

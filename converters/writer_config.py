@@ -14,6 +14,11 @@ from lerobot_limo import dataset_schema as schema
 #: The labeller owns its randomness (its own seed), so the writer passes none.
 LabelFrameFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
+#: x264's and x265's speed presets, fastest first.
+X264_PRESETS = (
+    "ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow", "slower", "veryslow", "placebo"
+)  # fmt: skip
+
 
 @dataclass
 class WriterConfig:
@@ -47,6 +52,11 @@ class WriterConfig:
         decode_workers: threads decoding JPEGs (cv2 releases the GIL).
         prefetch_frames: decoded frames the reader thread may hold ahead of the writer.
         vcodec: video codec of LeRobot's encoder ("libsvtav1", "h264", ...).
+        video_preset: the encoder's speed preset: x264/x265 names ("ultrafast" ... "veryslow") for h264
+            and hevc, 0-13 for libsvtav1; unset: LeRobot's default for the codec (SVT-AV1 12, x264
+            "medium"). The video is a small part of a LiMo dataset (the elevation maps are most of it), and
+            at LeRobot's default the encoder is half of the conversion's CPU; benchmarks/video_codecs.py
+            measures the settings side by side (CPU per frame, size, decode time, PSNR).
         encoder_threads: threads of each video encoder (SVT-AV1's ``lp``); unset lets the codec decide.
     """
 
@@ -63,6 +73,7 @@ class WriterConfig:
     decode_workers: int = 2
     prefetch_frames: int = 256
     vcodec: str = "libsvtav1"
+    video_preset: str | None = None
     encoder_threads: int | None = None
 
     def __post_init__(self):
@@ -86,6 +97,27 @@ class WriterConfig:
                 f"--writer.max_episode_frames ({self.max_episode_frames}) < --writer.min_episode_frames "
                 f"({self.min_episode_frames})"
             )
+
+        self._check_video_preset()
+
+    def _check_video_preset(self) -> None:
+        preset = self.video_preset
+        if preset is None:
+            return
+        if self.vcodec == "libsvtav1":
+            if not (str(preset).isdigit() and 0 <= int(preset) <= 13):
+                raise ValueError(f"--writer.video_preset for libsvtav1 must be 0-13, got {preset!r}")
+        elif self.vcodec in ("h264", "hevc", "libx264", "libx265") and preset not in X264_PRESETS:
+            raise ValueError(
+                f"--writer.video_preset for {self.vcodec} must be one of {', '.join(X264_PRESETS)}, got {preset!r}"
+            )
+
+    @property
+    def encoder_preset(self) -> int | str | None:
+        """The preset as LeRobot's encoder config takes it (SVT-AV1's as an integer)."""
+        if self.video_preset is not None and self.vcodec == "libsvtav1":
+            return int(self.video_preset)
+        return self.video_preset
 
     @property
     def episode_cell_s(self) -> float:

@@ -130,3 +130,42 @@ def test_folder_with_a_corrupt_mission(missions_dir, tmp_path, capsys):
     meta = load_limo_metadata(out)
     assert meta["splits"] == {"train": [MISSIONS[0]]}
     assert "cannot open bag" in meta["missions"][MISSIONS[1]]["counts"]["error"]
+
+
+def test_video_codec_and_preset_reach_the_encoder_and_the_video_decodes(missions_dir, tmp_path):
+    import av
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    out = tmp_path / "ds"
+    flags = ("--writer.vcodec=h264", "--writer.video_preset=ultrafast", f"--missions=[{MISSIONS[0]}]")
+    assert cli.main(_args(missions_dir, out, *flags)) == 0
+    video = next((out / "videos").rglob("*.mp4"))
+    with av.open(str(video)) as container:
+        stream = container.streams.video[0]
+        assert stream.codec_context.name == "h264"
+        frames = sum(1 for _ in container.decode(stream))
+    assert frames == 40
+    with av.open(str(video)) as container:  # x264 writes its settings into the stream
+        sei = bytes(next(container.demux(video=0)))
+    assert b"x264" in sei and b"subme=0" in sei  # ultrafast's sub-pixel search level, not medium's 7
+    dataset = LeRobotDataset("test/cli", root=out, video_backend="pyav")
+    image = dataset[17]["observation.images.front"]
+    assert tuple(image.shape) == (3, 32, 48) and float(image.std()) > 0
+
+
+@pytest.mark.parametrize(
+    ("flags", "expected"),
+    [
+        (["--writer.vcodec=h264", "--writer.video_preset=turbo"], "must be one of ultrafast, superfast"),
+        (["--writer.video_preset=fast"], "for libsvtav1 must be 0-13, got 'fast'"),
+        (["--writer.video_preset=14"], "for libsvtav1 must be 0-13"),
+    ],
+)
+def test_bad_video_preset_is_one_clear_line_before_anything_is_written(
+    missions_dir, tmp_path, capsys, flags, expected
+):
+    out = tmp_path / "ds"
+    assert cli.main(_args(missions_dir, out, *flags)) == 1
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and expected in err[0], err
+    assert not out.exists()
