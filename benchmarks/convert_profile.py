@@ -4,7 +4,7 @@ Usage::
 
     nice -n 10 .venv/bin/python benchmarks/convert_profile.py <GrandTour bag folder> <output folder>
 
-Converts one mission with the writer's defaults (as ``benchmarks/convert.py``'s ``elevation`` config) while
+Converts one mission with the writer's defaults (or ``--vcodec`` / ``--video_preset``) (as ``benchmarks/convert.py``'s ``elevation`` config) while
 a sampler thread records each thread's Python stack every ``--interval_s`` seconds (wall-clock samples: a
 thread blocked on a queue shows as ``threading.py:wait``) and a poller reads each thread's CPU time from
 ``/proc/self/task`` (threads that Python does not know, SVT-AV1's, are summed as native). Prints the CPU
@@ -43,6 +43,8 @@ def main() -> None:
     parser.add_argument("out", type=Path)
     parser.add_argument("--interval_s", type=float, default=0.005)
     parser.add_argument("--top", type=int, default=15)
+    parser.add_argument("--vcodec", default="libsvtav1", help="--writer.vcodec of the conversion")
+    parser.add_argument("--video_preset", default=None, help="--writer.video_preset of the conversion")
     args = parser.parse_args()
     leaf, anywhere, samples = collections.Counter(), collections.Counter(), collections.Counter()
     cpu, names = {}, {}
@@ -85,7 +87,11 @@ def main() -> None:
         threading.Thread(target=target, daemon=True, name=f"profiler-{target.__name__}").start()
     wall, process_cpu = time.perf_counter(), time.process_time()
     with LimoDatasetWriter(
-        "bench/profile", args.out, WriterConfig(), overwrite=True, show_progress=False
+        "bench/profile",
+        args.out,
+        WriterConfig(vcodec=args.vcodec, video_preset=args.video_preset),
+        overwrite=True,
+        show_progress=False,
     ) as w:
         report = w.add_mission(GrandTourBagMission(args.mission))
     wall, process_cpu = time.perf_counter() - wall, time.process_time() - process_cpu
