@@ -54,6 +54,7 @@ def test_windowed_conversion_on_a_real_slurm_cluster(tmp_path, monkeypatch):
                 "--executor.type=slurm",
                 f"--executor.partition={cluster.partition}",
                 "--executor.shard_s=2",
+                "--executor.tasks=2",  # 3 windows in arrays of 2 tasks: one wave on the node's 2 CPUs
                 "--executor.cpus_per_task=1",
                 "--executor.mem_per_cpu_gb=1",
                 "--executor.time=00:10:00",
