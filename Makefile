@@ -15,8 +15,10 @@ $(STAMP): pyproject.toml
 	$(VENV)/bin/python -m pip install -q -e ".[dev]"
 	touch $(STAMP)
 
+# Three pytest-xdist workers, one test file at a time each (module fixtures stay per file): on two cores the
+# third uses the time others spend waiting on real-time ROS episodes, Slurm jobs and subprocesses.
 test: $(STAMP)
-	HF_HUB_OFFLINE=1 $(VENV)/bin/python -m pytest -q -n 2 --dist loadfile tests
+	HF_HUB_OFFLINE=1 $(VENV)/bin/python -m pytest -q -n 3 --dist loadfile tests
 
 # The zero-download demo (about 5 minutes on a quiet 2-core CPU); pass flags with DEMO_ARGS="--device=cuda ...".
 demo: $(STAMP)

@@ -27,7 +27,9 @@ from lerobot_limo.dataset_schema import SOURCE_GEOMETRIC, SOURCE_TELEOP
 from lerobot_limo.scaleout.shards import CONVERT, LABEL, ShardLayout
 
 LONG, SHORT = "2024-11-02-17-18-32", "2024-11-14-13-45-37"
-WINDOWED = ["--executor.type=local", "--executor.tasks=2", "--executor.workers=2", "--executor.shard_s=2"]
+# Two tasks run one after another in this process (datatrove's workers=1: no worker start-up to pay);
+# worker processes are tests/test_scaleout.py's and the Slurm cluster's.
+WINDOWED = ["--executor.type=local", "--executor.tasks=2", "--executor.workers=1", "--executor.shard_s=2"]
 REPO = Path(__file__).resolve().parents[1]
 
 
