@@ -4,6 +4,10 @@ import os
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 os.environ.setdefault("WANDB_MODE", "disabled")
+# `make test` runs three xdist workers on two cores, each starting subprocesses: torch's default of one
+# OpenMP thread per core would put several spinning threads on each core. One thread per process (also
+# for the subprocesses, which inherit it); no test depends on the thread count.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
 def _preload_in_the_forkserver() -> None:
