@@ -12,6 +12,11 @@ collision check, the policy excluded) with the straight line driving.
     python benchmarks/closed_loop.py --episodes 0 --time-env 0 --picture docs/closed_loop.png \
         --picture-checkpoint RUN/checkpoints/last/pretrained_model --picture-seed 100007 --image 112 168
                                                   # the straight line and a trained LiMo on one world
+    python benchmarks/closed_loop.py --episodes 0 --time-env 0 --picture docs/images/closed_loop_d_aug.png \
+        --picture-from /tmp/train/pe/run/seed_0 --image 112 168 --picture-scale 2
+                                                  # the same from a paper_effect.py seed folder: its D_AUG
+                                                  # checkpoint, on the first closed-loop world where the
+                                                  # straight line collided and that policy succeeded
 """
 
 from __future__ import annotations
@@ -133,6 +138,24 @@ def save_comparison(
     return outcomes
 
 
+def pick_world(seed_folder: str | Path) -> tuple[str, int, int]:
+    """From a paper_effect.py seed folder: the D_AUG-trained checkpoint, and the episode seed and index of
+    the first closed-loop world (``closed_loop/stage.json``) where the straight line collided and that
+    policy succeeded."""
+    folder = Path(seed_folder)
+    record = json.loads((folder / "closed_loop" / "stage.json").read_text())["result"]
+    line = record["methods"]["straight_line"]["outcomes"]
+    limo = record["methods"]["limo_d_aug"]["outcomes"]
+    for i, (a, b) in enumerate(zip(line, limo, strict=True)):
+        if a == "collision" and b == "success":
+            checkpoints = sorted(folder.glob("train_k*/stage.json"))
+            trained = [json.loads(c.read_text()) for c in checkpoints]
+            k = max(t["settings"]["k"] for t in trained)
+            checkpoint = next(t["result"]["checkpoint"] for t in trained if t["settings"]["k"] == k)
+            return checkpoint, record["start_seed"] + i, i
+    raise ValueError(f"{folder}: no closed-loop episode where the straight line collided and D_AUG succeeded")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -156,8 +179,18 @@ def main(argv=None):
     parser.add_argument("--picture-seed", type=int, default=1000, help="the episode seed of that world")
     parser.add_argument("--picture-label", default="LiMo trained on D_AUG", help="the checkpoint's title")
     parser.add_argument("--picture-world-m", type=float, default=40.0, help="world side (paper_effect: 40)")
+    parser.add_argument(
+        "--picture-from",
+        default=None,
+        help="a paper_effect.py seed folder: its D_AUG checkpoint and the first closed-loop world where the "
+        "straight line collided and that policy succeeded (sets --picture-checkpoint and --picture-seed)",
+    )
+    parser.add_argument("--picture-scale", type=int, default=3, help="enlargement of the picture's frames")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.picture_from:
+        args.picture_checkpoint, args.picture_seed, index = pick_world(args.picture_from)
+        print(f"picture world: closed-loop episode {index} of {args.picture_from} (seed {args.picture_seed})")
     if args.picture and not args.picture_checkpoint:
         parser.error("--picture needs --picture-checkpoint (a LiMo pretrained_model folder)")
 
@@ -177,7 +210,12 @@ def main(argv=None):
             world_size_m=args.picture_world_m,
         )
         outcomes = save_comparison(
-            args.picture, args.picture_checkpoint, args.picture_seed, config, args.picture_label
+            args.picture,
+            args.picture_checkpoint,
+            args.picture_seed,
+            config,
+            args.picture_label,
+            scale=args.picture_scale,
         )
         print(
             f"picture {args.picture} (episode seed {args.picture_seed}): {json.dumps(outcomes)}", flush=True

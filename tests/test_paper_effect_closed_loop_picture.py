@@ -38,3 +38,31 @@ def test_picture_shows_both_methods_on_one_world(tmp_path):
     # Two panels (camera + bird's-eye, each 32 px tall, twice enlarged) with a title bar and a gap.
     assert image.shape[0] == 28 + 2 * 32
     assert image.shape[1] == 2 * (2 * (48 + 32)) + 8
+
+
+def _seed_folder(tmp_path, line, limo):
+    import json
+
+    folder = tmp_path / "seed_0"
+    (folder / "closed_loop").mkdir(parents=True)
+    methods = {"straight_line": {"outcomes": line}, "limo_d_aug": {"outcomes": limo}}
+    record = {"result": {"start_seed": 100000, "methods": methods}}
+    (folder / "closed_loop" / "stage.json").write_text(json.dumps(record))
+    for k in (0, 10):
+        (folder / f"train_k{k}").mkdir()
+        marker = {"settings": {"k": k}, "result": {"checkpoint": f"ckpt_k{k}"}}
+        (folder / f"train_k{k}" / "stage.json").write_text(json.dumps(marker))
+    return folder
+
+
+def test_picture_from_picks_the_first_world_the_line_hits_and_d_aug_drives(tmp_path):
+    import pytest
+
+    module = _closed_loop_module()
+    line = ["success", "collision", "collision", "collision"]
+    limo = ["success", "collision", "timeout", "success"]
+    folder = _seed_folder(tmp_path, line, limo)
+    assert module.pick_world(folder) == ("ckpt_k10", 100003, 3)
+    none = _seed_folder(tmp_path / "none", ["collision"], ["collision"])
+    with pytest.raises(ValueError, match="no closed-loop episode"):
+        module.pick_world(none)
