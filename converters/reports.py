@@ -35,6 +35,24 @@ class MissionReport:
         }
 
 
+#: The error of a mission that read no key-camera image.
+NO_KEY_IMAGES = "no key-camera images in the mission"
+
+
+def check_frames_read(
+    frames_read: int, expected: int | None, error: str | None, notes: Counter, key_camera: str
+) -> str | None:
+    """A mission's error once its reading is over, given the key images its recording's index lists
+    (``expected``; None: not known). Never fewer frames than the recording holds with nothing said: a
+    different count is noted in ``notes`` (the reader names its own reasons beside it); a mission that read
+    none has the error `NO_KEY_IMAGES`."""
+    if error is None and expected is not None and frames_read != expected:
+        notes[f"{key_camera} images listed by the recording's index: {expected}, read: {frames_read}"] += 1
+    if frames_read == 0 and error is None:
+        return NO_KEY_IMAGES
+    return error
+
+
 def format_summary(reports: list[MissionReport]) -> str:
     """A human-readable table of frames read / kept / dropped (with reasons) per mission."""
     lines = []

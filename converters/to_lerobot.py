@@ -53,7 +53,7 @@ from converters.mission import (
 )
 from converters.mission_split import MissionSplit
 from converters.prefetch import Prefetch
-from converters.reports import MissionReport, format_summary
+from converters.reports import MissionReport, check_frames_read, format_summary
 from converters.teleop import TeleopConfig
 from converters.writer_config import LabelFrameFn, WriterConfig
 from lerobot_limo import dataset_schema as schema
@@ -361,15 +361,14 @@ class LimoDatasetWriter:
             report.notes.update(notes)
         report.times.update({k: list(v) for k, v in log.times.items()})
         windowed = window is not None and not window.whole  # reads a part: the scale-out checks the count
-        expected = None if windowed else mission.expected_frames(self.assembly.key_camera)
-        if report.error is None and expected is not None and report.frames_read != expected:
-            # Never fewer frames than the recording holds with nothing said (the reader names its reasons).
-            report.notes[
-                f"{self.assembly.key_camera} images listed by the recording's index: {expected}, read: "
-                f"{report.frames_read}"
-            ] += 1
-        if report.frames_read == 0 and report.error is None:
-            report.error = "no key-camera images in the mission"
+        listed = mission.expected_frames(self.assembly.key_camera)
+        report.error = check_frames_read(
+            report.frames_read,
+            None if windowed else listed,
+            report.error,
+            report.notes,
+            self.assembly.key_camera,
+        )
         self._missions[mission.name] = {
             "split": split,
             "source": mission.source,
@@ -380,8 +379,7 @@ class LimoDatasetWriter:
             "counts": report.to_dict(),
         }
         if windowed:
-            expected = mission.expected_frames(self.assembly.key_camera)
-            self._missions[mission.name]["window"] = window.record(log.counts, expected)
+            self._missions[mission.name]["window"] = window.record(log.counts, listed)
         return report
 
     def record_failed_mission(self, name: str, split: str, error: str) -> MissionReport:

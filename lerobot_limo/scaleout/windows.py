@@ -29,6 +29,7 @@ from collections import Counter
 from pathlib import Path
 
 from converters.mission import MissionError, TimeWindow, grid_origin, time_cell
+from converters.reports import NO_KEY_IMAGES, check_frames_read
 from lerobot_limo.io_utils import LIMO_META_FILE, write_json
 
 logger = logging.getLogger(__name__)
@@ -96,15 +97,11 @@ def combined_counts(windows: list[tuple[dict, dict | None]], key_camera: str = "
     out["frames_kept"] = sum(c.get("frames_kept", 0) for c, _ in windows)
     out["episodes"] = sum(c.get("episodes", 0) for c, _ in windows)
     errors = [c.get("error") for c, _ in windows if c.get("error")]
-    errors = [e for e in errors if e != "no key-camera images in the mission"]
-    out["error"] = errors[0] if errors else None
+    errors = [e for e in errors if e != NO_KEY_IMAGES]  # a window may read none of its own
     expected = (last_window or {}).get("expected_frames")
-    if out["error"] is None and expected is not None and out["frames_read"] != expected:
-        notes[
-            f"{key_camera} images listed by the recording's index: {expected}, read: {out['frames_read']}"
-        ] += 1
-    if out["frames_read"] == 0 and out["error"] is None:
-        out["error"] = "no key-camera images in the mission"
+    out["error"] = check_frames_read(
+        out["frames_read"], expected, errors[0] if errors else None, notes, key_camera
+    )
     out["dropped"], out["notes"] = dict(dropped), dict(notes)
     return out
 
