@@ -2,35 +2,26 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import cv2
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _closed_loop_module():
-    spec = importlib.util.spec_from_file_location(
-        "closed_loop_under_test", ROOT / "benchmarks" / "closed_loop.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+import pytest
+from benchmark_testing import benchmark_module
 
 
-def test_picture_shows_both_methods_on_one_world(tmp_path):
+@pytest.fixture(scope="module")
+def closed_loop():
+    with benchmark_module("closed_loop") as module:
+        yield module
+
+
+def test_picture_shows_both_methods_on_one_world(closed_loop, tmp_path):
     from limo_policy_helpers import save_tiny_checkpoint
 
     from lerobot_limo.envs import LimoNavConfig
 
-    module = _closed_loop_module()
     checkpoint = save_tiny_checkpoint(tmp_path / "ckpt", num_slots=1)
     config = LimoNavConfig(image_height=32, image_width=48, world_size_m=16, episode_time_s=1.0)
     out = tmp_path / "picture.png"
-    outcomes = module.save_comparison(str(out), str(checkpoint), 1000, config, "tiny LiMo", scale=2)
+    outcomes = closed_loop.save_comparison(str(out), str(checkpoint), 1000, config, "tiny LiMo", scale=2)
     assert list(outcomes) == ["straight line (<= 5 m)", "tiny LiMo"]
     assert all(o in ("success", "collision", "timeout") for o in outcomes.values()), outcomes
     image = cv2.imread(str(out))
@@ -55,14 +46,13 @@ def _seed_folder(tmp_path, line, limo):
     return folder
 
 
-def test_picture_from_picks_the_first_world_the_line_hits_and_d_aug_drives(tmp_path):
+def test_picture_from_picks_the_first_world_the_line_hits_and_d_aug_drives(closed_loop, tmp_path):
     import pytest
 
-    module = _closed_loop_module()
     line = ["success", "collision", "collision", "collision"]
     limo = ["success", "collision", "timeout", "success"]
     folder = _seed_folder(tmp_path, line, limo)
-    assert module.pick_world(folder) == ("ckpt_k10", 100003, 3)
+    assert closed_loop.pick_world(folder) == ("ckpt_k10", 100003, 3)
     none = _seed_folder(tmp_path / "none", ["collision"], ["collision"])
     with pytest.raises(ValueError, match="no closed-loop episode"):
-        module.pick_world(none)
+        closed_loop.pick_world(none)

@@ -3,25 +3,16 @@ orderings of issue 19 (SPL margin over D_TEL, closed-loop collisions against the
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
+from benchmark_testing import benchmark_module
 
 
 @pytest.fixture(scope="module")
 def pe():
-    spec = importlib.util.spec_from_file_location(
-        "paper_effect_under_test", ROOT / "benchmarks" / "paper_effect.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    yield module
-    sys.modules.pop(spec.name, None)
+    with benchmark_module("paper_effect") as module:
+        yield module
 
 
 def _train_command(pe, tmp_path, monkeypatch, **options) -> list[str]:
