@@ -40,20 +40,27 @@ GRANDTOUR_PLANS = 1.29e6
 CAMERA_HZ = 10.0
 
 
-def _convert(missions_dir: Path, out: Path, workers: int, tasks: int, image_hw) -> dict:
+def scaled_config(missions_dir: Path, out: Path, image_hw, repo_id: str = "bench/scaleout", **executor):
+    """limo-convert's config for a local scaled-out conversion of GrandTour bags (``executor``: the
+    `ExecutorConfig` fields besides ``type``); also benchmarks/scaleout_windows.py's."""
     from converters.to_lerobot import WriterConfig
     from lerobot_limo.pipeline.convert import ConvertConfig, GrandTourBagsSource
     from lerobot_limo.scaleout.config import ExecutorConfig
-    from lerobot_limo.scaleout.pipeline import convert_scaled
 
-    cfg = ConvertConfig(
+    return ConvertConfig(
         source=GrandTourBagsSource(path=missions_dir),
-        repo_id="bench/scaleout",
+        repo_id=repo_id,
         root=out,
         writer=WriterConfig(image_height=image_hw[0], image_width=image_hw[1]),
         progress=False,
-        executor=ExecutorConfig(type="local", tasks=tasks, workers=workers),
+        executor=ExecutorConfig(type="local", **executor),
     )
+
+
+def _convert(missions_dir: Path, out: Path, workers: int, tasks: int, image_hw) -> dict:
+    from lerobot_limo.scaleout.pipeline import convert_scaled
+
+    cfg = scaled_config(missions_dir, out, image_hw, tasks=tasks, workers=workers)
     t = time.perf_counter()
     _, reports = convert_scaled(cfg)
     total = time.perf_counter() - t

@@ -17,19 +17,11 @@ from pathlib import Path
 
 
 def _run(missions: Path, out: Path, shard_s: float, workers: int, image_hw) -> dict:
-    from converters.to_lerobot import WriterConfig
-    from lerobot_limo.pipeline.convert import ConvertConfig, GrandTourBagsSource
-    from lerobot_limo.scaleout.config import ExecutorConfig
+    from scaleout import scaled_config  # benchmarks/scaleout.py, beside this script
+
     from lerobot_limo.scaleout.pipeline import convert_scaled
 
-    cfg = ConvertConfig(
-        source=GrandTourBagsSource(path=missions),
-        repo_id="bench/windows",
-        root=out,
-        writer=WriterConfig(image_height=image_hw[0], image_width=image_hw[1]),
-        progress=False,
-        executor=ExecutorConfig(type="local", shard_s=shard_s, workers=workers),
-    )
+    cfg = scaled_config(missions, out, image_hw, "bench/windows", shard_s=shard_s, workers=workers)
     t = time.perf_counter()
     _, reports = convert_scaled(cfg)
     return {
