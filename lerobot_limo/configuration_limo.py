@@ -23,6 +23,7 @@ from lerobot_limo.dataset_schema import (
 GOAL_SOURCES = tuple(SOURCE_NAMES[k] for k in sorted(SOURCE_NAMES))  # ("teleop", "geometric")
 CAMERA_LAYOUTS = (("front",), ("front", "left", "right"))
 IMAGE_NORMALIZATIONS = ("none", "imagenet")
+PATH_PRIORS = ("none", "straight_line")
 
 
 class _OneCycleLR(torch.optim.lr_scheduler.OneCycleLR):
@@ -131,6 +132,13 @@ class LimoConfig(PreTrainedConfig):
             match, so it does not move the optimum, but it penalises waypoint jitter that the plain L2 barely
             sees: with short training, jitter made predicted paths 2-3x longer than needed and cost SPL
             (benchmarks/RESULTS.md, "path length"). 0 gives the paper's loss exactly.
+        path_prior: "none" (the paper): the head's output is the path. "straight_line" (this project's, not
+            the paper's): the head predicts the offset from the straight-line baseline's path towards the goal
+            (paper IV-C, at most ``path_prior_max_length_m`` long), so an untrained network already drives
+            straight at the goal and training only has to learn where to leave that line; it adds no weights.
+            Measured on small synthetic data in benchmarks/RESULTS.md ("Paper effect"). The released weights
+            were trained without it.
+        path_prior_max_length_m: length cap of the straight-line prior (the baseline's 5 m).
         pretrained_backbone: Hugging Face hub id or local directory of the DINOv2 weights (transformers
             format), loaded when the policy is built from scratch. Empty string: same architecture with
             random weights, nothing downloaded (tests, demos, or when weights come from a LiMo checkpoint).
@@ -174,6 +182,8 @@ class LimoConfig(PreTrainedConfig):
     train_goal_sources: tuple[str, ...] = ("teleop", "geometric")
     train_geometric_goals_per_frame: int | None = None
     path_velocity_loss_weight: float = 10.0
+    path_prior: str = "none"
+    path_prior_max_length_m: float = 5.0
 
     # Backbone (DINOv2 through transformers).
     pretrained_backbone: str = "facebook/dinov2-small"
@@ -236,6 +246,12 @@ class LimoConfig(PreTrainedConfig):
             )
         if self.path_velocity_loss_weight < 0:
             raise ValueError(f"path_velocity_loss_weight must be >= 0, got {self.path_velocity_loss_weight}")
+        if self.path_prior not in PATH_PRIORS:
+            raise ValueError(f"path_prior={self.path_prior!r}; expected one of {PATH_PRIORS}")
+        if not self.path_prior_max_length_m > 0:  # NaN is refused too
+            raise ValueError(
+                f"path_prior_max_length_m must be > 0 m (the baseline's: 5), got {self.path_prior_max_length_m}"
+            )
         if self.num_waypoints < 1:
             raise ValueError(f"num_waypoints must be >= 1, got {self.num_waypoints}")
         if self.backbone_hidden_size % self.backbone_num_heads:

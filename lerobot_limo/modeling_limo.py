@@ -35,6 +35,7 @@ from lerobot_limo.dataset_schema import (
 )
 from lerobot_limo.nn.backbone import Dinov2PatchEncoder
 from lerobot_limo.nn.decoder import WaypointDecoder
+from lerobot_limo.se2 import straight_line_path
 
 logger = logging.getLogger(__name__)
 
@@ -194,7 +195,8 @@ class LimoNet(nn.Module):
 
     Encoder: DINOv2 patch tokens + learned row and column embeddings (+ a view embedding with several
     cameras), all views concatenated as the decoder memory. Queries: a learned embedding per waypoint
-    index plus the projected goal. Decoder: post-norm transformer layers; head: one shared Linear(D, 3).
+    index plus the projected goal. Decoder: post-norm transformer layers; head: one shared Linear(D, 3),
+    added to the straight-line path towards the goal with ``path_prior="straight_line"``.
     """
 
     def __init__(self, config: LimoConfig):
@@ -213,6 +215,10 @@ class LimoNet(nn.Module):
             config.n_decoder_layers, dim, config.n_heads, config.dim_feedforward, config.dropout
         )
         self.out_proj = nn.Linear(dim, 3)
+        self.num_waypoints = config.num_waypoints
+        self.prior_max_length_m = (
+            config.path_prior_max_length_m if config.path_prior == "straight_line" else None
+        )
 
     def _freeze_backbone(self, config: LimoConfig) -> None:
         if not config.freeze_backbone:
@@ -246,7 +252,12 @@ class LimoNet(nn.Module):
         """Memory (B, N, D) of each frame + its goals (B, G, 3) -> paths (B, G, T, 3)."""
         queries = self.time_embed.weight[None, None] + self.goal_proj(goals)[:, :, None]
         features = self.decoder(queries, self.decoder.project_memory(memory))
-        return self.out_proj(features)
+        paths = self.out_proj(features)
+        if self.prior_max_length_m is not None:  # LimoConfig.path_prior: the head gives the offset
+            paths = paths + straight_line_path(goals, self.num_waypoints, self.prior_max_length_m).to(
+                paths.dtype
+            )
+        return paths
 
     def forward(self, images: Tensor, goals: Tensor) -> Tensor:
         return self.decode(self.encode(images), goals)

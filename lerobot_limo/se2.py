@@ -104,3 +104,22 @@ def interpolate_poses(times: np.ndarray, poses: np.ndarray, query_times: np.ndar
         axis=-1,
     )
     return out
+
+
+def straight_line_path(goals: Array, num_waypoints: int, max_length_m: float) -> Array:
+    """Straight paths ``(..., N, 3)`` from the robot (the origin) towards ``goals (..., 3)``: ``N`` evenly
+    spaced waypoints ending at the goal, or ``max_length_m`` along the way to a farther one, every waypoint
+    facing the goal (the straight-line baseline of paper IV-C)."""
+    torch = _torch_of(goals)
+    xy = goals[..., :2]
+    if torch is not None:
+        dist = torch.linalg.vector_norm(xy, dim=-1, keepdim=True)
+        end = xy * (dist.clamp(max=max_length_m) / dist.clamp_min(1e-9))
+        t = torch.arange(1, num_waypoints + 1, dtype=goals.dtype, device=goals.device) / num_waypoints
+    else:
+        dist = np.linalg.norm(xy, axis=-1, keepdims=True)
+        end = xy * (np.minimum(dist, max_length_m) / np.maximum(dist, 1e-9))
+        t = np.arange(1, num_waypoints + 1, dtype=goals.dtype) / num_waypoints
+    points = t[:, None] * end[..., None, :]
+    yaw = _lib(goals).arctan2(xy[..., 1], xy[..., 0])[..., None, None] + 0 * points[..., :1]
+    return torch.cat([points, yaw], dim=-1) if torch is not None else np.concatenate([points, yaw], axis=-1)

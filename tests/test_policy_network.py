@@ -166,6 +166,8 @@ def test_per_frame_reduction_and_no_supervised_slot():
         ({"n_heads": 5}, "n_heads"),
         ({"dropout": 1.5}, "dropout"),
         ({"normalization_mapping": {"ACTION": "MEAN_STD"}}, "raw units"),
+        ({"path_prior": "spline"}, "path_prior"),
+        ({"path_prior_max_length_m": float("nan")}, "path_prior_max_length_m"),
     ],
 )
 def test_config_rejects_bad_values(overrides, message):
@@ -237,3 +239,27 @@ def test_one_cycle_resume_needs_the_same_run_length():
     longer = config.get_scheduler_preset().build(config.get_optimizer_preset().build(params), 20)
     with pytest.raises(ValueError, match="spans 10 steps but this run asks for --steps=20"):
         longer.load_state_dict(first.state_dict())
+
+
+def test_straight_line_prior_is_the_baseline_plus_the_head():
+    """path_prior="straight_line": with the head zeroed the network is the straight-line baseline; otherwise
+    the head's output is the offset from it. No weights are added (the released checkpoint still loads)."""
+    from lerobot_limo.evaluation.methods import straight_line_paths
+
+    torch.manual_seed(0)
+    plain = LimoNet(tiny_config())
+    torch.manual_seed(0)
+    prior = LimoNet(tiny_config(path_prior="straight_line", path_prior_max_length_m=4.0))
+    plain.eval(), prior.eval()  # no dropout: the two must see the same features
+    assert plain.state_dict().keys() == prior.state_dict().keys()
+    batch = random_batch(tiny_config(), 2, 3)
+    images, goals = batch["observation.images.front"][:, None], batch["observation.goal"]
+    line = straight_line_paths(goals, 50, 4.0)
+    with torch.no_grad():
+        torch.testing.assert_close(prior(images, goals), plain(images, goals) + line)
+        for module in (plain, prior):
+            module.out_proj.weight.zero_()
+            module.out_proj.bias.zero_()
+        torch.testing.assert_close(prior(images, goals), line)
+        assert plain(images, goals).abs().max() == 0
+    assert line[..., -1, :2].norm(dim=-1).max() <= 4.0 + 1e-5

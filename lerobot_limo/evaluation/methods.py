@@ -24,6 +24,7 @@ import torch
 from lerobot_limo import dataset_schema as schema
 from lerobot_limo.evaluation.dataset import FrameBatch
 from lerobot_limo.runtime.checkpoints import CheckpointError, resolve_checkpoint
+from lerobot_limo.se2 import straight_line_path
 
 PathFn = Callable[[FrameBatch], torch.Tensor]
 BUILTIN_METHODS = ("policy", "straight_line", "recorded", "planner", "labels")
@@ -65,15 +66,8 @@ class Method:
 def straight_line_paths(
     goals: torch.Tensor, num_waypoints: int = schema.NUM_WAYPOINTS, max_length_m: float = 5.0
 ) -> torch.Tensor:
-    """Straight paths ``(..., N, 3)`` from the robot towards ``goals (..., 3)``, evenly spaced, ending at the
-    goal or ``max_length_m`` along the way, every waypoint facing the goal."""
-    xy = goals[..., :2]
-    dist = torch.linalg.vector_norm(xy, dim=-1, keepdim=True)
-    end = xy * (dist.clamp(max=max_length_m) / dist.clamp_min(1e-9))
-    t = torch.arange(1, num_waypoints + 1, dtype=goals.dtype, device=goals.device) / num_waypoints
-    pts = t[:, None] * end[..., None, :]
-    yaw = torch.atan2(xy[..., 1], xy[..., 0])[..., None, None].expand(*pts.shape[:-1], 1)
-    return torch.cat([pts, yaw], dim=-1)
+    """Straight paths ``(..., N, 3)`` from the robot towards ``goals (..., 3)`` (`se2.straight_line_path`)."""
+    return straight_line_path(goals, num_waypoints, max_length_m)
 
 
 def straight_line_method(max_length_m: float = 5.0) -> Method:
