@@ -65,6 +65,13 @@ def test_goal_is_reexpressed_in_the_robot_frame_after_motion(env):
     assert abs(se2.wrap_angle(obs["agent_pos"][2] - env.episode.start[2])) > 0.1
     np.testing.assert_allclose(obs["goal"], se2.relative(obs["agent_pos"], goal_world), atol=1e-4)
     assert not np.allclose(obs["goal"], se2.relative(env.episode.start, goal_world), atol=1e-2)
+    # The bird's-eye panel draws the way driven: one point per step, ending at the robot.
+    trail = env.episode.trail
+    assert len(trail) == 3
+    np.testing.assert_allclose(trail[-1], obs["agent_pos"][:2], atol=1e-5)
+    with_trail = env.bird_view(240)
+    env.episode.trail = []
+    assert (with_trail != env.bird_view(240)).any()
 
 
 def test_a_collision_ends_the_episode():

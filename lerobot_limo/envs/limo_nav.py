@@ -12,7 +12,7 @@ obstacles inflated by the robot's half width, on a grid of twice the world's cel
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import gymnasium as gym
@@ -100,6 +100,7 @@ class Episode:
     last_path: np.ndarray | None = None
     last_plan_pose: np.ndarray | None = None
     invalid_actions: int = 0
+    trail: list[np.ndarray] = field(default_factory=list)  # xy driven so far, one point per step
 
 
 class LimoNavEnv(gym.Env):
@@ -263,6 +264,7 @@ class LimoNavEnv(gym.Env):
             if self.drive(self.follower.command(se2.relative(plan_pose, ep.pose), dt), dt) is not None:
                 break
         self.follow_ground()
+        ep.trail.append(ep.pose[:2].copy())
         ep.steps += 1
         truncated = ep.outcome is None and ep.steps >= cfg.episode_length
         if truncated:
@@ -338,7 +340,7 @@ class LimoNavEnv(gym.Env):
 
     def bird_view(self, size_px: int, window_m: float = 12.0) -> np.ndarray:
         """A north-up map window around the robot: terrain, obstacles (dark), goal (red), the last path
-        (blue) and the footprint (yellow; red after a collision)."""
+        (blue), the way driven since the start (white) and the footprint (yellow; red after a collision)."""
         ep, world = self.episode, self.world
         res = world.resolution
         scale = size_px / window_m  # px per metre
@@ -369,6 +371,9 @@ class LimoNavEnv(gym.Env):
             borderValue=(40, 40, 40),
         )
         panel = np.ascontiguousarray(panel)
+        if ep.trail:
+            driven = to_px(np.concatenate([ep.start[None, :2], np.stack(ep.trail)])).astype(np.int32)
+            cv2.polylines(panel, [driven], False, (255, 255, 255), 1, cv2.LINE_AA)
         if ep.last_path is not None:
             pts = se2.transform_points(ep.last_plan_pose, ep.last_path[:, :2])
             cv2.polylines(panel, [to_px(pts).astype(np.int32)], False, (40, 90, 255), 2, cv2.LINE_AA)
