@@ -90,6 +90,8 @@ class PaperEffectConfig:
         train_d_tel: also train the D_TEL policy (K = 0); false trains only the K > 0 policies (ablations
             that only need D_AUG; the per-seed orderings need both).
         eval_frame_stride: evaluate every n-th held-out frame.
+        eval_blind: also score every trained policy with its camera images replaced by one uniform colour
+            (the batch's mean): what is left of its score is what it gets from the goal alone, without seeing.
         closed_loop_episodes: closed-loop episodes per trained policy and for the straight line (0: skip the
             stage).
         closed_loop_planner_episodes: closed-loop episodes of the oracle planner (slow: one MPPI plan per
@@ -124,6 +126,7 @@ class PaperEffectConfig:
     train_flags: list[str] = field(default_factory=list)
     train_d_tel: bool = True
     eval_frame_stride: int = 1
+    eval_blind: bool = False
     closed_loop_episodes: int = 20
     closed_loop_planner_episodes: int = 10
     closed_loop_d_tel: bool = True
@@ -415,6 +418,20 @@ class ShapeRecorder:
         return {k: torch.cat(v).numpy() for k, v in self.stats.items()}
 
 
+class BlindPredictor:
+    """A method's paths with every camera image replaced by its batch's mean colour (the ``eval_blind``
+    probe): the same goals, nothing to see."""
+
+    def __init__(self, predict):
+        self.predict = predict
+
+    def __call__(self, batch):
+        import dataclasses
+
+        uniform = {k: v.mean(dim=(0, 2, 3), keepdim=True).expand_as(v) for k, v in batch.images.items()}
+        return self.predict(dataclasses.replace(batch, images=uniform))
+
+
 def evaluate(
     cfg: PaperEffectConfig, seed: int, synth: dict, dataset: dict, trained: dict, folder: Path
 ) -> dict:
@@ -436,6 +453,9 @@ def evaluate(
             entry["checkpoint"], cfg.device, name=policy_name(k, cfg), label=policy_label(k, cfg)
         )
         methods.append(base)
+        if cfg.eval_blind:
+            blind = Method(f"{base.name}_blind", BlindPredictor(base.predict), f"{base.label}, blind")
+            methods.append(blind)
     for base in resolve_methods(["straight_line", "recorded", "labels", "planner"], None, cfg.device, 5.0):
         methods.append(base)
     wrapped = []
@@ -609,6 +629,7 @@ def format_report(cfg: PaperEffectConfig, report: dict) -> str:
     agg, labels = report["aggregate"], report["labels"]
     seeds = report["seeds"]
     order = [policy_name(k, cfg) for k in (0, cfg.goals_per_frame)]
+    order += [f"{name}_blind" for name in order]
     order += ["straight_line", "recorded", "labels", "planner"]
     lines = [
         "# Paper effect (benchmarks/paper_effect.py)",
@@ -626,6 +647,8 @@ def format_report(cfg: PaperEffectConfig, report: dict) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for method in order:
+        if not any(method in agg.get(key, {}) for key in ("d_tel", "d_aug")):
+            continue  # not run (e.g. the blind probe, or D_TEL with train_d_tel=false)
         cells = []
         for key in ("d_tel", "d_aug"):
             stats = agg.get(key, {}).get(method)
@@ -765,6 +788,8 @@ def run_seed(cfg: PaperEffectConfig, seed: int, bar) -> tuple[dict, dict]:
         "stride": cfg.eval_frame_stride,
         "planner": [cfg.planner_population, cfg.planner_iterations],
     }
+    if cfg.eval_blind:  # only when set: earlier runs' evaluations stay valid
+        eval_settings["blind"] = True
     s_eval = Stage(base / "eval", eval_settings)
     ev = run_stage(
         s_eval,

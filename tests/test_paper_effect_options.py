@@ -139,3 +139,28 @@ def test_hypothesis_checks_spl_margin_and_closed_loop(pe):
     )
     assert not failed["closed_loop_d_aug_collisions_at_most_0.6x_straight_line"]
     assert not failed["closed_loop_d_aug_success_at_least_straight_line"]
+
+
+def test_blind_probe_gives_the_policy_one_uniform_colour_and_the_same_goals(pe):
+    import torch
+
+    from lerobot_limo.evaluation.dataset import FrameBatch
+
+    seen = {}
+
+    def predict(batch):
+        seen["batch"] = batch
+        return torch.zeros(batch.goals.shape[:2] + (50, 3))
+
+    gen = torch.Generator().manual_seed(0)
+    images = {"observation.images.front": torch.rand(4, 3, 8, 12, generator=gen)}
+    goals = torch.randn(4, 2, 3, generator=gen)
+    none = torch.zeros(4)
+    batch = FrameBatch(images, goals, none, none, none, none, None, none, none, none)
+    pe.BlindPredictor(predict)(batch)
+    blind = seen["batch"].images["observation.images.front"]
+    assert blind.shape == (4, 3, 8, 12)
+    mean = images["observation.images.front"].mean(dim=(0, 2, 3))
+    torch.testing.assert_close(blind, mean[None, :, None, None].expand(4, 3, 8, 12))
+    assert seen["batch"].goals is goals
+    assert batch.images["observation.images.front"] is images["observation.images.front"]  # not modified
