@@ -139,6 +139,13 @@ class LimoConfig(PreTrainedConfig):
             Measured on small synthetic data in benchmarks/RESULTS.md ("Paper effect"). The released weights
             were trained without it.
         path_prior_max_length_m: length cap of the straight-line prior (the baseline's 5 m).
+        obstacle_loss_weight: Weight of a training term (this project's, not the paper's) that penalises
+            predicted waypoints within ``obstacle_margin_m`` of an obstacle of the frame's own elevation map
+            (``observation.elevation``, the planner's obstacle cells), with a gradient pointing away from it
+            (lerobot_limo/obstacle_loss.py). 0 (default) gives the paper's loss; > 0 needs the elevation maps
+            in the training batches.
+        obstacle_margin_m: Clearance below which a waypoint is penalised (the ANYmal footprint's half width
+            is about 0.3 m).
         pretrained_backbone: Hugging Face hub id or local directory of the DINOv2 weights (transformers
             format), loaded when the policy is built from scratch. Empty string: same architecture with
             random weights, nothing downloaded (tests, demos, or when weights come from a LiMo checkpoint).
@@ -184,6 +191,8 @@ class LimoConfig(PreTrainedConfig):
     path_velocity_loss_weight: float = 10.0
     path_prior: str = "none"
     path_prior_max_length_m: float = 5.0
+    obstacle_loss_weight: float = 0.0
+    obstacle_margin_m: float = 0.5
 
     # Backbone (DINOv2 through transformers).
     pretrained_backbone: str = "facebook/dinov2-small"
@@ -252,6 +261,10 @@ class LimoConfig(PreTrainedConfig):
             raise ValueError(
                 f"path_prior_max_length_m must be > 0 m (the baseline's: 5), got {self.path_prior_max_length_m}"
             )
+        if not self.obstacle_loss_weight >= 0:  # NaN is refused too
+            raise ValueError(f"obstacle_loss_weight must be >= 0, got {self.obstacle_loss_weight}")
+        if not self.obstacle_margin_m > 0:
+            raise ValueError(f"obstacle_margin_m must be > 0 m, got {self.obstacle_margin_m}")
         if self.num_waypoints < 1:
             raise ValueError(f"num_waypoints must be >= 1, got {self.num_waypoints}")
         if self.backbone_hidden_size % self.backbone_num_heads:

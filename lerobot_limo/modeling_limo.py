@@ -28,6 +28,7 @@ from lerobot_limo.configuration_limo import LimoConfig
 from lerobot_limo.cpu_features import cpu_bf16_allowed
 from lerobot_limo.dataset_schema import (
     ACTION_KEY,
+    ELEVATION_KEY,
     GOAL_KEY,
     GOAL_SOURCE_KEY,
     SOURCE_GEOMETRIC,
@@ -433,6 +434,20 @@ class LimoPolicy(PreTrainedPolicy):
         call: no action queue."""
         return self.predict_action_chunk(batch)
 
+    def _clearance_penalty(self, batch: dict[str, Tensor]):
+        """The obstacle term of ``obstacle_loss_weight`` (built once; it caches each frame's grids)."""
+        if ELEVATION_KEY not in batch:
+            raise ValueError(
+                f"--policy.obstacle_loss_weight={self.config.obstacle_loss_weight} needs the elevation maps "
+                f"{ELEVATION_KEY!r} (B, 200, 200) in the training batch; the batch has {sorted(batch)}"
+            )
+        penalty = self.__dict__.get("_clearance")  # not a submodule: nothing in the state_dict
+        if penalty is None:
+            from lerobot_limo.obstacle_loss import ClearancePenalty
+
+            penalty = self.__dict__["_clearance"] = ClearancePenalty(self.config.obstacle_margin_m)
+        return penalty
+
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """L2 loss over the goal slots whose source is in ``train_goal_sources``; empty slots never count.
 
@@ -474,6 +489,9 @@ class LimoPolicy(PreTrainedPolicy):
             step_error = torch.diff(paths, dim=-2) - torch.diff(targets, dim=-2)
             velocity_loss = step_error.square().mean(dim=(-1, -2))
             slot_loss = waypoint_loss + weight * velocity_loss
+        if self.config.obstacle_loss_weight > 0:
+            obstacle_loss = self._clearance_penalty(batch)(paths, batch[ELEVATION_KEY], batch.get("index"))
+            slot_loss = slot_loss + self.config.obstacle_loss_weight * obstacle_loss
         slot_loss = torch.where(selected, slot_loss, 0.0)
         slot_count = selected.sum(dim=1)
         if reduction == "none":
@@ -497,6 +515,8 @@ class LimoPolicy(PreTrainedPolicy):
                 logs[f"loss_{SOURCE_NAMES[source_id]}"] = value
             if weight > 0 and paths.shape[-2] > 1:
                 logs["loss_velocity"] = velocity_loss[selected].mean().item() if any_selected else 0.0
+            if self.config.obstacle_loss_weight > 0:
+                logs["loss_obstacle"] = obstacle_loss[selected].mean().item() if any_selected else 0.0
             final_error = (paths[..., -1, :2] - targets[..., -1, :2]).norm(dim=-1)
             logs["final_waypoint_error_m"] = final_error[selected].mean().item() if any_selected else 0.0
         return loss, logs

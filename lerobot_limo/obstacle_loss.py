@@ -1,0 +1,88 @@
+"""A training term that pushes predicted waypoints off the obstacles of the frame's elevation map.
+
+Not in the paper: LiMo is trained with an L2 to the labelled paths only (paper III-D). With little data the
+L2 is dominated by path shape and says little about obstacles: a planner label that bends around a box is
+one sample among many straight ones. This term reads the obstacles the geometric planner sees in the frame's
+own elevation map (``observation.elevation``, robot-centric, part of every LiMo dataset) and penalises every
+predicted waypoint closer than ``margin_m`` to one, with a gradient that points away from it.
+
+Per frame: the planner's obstacle grid (`lerobot_limo.planning.prepare_maps`, cells of fatal cost), its
+signed distance field in metres (negative inside obstacles) and the penalty ``relu(1 - sdf / margin)^2``,
+sampled bilinearly at each waypoint. The grids depend on the frame only, so they are computed once per
+dataset index and kept (a bounded cache, float16).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from scipy.ndimage import distance_transform_edt
+
+from lerobot_limo.planning.config import PlannerConfig
+
+
+class ClearancePenalty:
+    """``(paths (B, G, T, 3), elevation (B, H, W), keys (B,) | None) -> (B, G)`` mean waypoint penalty.
+
+    ``keys`` (the frames' dataset indices) let the penalty grids be reused across steps; at most
+    ``max_cached_frames`` are kept (least recently used dropped first).
+    """
+
+    def __init__(self, margin_m: float, max_cached_frames: int = 8192, config: PlannerConfig | None = None):
+        if not margin_m > 0:
+            raise ValueError(f"margin_m must be > 0 m, got {margin_m}")
+        self.margin_m = margin_m
+        self.config = config or PlannerConfig()
+        self.max_cached_frames = max_cached_frames
+        self._cache: OrderedDict[int, torch.Tensor] = OrderedDict()
+        self._traversability = None
+
+    def penalty_grids(self, elevation: torch.Tensor) -> torch.Tensor:
+        """Penalty grids ``(B, H, W)`` float32 of elevation maps ``(B, H, W)`` (NaN = unknown, never an
+        obstacle here)."""
+        from lerobot_limo.planning.costs import prepare_maps
+        from lerobot_limo.planning.traversability import make_traversability
+
+        if self._traversability is None:
+            self._traversability = make_traversability(self.config)
+        obstacle = prepare_maps(elevation.detach().float().cpu(), self.config, self._traversability).obstacle
+        res = self.config.map_resolution_m
+        grids = []
+        for occupied in obstacle.numpy():
+            if not occupied.any():
+                grids.append(np.zeros(occupied.shape, np.float32))
+                continue
+            sdf = distance_transform_edt(~occupied) - distance_transform_edt(occupied)
+            grids.append((np.clip(1.0 - sdf * res / self.margin_m, 0.0, None) ** 2).astype(np.float32))
+        return torch.from_numpy(np.stack(grids))
+
+    def _grids(self, elevation: torch.Tensor, keys: torch.Tensor | None) -> torch.Tensor:
+        if keys is None:
+            return self.penalty_grids(elevation)
+        keys = [int(k) for k in keys.reshape(-1).tolist()]
+        missing = [i for i, k in enumerate(keys) if k not in self._cache]
+        if missing:
+            for i, grid in zip(missing, self.penalty_grids(elevation[missing]), strict=True):
+                self._cache[keys[i]] = grid.half()
+        for k in keys:
+            self._cache.move_to_end(k)
+        grids = torch.stack([self._cache[k] for k in keys]).float()
+        while len(self._cache) > self.max_cached_frames:
+            self._cache.popitem(last=False)
+        return grids
+
+    def __call__(self, paths: torch.Tensor, elevation: torch.Tensor, keys: torch.Tensor | None = None):
+        batch, slots, steps = paths.shape[:3]
+        if elevation.shape[0] != batch or elevation.dim() != 3:
+            raise ValueError(f"elevation must be (B={batch}, H, W), got {tuple(elevation.shape)}")
+        grids = self._grids(elevation, keys).to(paths.device)[:, None]  # (B, 1, H=x cells, W=y cells)
+        half = self.config.map_size_cells * self.config.map_resolution_m / 2
+        # grid_sample: the last grid coordinate indexes H (x), the first W (y), both in [-1, 1] over the map.
+        xy = paths[..., :2].float().reshape(batch, slots * steps, 1, 2) / half
+        penalty = F.grid_sample(
+            grids, xy.flip(-1), mode="bilinear", padding_mode="border", align_corners=False
+        )
+        return penalty.reshape(batch, slots, steps).mean(dim=-1)
