@@ -73,36 +73,13 @@ def save_frame(path: str, seed: int, step: int = 12) -> None:
     cv2.imwrite(path, env.render()[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 9])
 
 
-def last_video_frame(videos_dir: Path) -> np.ndarray:
-    """The last frame (RGB) of the one episode video lerobot-eval wrote under ``videos_dir``."""
-    import cv2
-
-    videos = sorted(Path(videos_dir).rglob("*.mp4"))
-    if not videos:
-        raise FileNotFoundError(f"no episode video under {videos_dir}")
-    capture = cv2.VideoCapture(str(videos[0]))
-    frame = None
-    while True:
-        ok, image = capture.read()
-        if not ok:
-            break
-        frame = image
-    capture.release()
-    if frame is None:
-        raise RuntimeError(f"{videos[0]}: no frame could be read")
-    return frame[..., ::-1]
-
-
 def save_comparison(
     path: str, checkpoint: str, seed: int, config: LimoNavConfig, label: str, scale: int = 3
 ) -> dict[str, str]:
-    """One world and goal (episode ``seed``), the straight line and the LiMo ``checkpoint`` driving it:
-    the last video frame of each (camera, bird's-eye panel with the goal and the footprint, red after a
-    collision) side by side, ``scale`` times enlarged, as a PNG. Returns each method's outcome."""
-    import tempfile
-
-    import cv2
-
+    """One world and goal (episode ``seed``), the straight line and the LiMo ``checkpoint`` driving it closed
+    loop (`rollout`, lerobot-eval's loop): a north-up map of the world around the start and the goal with
+    the way each drove (the episode records' ``trail_xy``), ``scale`` map pixels per cell, as a PNG.
+    Returns each method's outcome."""
     from lerobot_limo.baselines.configuration_limo_straight_line import LimoStraightLineConfig
     from lerobot_limo.baselines.modeling_limo_straight_line import LimoStraightLinePolicy
     from lerobot_limo.evaluation.methods import load_policy
@@ -112,30 +89,65 @@ def save_comparison(
         ("straight line (<= 5 m)", LimoStraightLinePolicy(LimoStraightLineConfig(device="cpu")), None, None),
         (label, policy, pre, post),
     ]
-    panels, outcomes = [], {}
+    records = {}
     for name, method, method_pre, method_post in runs:
-        with tempfile.TemporaryDirectory() as videos:
-            out = rollout(
-                method,
-                config,
-                n_episodes=1,
-                seed=seed,
-                preprocessor=method_pre,
-                postprocessor=method_post,
-                videos_dir=videos,
-                max_episodes_rendered=1,
-            )
-            frame = last_video_frame(Path(videos))
-        outcome = out["limo_nav"]["per_episode"][0]["outcome"]
-        outcomes[name] = outcome
-        frame = cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
-        title = np.full((28, frame.shape[1], 3), 255, np.uint8)
-        cv2.putText(title, f"{name}: {outcome}", (6, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1)
-        panels.append(np.concatenate([title, frame], axis=0))
-    gap = np.full((panels[0].shape[0], 8, 3), 255, np.uint8)
-    image = np.concatenate([panels[0], gap, panels[1]], axis=1)
+        out = rollout(
+            method, config, n_episodes=1, seed=seed, preprocessor=method_pre, postprocessor=method_post
+        )
+        records[name] = out["limo_nav"]["per_episode"][0]
+    env = LimoNavEnv(config)
+    env.reset(seed=seed)
+    image = draw_trails(env.world, records, scale)
+    import cv2
+
     cv2.imwrite(path, image[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 9])
-    return outcomes
+    return {name: record["outcome"] for name, record in records.items()}
+
+
+TRAIL_COLOURS = [(235, 80, 30), (40, 110, 255)]  # RGB: the straight line, the policy
+
+
+def draw_trails(world, records: dict[str, dict], scale: int = 3, margin_m: float = 2.5) -> np.ndarray:
+    """RGB map of ``world`` (terrain, obstacles darkened) around the start, the goal and every record's
+    ``trail_xy``: each trail in its colour with a cross where it collided, the start (white) and the goal
+    circle (red), a legend with each record's outcome above."""
+    import cv2
+
+    first = next(iter(records.values()))
+    points = np.concatenate([np.asarray(r["trail_xy"]) for r in records.values()] + [[first["goal"][:2]]])
+    res, (ox, oy) = world.resolution, world.origin_xy
+    lo = np.floor((points.min(0) - margin_m - (ox, oy)) / res).astype(int).clip(0)
+    hi = np.ceil((points.max(0) + margin_m - (ox, oy)) / res).astype(int).clip(None, world.obstacle.shape)
+    terrain = world.top_rgb[lo[0] : hi[0], lo[1] : hi[1]].copy()
+    obstacle = world.obstacle[lo[0] : hi[0], lo[1] : hi[1]]
+    terrain[obstacle] = (terrain[obstacle] * 0.45).astype(np.uint8)
+    # Cells are (x index, y index): north-up means columns = x, rows = y flipped.
+    panel = np.ascontiguousarray(terrain.transpose(1, 0, 2)[::-1])
+    panel = cv2.resize(panel, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    rows = panel.shape[0]
+
+    def to_px(xy) -> np.ndarray:
+        xy = np.atleast_2d(np.asarray(xy, dtype=np.float64))
+        col = ((xy[:, 0] - ox) / res - lo[0]) * scale
+        row = rows - ((xy[:, 1] - oy) / res - lo[1]) * scale
+        return np.stack([col, row], axis=1).round().astype(np.int32)
+
+    radius = max(3, int(1.0 / res * scale))  # the 1 m success radius
+    cv2.circle(panel, tuple(to_px(first["goal"][:2])[0]), radius, (230, 30, 30), 2, cv2.LINE_AA)
+    for record, colour in zip(records.values(), TRAIL_COLOURS, strict=False):
+        trail = to_px(record["trail_xy"])
+        cv2.polylines(panel, [trail], False, colour, 3, cv2.LINE_AA)
+        if record["outcome"] == "collision":
+            x, y = trail[-1]
+            cv2.line(panel, (x - 9, y - 9), (x + 9, y + 9), colour, 3, cv2.LINE_AA)
+            cv2.line(panel, (x - 9, y + 9), (x + 9, y - 9), colour, 3, cv2.LINE_AA)
+    cv2.circle(panel, tuple(to_px(first["trail_xy"][0])[0]), 6, (255, 255, 255), -1, cv2.LINE_AA)
+    legend = np.full((28 * len(records), panel.shape[1], 3), 255, np.uint8)
+    for i, ((name, record), colour) in enumerate(zip(records.items(), TRAIL_COLOURS, strict=False)):
+        cv2.line(legend, (8, 14 + 28 * i), (40, 14 + 28 * i), colour, 4)
+        text = f"{name}: {record['outcome']}, {record['distance_driven_m']:.1f} m driven"
+        cv2.putText(legend, text, (48, 19 + 28 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.concatenate([legend, panel], axis=0)
 
 
 def pick_world(seed_folder: str | Path) -> tuple[str, int, int]:

@@ -24,11 +24,46 @@ def test_picture_shows_both_methods_on_one_world(closed_loop, tmp_path):
     outcomes = closed_loop.save_comparison(str(out), str(checkpoint), 1000, config, "tiny LiMo", scale=2)
     assert list(outcomes) == ["straight line (<= 5 m)", "tiny LiMo"]
     assert all(o in ("success", "collision", "timeout") for o in outcomes.values()), outcomes
-    image = cv2.imread(str(out))
+    image = cv2.imread(str(out))[..., ::-1]  # RGB
     assert image is not None
-    # Two panels (camera + bird's-eye, each 32 px tall, twice enlarged) with a title bar and a gap.
-    assert image.shape[0] == 28 + 2 * 32
-    assert image.shape[1] == 2 * (2 * (48 + 32)) + 8
+    # A legend line per method above the map, in its trail's colour; the straight line's trail on the map
+    # (the tiny random LiMo may hardly move in its 6 steps).
+    assert image.shape[0] > 2 * 28 and image.shape[1] > 100
+    for row, colour in enumerate(closed_loop.TRAIL_COLOURS):
+        assert (image[28 * row : 28 * (row + 1)] == colour).all(axis=-1).any(), colour
+    assert (image[56:] == closed_loop.TRAIL_COLOURS[0]).all(axis=-1).any()
+
+
+def test_trails_are_drawn_where_the_records_say(closed_loop):
+    import numpy as np
+
+    from lerobot_limo.envs import LimoNavConfig
+    from lerobot_limo.envs.limo_nav import LimoNavEnv
+
+    env = LimoNavEnv(LimoNavConfig(image_height=32, image_width=48, world_size_m=16))
+    env.reset(seed=1000)
+    start = env.episode.start[:2]
+    goal = [float(start[0]) + 3.0, float(start[1]), 0.0]
+    line = {
+        "trail_xy": [start.tolist(), [start[0] + 3.0, start[1]]],
+        "goal": goal,
+        "outcome": "success",
+        "distance_driven_m": 3.0,
+    }
+    bend = {
+        "trail_xy": [start.tolist(), [start[0] + 1.5, start[1] + 1.5]],
+        "goal": goal,
+        "outcome": "collision",
+        "distance_driven_m": 2.1,
+    }
+    image = closed_loop.draw_trails(env.world, {"line": line, "bend": bend}, scale=2, margin_m=1.0)
+    panel = image[2 * 28 :]
+    line_px = np.argwhere((panel == closed_loop.TRAIL_COLOURS[0]).all(-1))
+    bend_px = np.argwhere((panel == closed_loop.TRAIL_COLOURS[1]).all(-1))
+    assert line_px.size and bend_px.size
+    # North-up: the line runs east (one row band), the bend goes north-east (up, to smaller rows).
+    assert np.ptp(line_px[:, 0]) < 12 and np.ptp(line_px[:, 1]) > 50
+    assert bend_px[:, 0].min() < line_px[:, 0].min() - 20
 
 
 def _seed_folder(tmp_path, line, limo):

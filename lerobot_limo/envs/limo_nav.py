@@ -325,6 +325,8 @@ class LimoNavEnv(gym.Env):
             "invalid_actions": ep.invalid_actions,
             "start": [float(v) for v in ep.start],
             "goal": [float(v) for v in ep.goal],
+            # Where the robot was after each step (world xy, mm), from the start on: pictures and replays.
+            "trail_xy": [[round(float(x), 3), round(float(y), 3)] for x, y in [ep.start[:2], *ep.trail]],
         }
 
     # ---------------------------------------------------------------------------------------------------
