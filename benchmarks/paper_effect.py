@@ -54,6 +54,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lerobot_limo.pipeline.training_view import training_view
 from lerobot_limo.small_network import SmallNetworkConfig
 from lerobot_limo.video_backend import video_backend
 
@@ -318,6 +319,15 @@ def convert(cfg: PaperEffectConfig, seed: int, synth: dict, folder: Path) -> dic
 _STEP_RE = re.compile(r"Training:.*?(\d+)/(\d+) \[")
 
 
+def uses_elevation_maps(train_flags: list[str]) -> bool:
+    """Whether lerobot-train needs the elevation maps in its batches (``--policy.obstacle_loss_weight`` > 0)."""
+    for flag in train_flags:
+        name, _, value = flag.partition("=")
+        if name == "--policy.obstacle_loss_weight" and float(value) > 0:
+            return True
+    return False
+
+
 def train(cfg: PaperEffectConfig, seed: int, k: int, dataset: dict, folder: Path) -> dict:
     """One lerobot-train run on D_TEL (k = 0) or teleop + the first k geometric slots per frame."""
     sources = "[teleop]" if k == 0 else "[teleop, geometric]"
@@ -325,11 +335,14 @@ def train(cfg: PaperEffectConfig, seed: int, k: int, dataset: dict, folder: Path
     episodes = dataset["episodes"]["train"]
     if cfg.train_episodes:
         episodes = episodes[: cfg.train_episodes]
+    root = dataset["root"]
+    if not uses_elevation_maps(cfg.train_flags):  # the loader's slowest column, unused by the policy
+        root = training_view(root, REPO_ID, folder / "dataset_without_maps", video_backend())
     command = [
         str(Path(sys.executable).with_name("lerobot-train")),
         "--policy.type=limo",
         f"--dataset.repo_id={REPO_ID}",
-        f"--dataset.root={dataset['root']}",
+        f"--dataset.root={root}",
         f"--dataset.episodes=[{', '.join(str(e) for e in episodes)}]",
         f"--output_dir={run_dir}",
         f"--job_name=paper_effect_s{seed}_k{k}",

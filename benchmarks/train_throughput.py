@@ -19,13 +19,18 @@ back to fp32 there, lerobot_limo/cpu_features.py), and the report names the CPU'
         --writer.image_height=112 --writer.image_width=168 --writer.fps=3
     PYTHONPATH=. .venv/bin/python benchmarks/train_throughput.py --root=/tmp/tt/dataset --network=small \\
         --num_workers 0 1
+    # the same dataset against lerobot-train's copy without the elevation maps, side by side
+    PYTHONPATH=. .venv/bin/python benchmarks/train_throughput.py --root=/tmp/tt/dataset --network=small \
+        --without_maps --precisions fp32
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
 import os
 import platform
+import shutil
 import statistics
 import time
 from collections import defaultdict
@@ -75,12 +80,14 @@ class RandomFrames(torch.utils.data.Dataset):
         return sample
 
 
-def build(root: Path | None, network: str, batch_size: int, workers: list[int], slots: int):
+def build(
+    root: Path | None, network: str, batch_size: int, workers: list[int], slots: int, view: Path | None
+):
     from lerobot.configs import FeatureType, PolicyFeature
     from lerobot.policies.factory import make_pre_post_processors
 
     from lerobot_limo.configuration_limo import LimoConfig
-    from lerobot_limo.dataset_schema import GOAL_KEY, GOAL_SOURCE_KEY
+    from lerobot_limo.dataset_schema import ELEVATION_KEY, GOAL_KEY, GOAL_SOURCE_KEY
     from lerobot_limo.modeling_limo import LimoPolicy
 
     overrides = small_network() if network == "small" else {"pretrained_backbone": ""}
@@ -101,6 +108,7 @@ def build(root: Path | None, network: str, batch_size: int, workers: list[int], 
 
         dataset = LeRobotDataset("local/train_throughput", root=root, video_backend=video_backend())
         features = dataset_to_policy_features(dataset.meta.features)
+        features.pop(ELEVATION_KEY, None)  # a map, never a policy input (as lerobot-train on the copy)
         inputs = {k: f for k, f in features.items() if k != "action"}
         outputs = {"action": features["action"]}
         stats = dataset.meta.stats
@@ -109,15 +117,21 @@ def build(root: Path | None, network: str, batch_size: int, workers: list[int], 
         dataset = RandomFrames(config, num_frames=64 * batch_size, slots=slots)
     policy = LimoPolicy(config).train()
     preprocessor, _ = make_pre_post_processors(config, dataset_stats=stats)
+    datasets = {"with maps" if view else "": dataset}
+    if view is not None:
+        datasets["without maps"] = LeRobotDataset(
+            "local/train_throughput", root=view, video_backend=video_backend()
+        )
     loaders = {
-        n: torch.utils.data.DataLoader(
-            dataset,
+        (name, n): torch.utils.data.DataLoader(
+            data,
             batch_size=batch_size,
             shuffle=True,
             num_workers=n,
             drop_last=True,
             persistent_workers=n > 0,
         )
+        for name, data in datasets.items()
         for n in workers
     }
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=config.optimizer_lr)
@@ -178,6 +192,12 @@ def main() -> None:
         type=Path,
         help="a LiMo dataset (limo-convert's output); left out: random frames (no decoding)",
     )
+    parser.add_argument(
+        "--without_maps",
+        action="store_true",
+        help="with --root: also time the copy lerobot-train reads in limo-demo and paper_effect.py (the "
+        "dataset without its elevation maps, lerobot_limo/pipeline/training_view.py), side by side",
+    )
     parser.add_argument("--goal_slots", type=int, default=11, help="goal slots per random frame (no --root)")
     parser.add_argument("--network", choices=("small", "default"), default="small", help="demo's or paper's")
     parser.add_argument("--batch_size", type=int, default=8)
@@ -210,19 +230,35 @@ def main() -> None:
 
     from lerobot_limo.cpu_features import cpu_bf16_description, cpu_flags
 
+    if args.without_maps and args.root is None:
+        parser.error("--without_maps needs --root (the dataset to copy without its maps)")
+    view = None
+    if args.without_maps:
+        import tempfile
+
+        from lerobot_limo.pipeline.training_view import training_view
+        from lerobot_limo.video_backend import video_backend
+
+        scratch = tempfile.mkdtemp(prefix="train_throughput_")
+        atexit.register(shutil.rmtree, scratch, ignore_errors=True)
+        view = training_view(args.root, "local/train_throughput", Path(scratch) / "view", video_backend())
+        if view == args.root:
+            parser.error(f"--without_maps: {args.root} has no elevation maps to leave out")
     dataset, policy, preprocessor, loaders, optimizer = build(
-        args.root, args.network, args.batch_size, args.num_workers, args.goal_slots
+        args.root, args.network, args.batch_size, args.num_workers, args.goal_slots, view
     )
     backbone = BackboneTimer(policy.model.backbone)
-    batches = {n: endless(loader) for n, loader in loaders.items()}
-    cases = [(p, n) for n in args.num_workers for p in args.precisions]
+    batches = {key: endless(loader) for key, loader in loaders.items()}
+    cases = [(d, p, n) for d, n in loaders for p in args.precisions]
     results: dict[tuple, dict[str, list[float]]] = {case: defaultdict(list) for case in cases}
     for i in range(args.warmup + args.steps):
-        for precision, workers in cases:
-            times = step(policy, preprocessor, batches[workers], optimizer, precision == "bf16", backbone)
+        for data, precision, workers in cases:
+            times = step(
+                policy, preprocessor, batches[(data, workers)], optimizer, precision == "bf16", backbone
+            )
             if i >= args.warmup:
                 for stage, seconds in times.items():
-                    results[(precision, workers)][stage].append(seconds)
+                    results[(data, precision, workers)][stage].append(seconds)
 
     load = os.getloadavg()[0]
     params = sum(p.numel() for p in policy.parameters())
@@ -235,7 +271,7 @@ def main() -> None:
         f"{trainable / 1e6:.2f} M trained), images {tuple(policy.config.image_size)}, batch {args.batch_size}, "
         f"{len(dataset)} {'dataset' if args.root else 'random'} frames; {args.steps} steps per case after {args.warmup} warm-up, round-robin, medians of {'process CPU time' if args.cpu_time else 'wall time'}"
     )
-    names = [f"{p}, {n} workers" for p, n in cases]
+    names = [f"{d + ', ' if d else ''}{p}, {n} workers" for d, p, n in cases]
     medians = {c: {s: statistics.median(r[s]) * 1e3 for s in STAGES} for c, r in results.items()}
     total = {c: sum(m.values()) for c, m in medians.items()}
     first = cases[0]

@@ -99,8 +99,15 @@ def test_demo_end_to_end_tiny(tmp_path):
     assert (
         report["dataset"]["geometric_slots"]["train"] > 0 and report["dataset"]["teleop_slots"]["train"] > 0
     )
+    # Both trainings read the copy without the elevation maps; the evaluation reads the full dataset.
+    view = out / "dataset_without_maps"
+    assert "observation.elevation" not in json.loads((view / "meta" / "info.json").read_text())["features"]
     for name, run in report["training"].items():
-        assert (out / run["checkpoint"].split(str(out) + "/")[-1] / "model.safetensors").is_file(), name
+        checkpoint = out / run["checkpoint"].split(str(out) + "/")[-1]
+        assert (checkpoint / "model.safetensors").is_file(), name
+        assert json.loads((checkpoint / "train_config.json").read_text())["dataset"]["root"] == str(view), (
+            name
+        )
     evaluation = report["evaluation"]
     policies = {"policy_d_tel": "LiMo trained on D_TEL", "policy_d_aug": "LiMo trained on D_AUG"}
     expected = {*policies, "straight_line", "labels", "planner"}

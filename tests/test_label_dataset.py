@@ -344,3 +344,31 @@ def test_plan_viz_writes_a_png(datasets, tmp_path, capsys):
         == 1
     )
     assert "pick the frame with --index=N" in capsys.readouterr().err
+
+
+def test_training_view_drops_only_the_elevation_maps(datasets, tmp_path):
+    """lerobot-train's copy (lerobot_limo/pipeline/training_view.py): every column but the maps, bit for
+    bit, the same videos, the source untouched; a dataset without maps is used as it is."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_limo.pipeline.training_view import training_view
+
+    source = datasets["converted"]
+    before = _tree_digest(source)
+    view = training_view(source, "test/label_src", tmp_path / "view")
+    assert view == tmp_path / "view"
+    assert _tree_digest(source) == before
+    src, dst = _table(source), _table(view)
+    assert schema.ELEVATION_KEY in src.column_names and schema.ELEVATION_KEY not in dst.column_names
+    assert set(src.column_names) - set(dst.column_names) == {schema.ELEVATION_KEY}
+    for name in dst.column_names:
+        assert dst.column(name).equals(src.column(name)), name
+    videos = sorted(p.relative_to(source) for p in source.rglob("*.mp4"))
+    assert videos and videos == sorted(p.relative_to(view) for p in view.rglob("*.mp4"))
+    loaded = LeRobotDataset("test/label_src", root=view)
+    assert schema.ELEVATION_KEY not in loaded.meta.features and loaded[0]["action"].shape[-2:] == (50, 3)
+    # Made again over a leftover copy; a view of the view is the view itself (nothing to drop).
+    assert training_view(source, "test/label_src", tmp_path / "view") == tmp_path / "view"
+    assert training_view(view, "test/label_src", tmp_path / "again") == view
+    with pytest.raises(ValueError, match="elsewhere than its source"):
+        training_view(source, "test/label_src", source)

@@ -25,6 +25,8 @@ def _train_command(pe, tmp_path, monkeypatch, **options) -> list[str]:
         return 0
 
     monkeypatch.setattr(pe, "_run_logged", fake_run)
+    # The map-free copy is tested on a real dataset in tests/test_label_dataset.py; here only which root.
+    monkeypatch.setattr(pe, "training_view", lambda root, repo_id, new_root, backend: new_root)
     dataset = {"root": str(tmp_path / "ds"), "episodes": {"train": [0, 1, 2], "test": [3]}}
     pe.train(cfg, 0, cfg.goals_per_frame, dataset, tmp_path)
     return seen["command"]
@@ -42,6 +44,14 @@ def test_train_episodes_and_flags_reach_lerobot_train(pe, tmp_path, monkeypatch)
         "--dataset.episodes=[0, 1]",
         "--policy.path_velocity_loss_weight=0",
     }
+
+
+def test_training_reads_the_copy_without_maps_unless_the_obstacle_term_needs_them(pe, tmp_path, monkeypatch):
+    view = f"--dataset.root={tmp_path / 'dataset_without_maps'}"
+    assert view in _train_command(pe, tmp_path, monkeypatch)
+    assert view in _train_command(pe, tmp_path, monkeypatch, train_flags=["--policy.obstacle_loss_weight=0"])
+    with_maps = _train_command(pe, tmp_path, monkeypatch, train_flags=["--policy.obstacle_loss_weight=1"])
+    assert f"--dataset.root={tmp_path / 'ds'}" in with_maps
 
 
 def test_train_d_tel_false_trains_only_the_geometric_policies(pe, tmp_path):

@@ -270,6 +270,11 @@ TRAININGS = {"LiMo trained on D_TEL": ["teleop"], "LiMo trained on D_AUG": ["tel
 
 
 def train_policies(cfg: DemoConfig, out: Path, dataset_root: Path, train_episodes: list[int]):
+    from lerobot_limo.pipeline.training_view import training_view
+
+    # The policy never reads the elevation maps, and they are most of what the loader converts per sample.
+    train_root = training_view(dataset_root, "local/limo_demo", out / "dataset_without_maps", video_backend())
+    print(f"  training copy without the elevation maps: {train_root}")
     checkpoints, logs = {}, {}
     for name, sources in TRAININGS.items():
         tag = "d_tel" if sources == ["teleop"] else "d_aug"
@@ -278,7 +283,7 @@ def train_policies(cfg: DemoConfig, out: Path, dataset_root: Path, train_episode
             str(Path(sys.executable).with_name("lerobot-train")),
             "--policy.type=limo",
             "--dataset.repo_id=local/limo_demo",
-            f"--dataset.root={dataset_root}",
+            f"--dataset.root={train_root}",
             f"--dataset.video_backend={video_backend()}",  # decode as this process does
             f"--dataset.episodes=[{', '.join(str(e) for e in train_episodes)}]",
             f"--output_dir={run_dir}",
