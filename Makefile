@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml
 test: $(STAMP)
 	HF_HUB_OFFLINE=1 $(VENV)/bin/python -m pytest -q -n 3 --dist loadfile tests
 
-# The zero-download demo (about 5 minutes on a quiet 2-core CPU); pass flags with DEMO_ARGS="--device=cuda ...".
+# The zero-download demo (about 7 minutes on a quiet 2-core CPU); pass flags with DEMO_ARGS="--device=cuda ...".
 demo: $(STAMP)
 	HF_HUB_OFFLINE=1 $(VENV)/bin/limo-demo --overwrite=true $(DEMO_ARGS)
 

@@ -5,6 +5,7 @@ made by the evaluation library (its own pieces are tested in tests/test_eval_*.p
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import fields
 
 import pytest
@@ -102,6 +103,12 @@ def test_demo_end_to_end_tiny(tmp_path):
     # Both trainings read the copy without the elevation maps; the evaluation reads the full dataset.
     view = out / "dataset_without_maps"
     assert "observation.elevation" not in json.loads((view / "meta" / "info.json").read_text())["features"]
+    # On a CPU the two trainings run at the same time, each on its share of the threads.
+    (tel_start, tel_end), (aug_start, aug_end) = (run["window_s"] for run in report["training"].values())
+    assert tel_start < aug_end and aug_start < tel_end, report["training"]
+    assert {run["torch_threads"] for run in report["training"].values()} == {
+        max(1, (os.cpu_count() or 1) // 2)
+    }
     for name, run in report["training"].items():
         checkpoint = out / run["checkpoint"].split(str(out) + "/")[-1]
         assert (checkpoint / "model.safetensors").is_file(), name

@@ -29,6 +29,7 @@ import shutil
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -52,8 +53,8 @@ DEMO_MARKER_FILE = "limo_demo.json"  # the demo's configuration, written first i
 
 HONESTY_NOTE = (
     "This is a smoke-scale demonstration of the pipeline, not the paper's experiment: the DINOv2 backbone is "
-    "small and randomly initialised (no pretrained weights are downloaded), each policy trains for a few "
-    "hundred steps on a CPU, and the missions are a few minutes of synthetic terrain. The numbers show that "
+    "small and randomly initialised (no pretrained weights are downloaded), each policy trains for about a "
+    "thousand steps on a CPU, and the missions are a few minutes of synthetic terrain. The numbers show that "
     "every stage runs and how the comparison is set up; they are not comparable to the paper's table II."
 )
 
@@ -111,6 +112,8 @@ class DemoConfig:
             (``population_size`` 128 and ``num_iterations`` 8 here, released planner: 512 and 15, lowered so
             that labelling fits a CPU budget).
         train_steps / batch_size: lerobot-train settings.
+        parallel_training: train D_TEL and D_AUG side by side, each on half the CPU threads, rather than one
+            after the other (on 2 cores the small network runs no faster on two threads than on one).
         device: "cpu" or "cuda" for training, labelling and evaluation.
         policy: the small network and its learning rate, as lerobot-train's ``--policy.*`` (see
             `DemoPolicyConfig`).
@@ -130,8 +133,9 @@ class DemoConfig:
     elevation_rate_hz: float = 5.0
     geometric: DemoGeometricConfig = field(default_factory=DemoGeometricConfig)
     planner: DemoPlannerConfig = field(default_factory=DemoPlannerConfig)
-    train_steps: int = 400
+    train_steps: int = 1000
     batch_size: int = 8
+    parallel_training: bool = True
     device: str = "cpu"
     policy: DemoPolicyConfig = field(default_factory=DemoPolicyConfig)
     eval_frame_stride: int = 2
@@ -275,8 +279,13 @@ def train_policies(cfg: DemoConfig, out: Path, dataset_root: Path, train_episode
     # The policy never reads the elevation maps, and they are most of what the loader converts per sample.
     train_root = training_view(dataset_root, "local/limo_demo", out / "dataset_without_maps", video_backend())
     print(f"  training copy without the elevation maps: {train_root}")
-    checkpoints, logs = {}, {}
-    for name, sources in TRAININGS.items():
+    # A network this small gains nothing from a second CPU thread (RESULTS "Training throughput"), so on a
+    # CPU the two trainings run side by side, one thread each, instead of one after the other on two.
+    side_by_side = cfg.parallel_training and len(TRAININGS) > 1
+    threads = max(1, (os.cpu_count() or 1) // len(TRAININGS)) if side_by_side else None
+    stage_start = time.perf_counter()
+
+    def train_one(position: int, name: str, sources: list[str]):
         tag = "d_tel" if sources == ["teleop"] else "d_aug"
         run_dir = out / f"train_{tag}"
         command = [
@@ -301,9 +310,11 @@ def train_policies(cfg: DemoConfig, out: Path, dataset_root: Path, train_episode
         ]
         print(f"  {name}: lerobot-train ... --policy.train_goal_sources=[{', '.join(sources)}] -> {run_dir}")
         env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled"}
+        if threads is not None:
+            env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
         start = time.perf_counter()
         log_path = out / f"train_{tag}.log"
-        code = _run_logged(command, env, log_path, cfg.train_steps, desc=f"train {tag}")
+        code = _run_logged(command, env, log_path, cfg.train_steps, desc=f"train {tag}", position=position)
         text = log_path.read_text()
         if code != 0:
             raise RuntimeError(
@@ -311,26 +322,41 @@ def train_policies(cfg: DemoConfig, out: Path, dataset_root: Path, train_episode
             )
         losses = [line for line in text.splitlines() if " loss:" in line and "step:" in line]
         last = losses[-1].split("ot_train.py")[-1].strip() if losses else "(no log line)"
-        print(f"    done in {time.perf_counter() - start:.0f} s; last log: {last[:160]}")
-        checkpoints[name] = run_dir / "checkpoints" / "last" / "pretrained_model"
-        logs[name] = {
+        seconds = round(time.perf_counter() - start, 1)
+        print(f"    {name} done in {seconds:.0f} s; last log: {last[:160]}")
+        return run_dir / "checkpoints" / "last" / "pretrained_model", {
             "log": str(log_path),
             "last_log_line": last,
-            "seconds": round(time.perf_counter() - start, 1),
+            "seconds": seconds,
+            # when it ran, in seconds from the start of the training stage
+            "window_s": [round(start - stage_start, 1), round(time.perf_counter() - stage_start, 1)],
+            "torch_threads": threads,
         }
+
+    with ThreadPoolExecutor(max_workers=len(TRAININGS) if side_by_side else 1) as pool:
+        futures = {
+            name: pool.submit(train_one, position, name, sources)
+            for position, (name, sources) in enumerate(TRAININGS.items())
+        }
+        results = {name: future.result() for name, future in futures.items()}
+    checkpoints = {name: result[0] for name, result in results.items()}
+    logs = {name: result[1] for name, result in results.items()}
     return checkpoints, logs
 
 
 _STEP_RE = re.compile(r"Training:.*?(\d+)/(\d+) \[")
 
 
-def _run_logged(command: list[str], env: dict, log_path: Path, steps: int, desc: str) -> int:
-    """Run lerobot-train, keeping its whole output in ``log_path`` and showing one progress bar here."""
+def _run_logged(
+    command: list[str], env: dict, log_path: Path, steps: int, desc: str, position: int = 0
+) -> int:
+    """Run lerobot-train, keeping its whole output in ``log_path`` and showing one progress bar here
+    (``position``: its line, when several trainings run at once)."""
     from tqdm import tqdm
 
     with (
         log_path.open("w") as log,
-        tqdm(total=steps, desc=f"  {desc}", unit="step") as bar,
+        tqdm(total=steps, desc=f"  {desc}", unit="step", position=position) as bar,
         subprocess.Popen(
             command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, text=True
         ) as proc,
@@ -424,7 +450,7 @@ def write_report(cfg: DemoConfig, out: Path, report: dict, table: str) -> None:
 ## Setup
 - {cfg.missions} synthetic GrandTour-format missions of {cfg.duration_s:.0f} s ({cfg.missions - cfg.test_missions} train, {cfg.test_missions} held out), cameras at {cfg.camera_rate_hz} Hz.
 - Dataset: {d["frames"]} frames, {d["teleop_slots"]["train"]} teleop and {d["geometric_slots"]["train"]} geometric goal slots in the train split ({cfg.geometric.goals_per_frame} planner goals per frame: D_AUG has {d["augmentation_factor"]:.1f}x the supervised paths of D_TEL).
-- Training: `lerobot-train --policy.type=limo`, {cfg.train_steps} steps, batch {cfg.batch_size}, peak lr {cfg.policy.optimizer_lr}, random DINOv2 ({cfg.policy.backbone_num_layers} layers, width {cfg.policy.backbone_hidden_size}), device {cfg.device}.
+- Training: `lerobot-train --policy.type=limo`, {cfg.train_steps} steps, batch {cfg.batch_size}, peak lr {cfg.policy.optimizer_lr}, random DINOv2 ({cfg.policy.backbone_num_layers} layers, width {cfg.policy.backbone_hidden_size}), device {cfg.device}, {"both side by side" if cfg.parallel_training else "one after the other"}.
 - Evaluation: {report["evaluation"]["num_frames"]} held-out frames; collisions and geodesic distances on the ground-truth heightfield; goals limited to those the oracle planner reaches (paper IV-C).
 
 ## Results (collision % / success % / SPL %)
