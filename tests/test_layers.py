@@ -55,6 +55,7 @@ LAYERS = {
     "lerobot_limo.configuration_limo": 4,
     "lerobot_limo.modeling_limo": 4,
     "lerobot_limo.processor_limo": 4,
+    "lerobot_limo.obstacle_loss": 4,  # LimoPolicy's optional clearance term (on the planner's costs)
     "lerobot_limo.small_network": 4,  # the small-network preset of the demo, benchmarks and tests
     "lerobot_limo.baselines": 4,  # the weight-free baseline policy types
     "lerobot_limo.evaluation": 4,
