@@ -118,9 +118,7 @@ def draw_trails(world, records: dict[str, dict], scale: int = 3, margin_m: float
     res, (ox, oy) = world.resolution, world.origin_xy
     lo = np.floor((points.min(0) - margin_m - (ox, oy)) / res).astype(int).clip(0)
     hi = np.ceil((points.max(0) + margin_m - (ox, oy)) / res).astype(int).clip(None, world.obstacle.shape)
-    terrain = world.top_rgb[lo[0] : hi[0], lo[1] : hi[1]].copy()
-    obstacle = world.obstacle[lo[0] : hi[0], lo[1] : hi[1]]
-    terrain[obstacle] = (terrain[obstacle] * 0.45).astype(np.uint8)
+    terrain = world.map_rgb()[lo[0] : hi[0], lo[1] : hi[1]]
     # Cells are (x index, y index): north-up means columns = x, rows = y flipped.
     panel = np.ascontiguousarray(terrain.transpose(1, 0, 2)[::-1])
     panel = cv2.resize(panel, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)

@@ -48,7 +48,7 @@ import shutil
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -439,10 +439,8 @@ class BlindPredictor:
         self.predict = predict
 
     def __call__(self, batch):
-        import dataclasses
-
         uniform = {k: v.mean(dim=(0, 2, 3), keepdim=True).expand_as(v) for k, v in batch.images.items()}
-        return self.predict(dataclasses.replace(batch, images=uniform))
+        return self.predict(replace(batch, images=uniform))
 
 
 def evaluate(

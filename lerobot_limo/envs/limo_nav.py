@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 import cv2
 import gymnasium as gym
 import numpy as np
-from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
@@ -26,7 +25,7 @@ from lerobot_limo.control import PathFollower, integrate
 from lerobot_limo.dataset_schema import NUM_WAYPOINTS
 from lerobot_limo.envs import worlds
 from lerobot_limo.envs.configuration import LimoNavConfig
-from lerobot_limo.gridmap import GridMap, robot_centric_crop
+from lerobot_limo.gridmap import robot_centric_crop
 
 FOOTPRINT_X = (-0.55, 0.55)  # robot rectangle in its own frame (m), as the planner's (docs/DESIGN.md 4)
 FOOTPRINT_Y = (-0.26, 0.26)
@@ -143,8 +142,8 @@ class LimoNavEnv(gym.Env):
         hw = (cfg.image_height, cfg.image_width)
         self.renderers = {camera: worlds.make_renderer(self.world, hw, camera) for camera in cfg.cameras}
         self.renderer = self.renderers["front"]
-        self.gridmap = GridMap(self.world.height, self.world.resolution, self.world.origin_xy)
-        self.clearance = ndimage.distance_transform_edt(~self.world.obstacle) * self.world.resolution
+        self.gridmap = self.world.gridmap()
+        self.clearance = self.world.clearance()
         self._footprint = footprint_points(self.world.resolution)
         self._world_key = key
 
@@ -353,8 +352,7 @@ class LimoNavEnv(gym.Env):
             xy = np.atleast_2d(xy)
             return np.stack([(xy[:, 0] - cx) * scale + size_px / 2, (cy - xy[:, 1]) * scale + size_px / 2], 1)
 
-        terrain = world.top_rgb.copy()
-        terrain[world.obstacle] = (terrain[world.obstacle] * 0.45).astype(np.uint8)
+        terrain = world.map_rgb()
         ox, oy = world.origin_xy
         # Panel pixel (u, v) <- world cell (i = x index, j = y index): an inverse affine warp of the
         # (x_idx, y_idx) image, whose OpenCV (col, row) is (j, i).

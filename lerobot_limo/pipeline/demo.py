@@ -281,7 +281,7 @@ def train_policies(cfg: DemoConfig, out: Path, dataset_root: Path, train_episode
     print(f"  training copy without the elevation maps: {train_root}")
     # A network this small gains nothing from a second CPU thread (RESULTS "Training throughput"), so on a
     # CPU the two trainings run side by side, one thread each, instead of one after the other on two.
-    side_by_side = cfg.parallel_training and len(TRAININGS) > 1
+    side_by_side = cfg.parallel_training
     threads = max(1, (os.cpu_count() or 1) // len(TRAININGS)) if side_by_side else None
     stage_start = time.perf_counter()
 
@@ -335,7 +335,7 @@ def train_policies(cfg: DemoConfig, out: Path, dataset_root: Path, train_episode
 
     with ThreadPoolExecutor(max_workers=len(TRAININGS) if side_by_side else 1) as pool:
         futures = {
-            name: pool.submit(train_one, position, name, sources)
+            name: pool.submit(train_one, position if side_by_side else 0, name, sources)
             for position, (name, sources) in enumerate(TRAININGS.items())
         }
         results = {name: future.result() for name, future in futures.items()}

@@ -142,6 +142,12 @@ class SyntheticWorld(GridMap):
         x0, y0 = self.origin_xy
         return x0, x0 + nx * self.resolution, y0, y0 + ny * self.resolution
 
+    def map_rgb(self) -> np.ndarray:
+        """The top colours ``(nx, ny, 3)`` uint8 with obstacle cells darkened: the map of bird's-eye views."""
+        rgb = self.top_rgb.copy()
+        rgb[self.obstacle] = (rgb[self.obstacle] * 0.45).astype(np.uint8)
+        return rgb
+
     def clearance(self) -> np.ndarray:
         """Distance (m) from every cell centre to the nearest obstacle cell."""
         from scipy import ndimage  # here: scipy is slow to import, and limo-synth --help needs none
