@@ -319,11 +319,15 @@ def convert(cfg: PaperEffectConfig, seed: int, synth: dict, folder: Path) -> dic
 _STEP_RE = re.compile(r"Training:.*?(\d+)/(\d+) \[")
 
 
+MAP_TERMS = ("--policy.obstacle_loss_weight", "--policy.obstacle_map_loss_weight")
+
+
 def uses_elevation_maps(train_flags: list[str]) -> bool:
-    """Whether lerobot-train needs the elevation maps in its batches (``--policy.obstacle_loss_weight`` > 0)."""
+    """Whether lerobot-train needs the elevation maps in its batches (``--policy.obstacle_loss_weight`` or
+    ``--policy.obstacle_map_loss_weight`` > 0)."""
     for flag in train_flags:
         name, _, value = flag.partition("=")
-        if name == "--policy.obstacle_loss_weight" and float(value) > 0:
+        if name in MAP_TERMS and float(value) > 0:
             return True
     return False
 
@@ -608,15 +612,16 @@ def hypothesis_checks(ev: dict) -> dict:
     line's episodes with at least its success."""
     aug = ev["goal_sets"]["d_aug"]["methods"]
     d_aug, d_tel, line = aug.get("limo_d_aug"), aug.get("limo_d_tel"), aug.get("straight_line")
-    if not (d_aug and d_tel and line):
+    if not (d_aug and line):
         return {}
-    checks = {
-        "d_aug_spl_above_d_tel": d_aug["spl"] > d_tel["spl"],
-        f"d_aug_spl_{SPL_MARGIN_POINTS:.0f}_points_above_d_tel": d_aug["spl"]
-        >= d_tel["spl"] + SPL_MARGIN_POINTS,
-        "d_aug_spl_at_least_straight_line": d_aug["spl"] >= line["spl"],
-        "d_aug_fewer_collisions_than_straight_line": d_aug["collision"] < line["collision"],
-    }
+    checks = {}
+    if d_tel:  # not trained with --train_d_tel=false: the other orderings still hold or not
+        checks["d_aug_spl_above_d_tel"] = d_aug["spl"] > d_tel["spl"]
+        checks[f"d_aug_spl_{SPL_MARGIN_POINTS:.0f}_points_above_d_tel"] = (
+            d_aug["spl"] >= d_tel["spl"] + SPL_MARGIN_POINTS
+        )
+    checks["d_aug_spl_at_least_straight_line"] = d_aug["spl"] >= line["spl"]
+    checks["d_aug_fewer_collisions_than_straight_line"] = d_aug["collision"] < line["collision"]
     closed = ev.get("closed_loop", {}).get("methods", {})
     cl_aug, cl_line = closed.get("limo_d_aug"), closed.get("straight_line")
     if cl_aug and cl_line:
@@ -720,8 +725,10 @@ def format_report(cfg: PaperEffectConfig, report: dict) -> str:
             lines.append(f"| {labels.get(method, method)} | {n} | " + " | ".join(cells) + " |")
     lines += ["", "## The paper's ordering on D_AUG goals, per seed", ""]
     checks = report["hypothesis"]
-    if checks:
-        names = list(next(iter(checks.values())))
+    names = list(dict.fromkeys(name for c in checks.values() for name in c))
+    if not names:
+        lines.append("Not checked: it needs the D_AUG-trained policy and the straight line.")
+    else:
         lines += ["| seed | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
         for seed, c in checks.items():
             lines.append(f"| {seed} | " + " | ".join("yes" if c.get(n) else "no" for n in names) + " |")

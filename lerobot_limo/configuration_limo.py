@@ -13,6 +13,7 @@ from lerobot_limo.dataset_schema import (
     ACTION_KEY,
     CAMERAS,
     DEFAULT_IMAGE_HW,
+    ELEVATION_SHAPE,
     GOAL_KEY,
     GOAL_SOURCE_KEY,
     NUM_WAYPOINTS,
@@ -24,6 +25,7 @@ GOAL_SOURCES = tuple(SOURCE_NAMES[k] for k in sorted(SOURCE_NAMES))  # ("teleop"
 CAMERA_LAYOUTS = (("front",), ("front", "left", "right"))
 IMAGE_NORMALIZATIONS = ("none", "imagenet")
 PATH_PRIORS = ("none", "straight_line")
+ELEVATION_CELL_M = 0.04  # the robot-centric map's cells (lerobot_limo.gridmap)
 
 
 class _OneCycleLR(torch.optim.lr_scheduler.OneCycleLR):
@@ -146,6 +148,17 @@ class LimoConfig(PreTrainedConfig):
             in the training batches.
         obstacle_margin_m: Clearance below which a waypoint is penalised (the ANYmal footprint's half width
             is about 0.3 m).
+        obstacle_map_loss_weight: Weight of an auxiliary training term (this project's, not the paper's): a
+            small head reads the image tokens and predicts which cells of a coarse grid ahead of the robot
+            (x 0 to 4 m, y -4 to 4 m) hold an obstacle of the frame's own elevation map (binary cross-entropy
+            against the planner's obstacle cells, obstacle cells weighted as the free ones of the batch;
+            lerobot_limo/obstacle_loss.py). It teaches a backbone
+            trained from scratch where the obstacles are in the image directly, not only through the few
+            labelled paths that bend around them. The head is used in training only (inference, export and
+            the released weights never see it); 0 (default) gives the paper's loss and no head; > 0 needs
+            the elevation maps in the training batches.
+        obstacle_map_cell_m: Side of the head's grid cells: a whole number of the map's 0.04 m cells that
+            divides its 4 m (0.4 m: a 10 x 20 grid).
         pretrained_backbone: Hugging Face hub id or local directory of the DINOv2 weights (transformers
             format), loaded when the policy is built from scratch. Empty string: same architecture with
             random weights, nothing downloaded (tests, demos, or when weights come from a LiMo checkpoint).
@@ -193,6 +206,8 @@ class LimoConfig(PreTrainedConfig):
     path_prior_max_length_m: float = 5.0
     obstacle_loss_weight: float = 0.0
     obstacle_margin_m: float = 0.5
+    obstacle_map_loss_weight: float = 0.0
+    obstacle_map_cell_m: float = 0.4
 
     # Backbone (DINOv2 through transformers).
     pretrained_backbone: str = "facebook/dinov2-small"
@@ -265,6 +280,9 @@ class LimoConfig(PreTrainedConfig):
             raise ValueError(f"obstacle_loss_weight must be >= 0, got {self.obstacle_loss_weight}")
         if not self.obstacle_margin_m > 0:
             raise ValueError(f"obstacle_margin_m must be > 0 m, got {self.obstacle_margin_m}")
+        if not self.obstacle_map_loss_weight >= 0:
+            raise ValueError(f"obstacle_map_loss_weight must be >= 0, got {self.obstacle_map_loss_weight}")
+        _ = self.obstacle_map_grid  # raises on a bad obstacle_map_cell_m
         if self.num_waypoints < 1:
             raise ValueError(f"num_waypoints must be >= 1, got {self.num_waypoints}")
         if self.backbone_hidden_size % self.backbone_num_heads:
@@ -301,6 +319,24 @@ class LimoConfig(PreTrainedConfig):
             self.image_size[0] // self.backbone_patch_size,
             self.image_size[1] // self.backbone_patch_size,
         )
+
+    @property
+    def obstacle_map_grid(self) -> tuple[int, int, int]:
+        """(rows, cols, map cells per grid cell) of the obstacle-map head's grid: the front half of the
+        elevation map (x 0 to 4 m, all of y) in cells of ``obstacle_map_cell_m``."""
+        front_cells, side_cells = ELEVATION_SHAPE[0] // 2, ELEVATION_SHAPE[1]
+        block = round(self.obstacle_map_cell_m / ELEVATION_CELL_M)
+        if (
+            block < 1
+            or abs(block * ELEVATION_CELL_M - self.obstacle_map_cell_m) > 1e-6
+            or front_cells % block
+        ):
+            raise ValueError(
+                f"obstacle_map_cell_m={self.obstacle_map_cell_m} must be a whole number of the elevation map's "
+                f"{ELEVATION_CELL_M} m cells that divides its {front_cells * ELEVATION_CELL_M:g} m "
+                f"(e.g. 0.2, 0.4, 0.8)"
+            )
+        return front_cells // block, side_cells // block, block
 
     @property
     def image_keys(self) -> tuple[str, ...]:

@@ -19,6 +19,7 @@ import logging
 from contextvars import ContextVar
 
 import torch
+import torch.nn.functional as F
 from huggingface_hub import ModelCard, ModelCardData
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
@@ -191,6 +192,27 @@ def smooth_time_embedding_(weight: Tensor) -> Tensor:
     return weight
 
 
+class ObstacleMapHead(nn.Module):
+    """Decoder memory (B, N, D) -> obstacle logits (B, rows, cols) of a coarse grid ahead of the robot.
+
+    One learned query per grid cell attends to the image tokens (`LimoConfig.obstacle_map_loss_weight`);
+    a training aid only, the paths never read it.
+    """
+
+    def __init__(self, dim: int, num_heads: int, grid: tuple[int, int]):
+        super().__init__()
+        self.grid = grid
+        self.queries = nn.Parameter(torch.randn(grid[0] * grid[1], dim) * 0.02)
+        self.attention = nn.MultiheadAttention(dim, num_heads, batch_first=True)
+        self.norm = nn.LayerNorm(dim)
+        self.logit = nn.Linear(dim, 1)
+
+    def forward(self, memory: Tensor) -> Tensor:
+        queries = self.queries[None].expand(memory.shape[0], -1, -1)
+        features, _ = self.attention(queries, memory, memory, need_weights=False)
+        return self.logit(self.norm(queries + features)).squeeze(-1).unflatten(1, self.grid)
+
+
 class LimoNet(nn.Module):
     """Images (B, V, 3, H, W) + goals (B, G, 3) -> paths (B, G, T, 3).
 
@@ -216,6 +238,11 @@ class LimoNet(nn.Module):
             config.n_decoder_layers, dim, config.n_heads, config.dim_feedforward, config.dropout
         )
         self.out_proj = nn.Linear(dim, 3)
+        self.obstacle_head = (
+            ObstacleMapHead(dim, config.n_heads, config.obstacle_map_grid[:2])
+            if config.obstacle_map_loss_weight > 0
+            else None
+        )
         self.num_waypoints = config.num_waypoints
         self.prior_max_length_m = (
             config.path_prior_max_length_m if config.path_prior == "straight_line" else None
@@ -448,6 +475,20 @@ class LimoPolicy(PreTrainedPolicy):
             penalty = self.__dict__["_clearance"] = ClearancePenalty(self.config.obstacle_margin_m)
         return penalty
 
+    def _obstacle_map_target(self, batch: dict[str, Tensor]):
+        """The targets of ``obstacle_map_loss_weight``'s head (built once; it caches each frame's grid)."""
+        if ELEVATION_KEY not in batch:
+            raise ValueError(
+                f"--policy.obstacle_map_loss_weight={self.config.obstacle_map_loss_weight} needs the elevation "
+                f"maps {ELEVATION_KEY!r} (B, 200, 200) in the training batch; the batch has {sorted(batch)}"
+            )
+        target = self.__dict__.get("_obstacle_map")  # not a submodule: nothing in the state_dict
+        if target is None:
+            from lerobot_limo.obstacle_loss import ObstacleMapTarget
+
+            target = self.__dict__["_obstacle_map"] = ObstacleMapTarget(self.config.obstacle_map_grid[2])
+        return target
+
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """L2 loss over the goal slots whose source is in ``train_goal_sources``; empty slots never count.
 
@@ -481,7 +522,8 @@ class LimoPolicy(PreTrainedPolicy):
         # Unsupervised slots may hold anything (even NaN); keep them out of the graph entirely.
         targets = torch.where(selected[..., None, None], targets, 0.0)
 
-        paths = self.model(self._stack_images(batch), goals)
+        memory = self.model.encode(self._stack_images(batch))
+        paths = self.model.decode(memory, goals)
         waypoint_loss = (paths - targets).square().mean(dim=(-1, -2))
         slot_loss = waypoint_loss
         weight = self.config.path_velocity_loss_weight
@@ -500,6 +542,19 @@ class LimoPolicy(PreTrainedPolicy):
             loss = slot_loss.sum() / slot_count.sum().clamp(min=1)
         else:
             raise ValueError(f"reduction must be 'mean' or 'none', got {reduction!r}")
+        if self.model.obstacle_head is not None:  # per frame, whatever its slots
+            logits = self.model.obstacle_head(memory)
+            target = self._obstacle_map_target(batch)(batch[ELEVATION_KEY], batch.get("index"))
+            target = target.to(logits.device)
+            # Obstacles fill a few percent of the cells: weighted as the free ones in the batch, or the head
+            # learns "free everywhere" and teaches the backbone nothing.
+            positives = target.sum()
+            pos_weight = ((target.numel() - positives) / positives.clamp(min=1)).clamp(1.0, 100.0)
+            map_loss = F.binary_cross_entropy_with_logits(
+                logits.float(), target, pos_weight=pos_weight, reduction="none"
+            ).mean(dim=(1, 2))
+            weighted = self.config.obstacle_map_loss_weight * map_loss
+            loss = loss + (weighted if reduction == "none" else weighted.mean())
 
         # The same keys on every step and every process: lerobot-train registers a meter per key and reduces
         # them across processes under accelerate, so a key one rank lacks deadlocks the others. A source that
@@ -517,6 +572,8 @@ class LimoPolicy(PreTrainedPolicy):
                 logs["loss_velocity"] = velocity_loss[selected].mean().item() if any_selected else 0.0
             if self.config.obstacle_loss_weight > 0:
                 logs["loss_obstacle"] = obstacle_loss[selected].mean().item() if any_selected else 0.0
+            if self.model.obstacle_head is not None:
+                logs["loss_obstacle_map"] = map_loss.mean().item()
             final_error = (paths[..., -1, :2] - targets[..., -1, :2]).norm(dim=-1)
             logs["final_waypoint_error_m"] = final_error[selected].mean().item() if any_selected else 0.0
         return loss, logs

@@ -1,4 +1,6 @@
-"""A training term that pushes predicted waypoints off the obstacles of the frame's elevation map.
+"""Training terms on the obstacles of the frame's elevation map: a penalty that pushes predicted waypoints
+off them (`ClearancePenalty`) and the targets of an auxiliary head that predicts where they are
+(`ObstacleMapTarget`).
 
 Not in the paper: LiMo is trained with an L2 to the labelled paths only (paper III-D). With little data the
 L2 is dominated by path shape and says little about obstacles: a planner label that bends around a box is
@@ -10,6 +12,10 @@ Per frame: the planner's obstacle grid (`lerobot_limo.planning.prepare_maps`, ce
 signed distance field in metres (negative inside obstacles) and the penalty ``relu(1 - sdf / margin)^2``,
 sampled bilinearly at each waypoint. The grids depend on the frame only, so they are computed once per
 dataset index and kept (a bounded cache, float16).
+
+The obstacle-map targets (``LimoConfig.obstacle_map_loss_weight``): the same obstacle cells over the front
+half of the map (what the camera can see), max-pooled to a coarse grid: a cell is 1 when any of its map
+cells is an obstacle. Cached per dataset index the same way.
 """
 
 from __future__ import annotations
@@ -24,6 +30,72 @@ from scipy.ndimage import distance_transform_edt
 from lerobot_limo.planning.config import PlannerConfig
 
 
+class _FrameCache:
+    """Per-frame grids kept by dataset index, at most ``max_frames`` (least recently used dropped first)."""
+
+    def __init__(self, compute, max_frames: int, dtype: torch.dtype):
+        self.compute, self.max_frames, self.dtype = compute, max_frames, dtype
+        self._grids: OrderedDict[int, torch.Tensor] = OrderedDict()
+
+    def __iter__(self):  # the cached dataset indices, least recently used first
+        return iter(self._grids)
+
+    def __call__(self, elevation: torch.Tensor, keys: torch.Tensor | None) -> torch.Tensor:
+        if keys is None:
+            return self.compute(elevation).float()
+        keys = [int(k) for k in keys.reshape(-1).tolist()]
+        missing = [i for i, k in enumerate(keys) if k not in self._grids]
+        if missing:
+            for i, grid in zip(missing, self.compute(elevation[missing]), strict=True):
+                self._grids[keys[i]] = grid.to(self.dtype)
+        for k in keys:
+            self._grids.move_to_end(k)
+        grids = torch.stack([self._grids[k] for k in keys]).float()
+        while len(self._grids) > self.max_frames:
+            self._grids.popitem(last=False)
+        return grids
+
+
+class _ObstacleCells:
+    """The planner's obstacle cells ``(B, H, W)`` bool of elevation maps (NaN = unknown, never an obstacle)."""
+
+    def __init__(self, config: PlannerConfig):
+        self.config = config
+        self._traversability = None
+
+    def __call__(self, elevation: torch.Tensor) -> torch.Tensor:
+        from lerobot_limo.planning.costs import prepare_maps
+        from lerobot_limo.planning.traversability import make_traversability
+
+        if self._traversability is None:
+            self._traversability = make_traversability(self.config)
+        return prepare_maps(elevation.detach().float().cpu(), self.config, self._traversability).obstacle
+
+
+class ObstacleMapTarget:
+    """``(elevation (B, H, W), keys (B,) | None) -> (B, rows, cols)`` float 0/1 obstacle-map targets.
+
+    ``block``: map cells per target cell; the grid covers the map's front half (rows H/2..H, x 0 to 4 m)
+    and all of its width, in the map's own ``[x_idx, y_idx]`` order.
+    """
+
+    def __init__(self, block: int, max_cached_frames: int = 8192, config: PlannerConfig | None = None):
+        self.block = block
+        self._obstacles = _ObstacleCells(config or PlannerConfig())
+        self._cache = _FrameCache(self.targets, max_cached_frames, torch.bool)
+
+    def targets(self, elevation: torch.Tensor) -> torch.Tensor:
+        """Targets of elevation maps ``(B, H, W)``, not cached."""
+        obstacle = self._obstacles(elevation)
+        front = obstacle[:, obstacle.shape[1] // 2 :].float()[:, None]
+        return F.max_pool2d(front, self.block)[:, 0] > 0
+
+    def __call__(self, elevation: torch.Tensor, keys: torch.Tensor | None = None) -> torch.Tensor:
+        if elevation.dim() != 3:
+            raise ValueError(f"elevation must be (B, H, W), got {tuple(elevation.shape)}")
+        return self._cache(elevation, keys)
+
+
 class ClearancePenalty:
     """``(paths (B, G, T, 3), elevation (B, H, W), keys (B,) | None) -> (B, G)`` mean waypoint penalty.
 
@@ -36,22 +108,15 @@ class ClearancePenalty:
             raise ValueError(f"margin_m must be > 0 m, got {margin_m}")
         self.margin_m = margin_m
         self.config = config or PlannerConfig()
-        self.max_cached_frames = max_cached_frames
-        self._cache: OrderedDict[int, torch.Tensor] = OrderedDict()
-        self._traversability = None
+        self._obstacles = _ObstacleCells(self.config)
+        self._cache = _FrameCache(self.penalty_grids, max_cached_frames, torch.float16)
 
     def penalty_grids(self, elevation: torch.Tensor) -> torch.Tensor:
         """Penalty grids ``(B, H, W)`` float32 of elevation maps ``(B, H, W)`` (NaN = unknown, never an
         obstacle here)."""
-        from lerobot_limo.planning.costs import prepare_maps
-        from lerobot_limo.planning.traversability import make_traversability
-
-        if self._traversability is None:
-            self._traversability = make_traversability(self.config)
-        obstacle = prepare_maps(elevation.detach().float().cpu(), self.config, self._traversability).obstacle
         res = self.config.map_resolution_m
         grids = []
-        for occupied in obstacle.numpy():
+        for occupied in self._obstacles(elevation).numpy():
             if not occupied.any():
                 grids.append(np.zeros(occupied.shape, np.float32))
                 continue
@@ -59,26 +124,11 @@ class ClearancePenalty:
             grids.append((np.clip(1.0 - sdf * res / self.margin_m, 0.0, None) ** 2).astype(np.float32))
         return torch.from_numpy(np.stack(grids))
 
-    def _grids(self, elevation: torch.Tensor, keys: torch.Tensor | None) -> torch.Tensor:
-        if keys is None:
-            return self.penalty_grids(elevation)
-        keys = [int(k) for k in keys.reshape(-1).tolist()]
-        missing = [i for i, k in enumerate(keys) if k not in self._cache]
-        if missing:
-            for i, grid in zip(missing, self.penalty_grids(elevation[missing]), strict=True):
-                self._cache[keys[i]] = grid.half()
-        for k in keys:
-            self._cache.move_to_end(k)
-        grids = torch.stack([self._cache[k] for k in keys]).float()
-        while len(self._cache) > self.max_cached_frames:
-            self._cache.popitem(last=False)
-        return grids
-
     def __call__(self, paths: torch.Tensor, elevation: torch.Tensor, keys: torch.Tensor | None = None):
         batch, slots, steps = paths.shape[:3]
         if elevation.shape[0] != batch or elevation.dim() != 3:
             raise ValueError(f"elevation must be (B={batch}, H, W), got {tuple(elevation.shape)}")
-        grids = self._grids(elevation, keys).to(paths.device)[:, None]  # (B, 1, H=x cells, W=y cells)
+        grids = self._cache(elevation, keys).to(paths.device)[:, None]  # (B, 1, H=x cells, W=y cells)
         half = self.config.map_size_cells * self.config.map_resolution_m / 2
         # grid_sample: the last grid coordinate indexes H (x), the first W (y), both in [-1, 1] over the map.
         xy = paths[..., :2].float().reshape(batch, slots * steps, 1, 2) / half

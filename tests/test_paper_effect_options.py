@@ -52,6 +52,8 @@ def test_training_reads_the_copy_without_maps_unless_the_obstacle_term_needs_the
     assert view in _train_command(pe, tmp_path, monkeypatch, train_flags=["--policy.obstacle_loss_weight=0"])
     with_maps = _train_command(pe, tmp_path, monkeypatch, train_flags=["--policy.obstacle_loss_weight=1"])
     assert f"--dataset.root={tmp_path / 'ds'}" in with_maps
+    head = _train_command(pe, tmp_path, monkeypatch, train_flags=["--policy.obstacle_map_loss_weight=0.5"])
+    assert f"--dataset.root={tmp_path / 'ds'}" in head
 
 
 def test_train_d_tel_false_trains_only_the_geometric_policies(pe, tmp_path):
@@ -149,6 +151,14 @@ def test_hypothesis_checks_spl_margin_and_closed_loop(pe):
     )
     assert not failed["closed_loop_d_aug_collisions_at_most_0.6x_straight_line"]
     assert not failed["closed_loop_d_aug_success_at_least_straight_line"]
+
+    # --train_d_tel=false: the orderings against the straight line are still checked.
+    without_d_tel = _seed_eval(75, 60, 80, 15, 20)
+    del without_d_tel["goal_sets"]["d_aug"]["methods"]["limo_d_tel"]
+    assert pe.hypothesis_checks(without_d_tel) == {
+        "d_aug_spl_at_least_straight_line": False,
+        "d_aug_fewer_collisions_than_straight_line": True,
+    }
 
 
 def test_blind_probe_gives_the_policy_one_uniform_colour_and_the_same_goals(pe):
