@@ -1,0 +1,308 @@
+"""Can the policy's backbone learn from a dataset's images where the obstacles are? (issue 19's probe)
+
+LiMo must see an obstacle in its image to plan around it. This probe asks that question alone, without
+paths or goals: an encoder reads a frame's front image and the obstacle-map head of
+``--policy.obstacle_map_loss_weight`` (lerobot_limo/modeling_limo.py `ObstacleMapHead`) predicts which cells of
+a coarse grid ahead of the robot hold an obstacle of the frame's own elevation map (the planner's obstacle
+cells, lerobot_limo/obstacle_loss.py `ObstacleMapTarget`). It trains on some episodes of a LiMo dataset and
+reports, on held-out episodes, the class-balanced cross-entropy and the intersection over union of the
+predicted obstacle cells (all of the grid, and the cells within 2 m ahead), against the best a predictor
+can do without the image: each cell's obstacle frequency over the training frames.
+
+Encoders: ``limo`` is the small network of limo-demo and paper_effect.py (a random 4-layer width-96 DINOv2,
+`lerobot_limo.small_network.SmallNetworkConfig`); ``cnn`` is a plain 4-layer convolutional reference of
+similar width (convolutions know that neighbouring pixels belong together, a ViT from scratch must learn it).
+
+    # the 4000-step run's seed 0 dataset (3 training missions + 1 held-out, 716 frames, benchmarks/RESULTS.md)
+    PYTHONPATH=. .venv/bin/python benchmarks/obstacle_probe.py --repo_id=local/paper_effect \\
+        --root=/tmp/train/pe4000/seed_0/convert/dataset --test_episodes 3 --steps=2000 \\
+        --output_dir=outputs/obstacle_probe
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+NEAR_M = 2.0  # the cells that matter most: what the next two metres of a path run through
+
+
+def load_frames(repo_id: str, root: Path, cell_m: float, image_hw: tuple[int, int], progress: bool):
+    """Front images (N, 3, H, W) float, obstacle-map targets (N, rows, cols) float and episode indices (N,)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from tqdm import tqdm
+
+    from lerobot_limo.dataset_schema import ELEVATION_KEY, image_key
+    from lerobot_limo.obstacle_loss import ObstacleMapTarget
+
+    dataset = LeRobotDataset(repo_id, root=root)
+    if ELEVATION_KEY not in dataset.meta.features:
+        raise SystemExit(f"{root}: the dataset has no {ELEVATION_KEY!r}; the probe's targets come from it")
+    block = round(cell_m / 0.04)
+    targets_of = ObstacleMapTarget(block)
+    images, targets, episodes = [], [], []
+    for i in tqdm(range(len(dataset)), desc="frames", disable=not progress):
+        frame = dataset[i]
+        image = frame[image_key("front")].float()
+        if tuple(image.shape[-2:]) != image_hw:
+            image = F.interpolate(image[None], size=image_hw, mode="bilinear", align_corners=False)[0]
+        images.append(image)
+        targets.append(targets_of(frame[ELEVATION_KEY][None])[0])
+        episodes.append(int(frame["episode_index"]))
+    return torch.stack(images), torch.stack(targets), torch.tensor(episodes)
+
+
+class ConvEncoder(nn.Module):
+    """A 4-layer CNN (stride 16) with a learned position embedding: images -> tokens (B, N, dim)."""
+
+    def __init__(self, dim: int, image_hw: tuple[int, int]):
+        super().__init__()
+        self.layers = nn.Sequential(
+            nn.Conv2d(3, 32, 5, 2, 2), nn.ReLU(),
+            nn.Conv2d(32, 64, 3, 2, 1), nn.ReLU(),
+            nn.Conv2d(64, dim, 3, 2, 1), nn.ReLU(),
+            nn.Conv2d(dim, dim, 3, 2, 1),
+        )  # fmt: skip
+        grid = [math.ceil(s / 16) for s in image_hw]
+        self.position = nn.Parameter(torch.zeros(1, dim, *grid))
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return (self.layers(images) + self.position).flatten(2).transpose(1, 2)
+
+
+def make_probe(encoder: str, cell_m: float) -> tuple[nn.Module, nn.Module]:
+    """(encoder: images (B, 3, H, W) -> tokens, head: tokens -> logits (B, rows, cols))."""
+    from lerobot_limo.configuration_limo import LimoConfig
+    from lerobot_limo.modeling_limo import LimoNet, ObstacleMapHead
+    from lerobot_limo.small_network import SmallNetworkConfig
+
+    small = SmallNetworkConfig()
+    config = LimoConfig(**asdict(small), obstacle_map_loss_weight=1.0, obstacle_map_cell_m=cell_m)
+    if encoder == "limo":
+        net = LimoNet(config)
+        net.backbone.requires_grad_(True)  # random weights are trained, as lerobot-train does
+        mask_token = getattr(net.backbone.dinov2.embeddings, "mask_token", None)
+        if mask_token is not None:  # never masked, never trained (as LimoPolicy)
+            mask_token.requires_grad_(False)
+
+        class LimoEncoder(nn.Module):
+            def __init__(self):
+                super().__init__()
+                self.net = net
+
+            def forward(self, images):
+                return self.net.encode(images[:, None])
+
+        head = net.obstacle_head
+        net.obstacle_head = None  # the head is returned on its own
+        return LimoEncoder(), head
+    if encoder == "cnn":
+        dim = small.backbone_hidden_size
+        return ConvEncoder(dim, small.image_size), ObstacleMapHead(
+            dim, small.n_heads, config.obstacle_map_grid[:2]
+        )
+    raise SystemExit(f"--encoders: unknown encoder {encoder!r}; expected limo or cnn")
+
+
+def balanced_bce(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """The head's training loss: obstacle cells weighted as the free ones (as LimoPolicy.forward)."""
+    positives = target.sum()
+    pos_weight = ((target.numel() - positives) / positives.clamp(min=1)).clamp(1.0, 100.0)
+    return F.binary_cross_entropy_with_logits(logits, target, pos_weight=pos_weight)
+
+
+def scores(logits: torch.Tensor, target: torch.Tensor, near_rows: int) -> dict:
+    predicted, actual = logits > 0, target > 0
+
+    def iou(p, a):
+        union = (p | a).sum().item()
+        return (p & a).sum().item() / union if union else float("nan")
+
+    return {
+        "bce": balanced_bce(logits, target).item(),
+        "iou": iou(predicted, actual),
+        "iou_near": iou(predicted[:, :near_rows], actual[:, :near_rows]),
+        "predicted_obstacle_share": predicted.float().mean().item(),
+    }
+
+
+def prior_logits(train_targets: torch.Tensor, n: int) -> torch.Tensor:
+    """Each cell's training frequency as the balanced loss' best constant logit: no image needed."""
+    frequency = train_targets.mean(0).clamp(1e-4, 1 - 1e-4)
+    share = train_targets.mean().clamp(1e-4, 1 - 1e-4)
+    pos_weight = ((1 - share) / share).clamp(1.0, 100.0)
+    return torch.log(pos_weight * frequency / (1 - frequency)).expand(n, -1, -1)
+
+
+def train_probe(encoder_name, images, targets, train_idx, test_idx, args, near_rows) -> list[dict]:
+    torch.manual_seed(args.seed)
+    encoder, head = make_probe(encoder_name, args.cell_m)
+    params = [p for p in list(encoder.parameters()) + list(head.parameters()) if p.requires_grad]
+    optimiser = torch.optim.AdamW(params, lr=args.learning_rate)
+    generator = torch.Generator().manual_seed(args.seed)
+    curve, start = [], time.perf_counter()
+
+    def evaluate(step, train_loss):
+        encoder.eval(), head.eval()
+        with torch.no_grad():
+            logits = torch.cat([head(encoder(images[b])) for b in test_idx.split(64)])
+        encoder.train(), head.train()
+        row = {"step": step, "train_bce": train_loss, **scores(logits, targets[test_idx], near_rows)}
+        row["seconds"] = time.perf_counter() - start
+        curve.append(row)
+        print(
+            f"{encoder_name} step {step}: held-out bce {row['bce']:.3f} iou {row['iou']:.3f} "
+            f"(near {row['iou_near']:.3f}), train bce {train_loss:.3f}, {row['seconds']:.0f} s",
+            flush=True,
+        )
+
+    recent = []
+    evaluate(0, float("nan"))
+    for step in range(1, args.steps + 1):
+        batch = train_idx[torch.randint(len(train_idx), (args.batch_size,), generator=generator)]
+        loss = balanced_bce(head(encoder(images[batch])), targets[batch])
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        recent = [*recent[-(args.eval_every - 1) :], loss.item()]
+        if step % args.eval_every == 0 or step == args.steps:
+            evaluate(step, sum(recent) / len(recent))
+    return curve
+
+
+def plot(curves: dict, prior: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for name, curve in curves.items():
+        steps = [r["step"] for r in curve]
+        (line,) = axes[0].plot(steps, [r["bce"] for r in curve], label=f"{name}: held out")
+        axes[0].plot(
+            steps, [r["train_bce"] for r in curve], ls=":", color=line.get_color(), label=f"{name}: train"
+        )
+        axes[1].plot(steps, [r["iou"] for r in curve], color=line.get_color(), label=f"{name}: all cells")
+        axes[1].plot(
+            steps, [r["iou_near"] for r in curve], ls="--", color=line.get_color(), label=f"{name}: < 2 m"
+        )
+    for ax, key in ((axes[0], "bce"), (axes[1], "iou")):
+        ax.axhline(prior[key], color="grey", ls="-.", label="per-cell prior (no image)")
+        ax.set_xlabel("training step")
+        ax.legend(fontsize=7)
+    axes[0].set_ylabel("balanced cross-entropy")
+    axes[1].set_ylabel("IoU of predicted obstacle cells")
+    fig.suptitle("Where are the obstacles? The obstacle-map head on held-out frames")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--repo_id", default="local/limo", help="dataset repo id (with --root: read from there)"
+    )
+    parser.add_argument(
+        "--root", type=Path, required=True, help="local LiMo dataset with observation.elevation"
+    )
+    parser.add_argument(
+        "--test_episodes", type=int, nargs="+", default=None, help="held out (default: the last)"
+    )
+    parser.add_argument("--train_episodes", type=int, nargs="+", default=None, help="default: all the others")
+    parser.add_argument("--encoders", nargs="+", default=["limo", "cnn"], help="limo and/or cnn")
+    parser.add_argument("--steps", type=int, default=2000, help="training steps per encoder")
+    parser.add_argument("--batch_size", type=int, default=8, help="frames per step (paper_effect's batch)")
+    parser.add_argument("--learning_rate", type=float, default=1e-3, help="AdamW, constant")
+    parser.add_argument("--eval_every", type=int, default=200, help="steps between held-out evaluations")
+    parser.add_argument("--cell_m", type=float, default=0.4, help="the head's grid cells (m)")
+    parser.add_argument("--seed", type=int, default=0, help="initialisation and batch order")
+    parser.add_argument(
+        "--output_dir", type=Path, default=Path("outputs/obstacle_probe"), help="report.json, probe.png"
+    )
+    parser.add_argument(
+        "--progress", action=argparse.BooleanOptionalAction, default=True, help="progress bar"
+    )
+    args = parser.parse_args(argv)
+    for name in ("steps", "batch_size", "eval_every"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    return args
+
+
+def main(argv=None) -> dict:
+    args = parse_args(argv)
+    from lerobot_limo.configuration_limo import LimoConfig
+    from lerobot_limo.small_network import SmallNetworkConfig
+
+    small = SmallNetworkConfig()
+    try:
+        rows, cols, block = LimoConfig(**asdict(small), obstacle_map_cell_m=args.cell_m).obstacle_map_grid
+    except ValueError as e:
+        raise SystemExit(f"--cell_m: {e}") from None
+    images, targets, episodes = load_frames(
+        args.repo_id, args.root, args.cell_m, small.image_size, args.progress
+    )
+    known = sorted(set(episodes.tolist()))
+    test = args.test_episodes or known[-1:]
+    train = args.train_episodes or [e for e in known if e not in test]
+    for name, chosen in (("--test_episodes", test), ("--train_episodes", train)):
+        if missing := sorted(set(chosen) - set(known)):
+            raise SystemExit(f"{name}: episodes {missing} are not in the dataset (it has {known})")
+    if set(test) & set(train) or not train:
+        raise SystemExit(
+            f"--train_episodes {train} and --test_episodes {test} must be disjoint and non-empty"
+        )
+    train_idx = torch.nonzero(torch.isin(episodes, torch.tensor(train))).squeeze(1)
+    test_idx = torch.nonzero(torch.isin(episodes, torch.tensor(test))).squeeze(1)
+    near_rows = max(1, round(NEAR_M / args.cell_m))
+    prior = scores(prior_logits(targets[train_idx], len(test_idx)), targets[test_idx], near_rows)
+    print(
+        f"{len(train_idx)} training / {len(test_idx)} held-out frames, grid {rows} x {cols} of {args.cell_m} m, "
+        f"obstacle share {targets[test_idx].mean():.3f}; per-cell prior: bce {prior['bce']:.3f} "
+        f"iou {prior['iou']:.3f} (near {prior['iou_near']:.3f})",
+        flush=True,
+    )
+    curves = {
+        name: train_probe(name, images, targets, train_idx, test_idx, args, near_rows)
+        for name in args.encoders
+    }
+    report = {
+        "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+        "machine": {"cpu": platform.processor() or platform.machine(), "threads": torch.get_num_threads(),
+                    "cores": os.cpu_count()},
+        "frames": {"train": len(train_idx), "test": len(test_idx), "train_episodes": train, "test_episodes": test},
+        "grid": {"rows": rows, "cols": cols, "cell_m": args.cell_m, "block": block},
+        "prior": prior,
+        "curves": curves,
+    }  # fmt: skip
+    args.output_dir.mkdir(parents=True, exist_ok=True)
+    (args.output_dir / "report.json").write_text(json.dumps(report, indent=1))
+    plot(curves, prior, args.output_dir / "probe.png")
+    print("| encoder | held-out bce | IoU | IoU < 2 m | train bce |\n|---|---|---|---|---|")
+    print(
+        f"| per-cell prior (no image) | {prior['bce']:.3f} | {prior['iou']:.3f} | {prior['iou_near']:.3f} | - |"
+    )
+    for name, curve in curves.items():
+        last = curve[-1]
+        print(
+            f"| {name} ({last['step']} steps) | {last['bce']:.3f} | {last['iou']:.3f} | {last['iou_near']:.3f} "
+            f"| {last['train_bce']:.3f} |"
+        )
+    print(f"report: {args.output_dir / 'report.json'}, picture: {args.output_dir / 'probe.png'}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
