@@ -93,6 +93,10 @@ class PaperEffectConfig:
         eval_frame_stride: evaluate every n-th held-out frame.
         eval_blind: also score every trained policy with its camera images replaced by one uniform colour
             (the batch's mean): what is left of its score is what it gets from the goal alone, without seeing.
+        eval_label_budgets: also score the held-out frames' goals replanned on each frame's own (recorded)
+            elevation map, as the labeller plans, at other MPPI budgets: ``['512x15']`` is the released
+            planner (population x iterations). What labels at that budget would be worth, i.e. the ceiling
+            that a policy imitating them approaches; nothing is trained on them.
         closed_loop_episodes: closed-loop episodes per trained policy and for the straight line (0: skip the
             stage).
         closed_loop_planner_episodes: closed-loop episodes of the oracle planner (slow: one MPPI plan per
@@ -128,6 +132,7 @@ class PaperEffectConfig:
     train_d_tel: bool = True
     eval_frame_stride: int = 1
     eval_blind: bool = False
+    eval_label_budgets: list[str] = field(default_factory=list)
     closed_loop_episodes: int = 20
     closed_loop_planner_episodes: int = 10
     closed_loop_d_tel: bool = True
@@ -155,9 +160,26 @@ class PaperEffectConfig:
             raise ValueError(
                 f"--train_episodes must be in 0..train_missions={self.train_missions}, got {self.train_episodes}"
             )
+        _ = self.label_budgets  # raises on a malformed --eval_label_budgets
         bad = [f for f in self.train_flags if not f.startswith("--") or "=" not in f]
         if bad:
             raise ValueError(f"--train_flags {bad}: expected lerobot-train flags like '--policy.field=value'")
+
+    @property
+    def label_budgets(self) -> list[tuple[int, int]]:
+        """``eval_label_budgets`` as (population, iterations) pairs."""
+        budgets = []
+        for text in self.eval_label_budgets:
+            population, _, iterations = str(text).partition("x")
+            if not (
+                population.isdigit() and iterations.isdigit() and int(population) > 1 and int(iterations) > 0
+            ):
+                raise ValueError(
+                    f"--eval_label_budgets: {text!r} is not '<population>x<iterations>' (e.g. '512x15', the "
+                    "released planner; population >= 2, iterations >= 1)"
+                )
+            budgets.append((int(population), int(iterations)))
+        return budgets
 
     @property
     def trained_goals(self) -> list[int]:
@@ -447,6 +469,43 @@ class BlindPredictor:
         return self.predict(replace(batch, images=uniform))
 
 
+def replanned_labels_method(ds, population: int, iterations: int, seed: int, device: str = "cpu"):
+    """A Method that plans every goal of a batch on its frame's recorded elevation map (what the labeller
+    sees; the evaluation's batches hold the ground truth) with MPPI ``population`` x ``iterations``."""
+    import torch
+
+    from lerobot_limo import dataset_schema as schema
+    from lerobot_limo.evaluation import Method
+    from lerobot_limo.planning import PlannerConfig
+    from lerobot_limo.planning.costs import prepare_maps
+    from lerobot_limo.planning.mppi import plan_paths
+    from lerobot_limo.planning.traversability import make_traversability
+
+    planner = PlannerConfig(population_size=population, num_iterations=iterations)
+    traversability = make_traversability(planner)
+    recorded = ds.hf_dataset.with_format("torch")
+
+    def predict(batch) -> torch.Tensor:
+        frames, slots = batch.sources.shape
+        paths = torch.full((frames, slots, schema.NUM_WAYPOINTS, 3), float("nan"))
+        used = (batch.sources >= 0) & torch.isfinite(batch.goals).all(dim=-1)
+        if not used.any():
+            return paths
+        elevation = torch.stack([recorded[int(i)][schema.ELEVATION_KEY] for i in batch.indices]).float()
+        maps = prepare_maps(elevation.to(device), planner, traversability)
+        frame_of = torch.arange(frames)[:, None].expand(frames, slots)[used]
+        slot_of = torch.arange(slots)[None, :].expand(frames, slots)[used]
+        seeds = (1000 * seed + batch.indices[frame_of] * slots + slot_of).tolist()
+        result = plan_paths(
+            maps, batch.goals[used].float().to(device), planner, seed=seeds, map_index=frame_of.to(device)
+        )
+        paths[used] = result.paths.float().cpu()
+        return paths
+
+    name = f"labels_{population}x{iterations}"
+    return Method(name, predict, f"labels replanned, MPPI {population} x {iterations}")
+
+
 def evaluate(
     cfg: PaperEffectConfig, seed: int, synth: dict, dataset: dict, trained: dict, folder: Path
 ) -> dict:
@@ -473,6 +532,8 @@ def evaluate(
             methods.append(blind)
     for base in resolve_methods(["straight_line", "recorded", "labels", "planner"], None, cfg.device, 5.0):
         methods.append(base)
+    for population, iterations in cfg.label_budgets:
+        methods.append(replanned_labels_method(ds, population, iterations, seed, cfg.device))
     wrapped = []
     for base in methods:
         recorders[base.name] = ShapeRecorder(base.predict)
@@ -646,7 +707,8 @@ def format_report(cfg: PaperEffectConfig, report: dict) -> str:
     seeds = report["seeds"]
     order = [policy_name(k, cfg) for k in (0, cfg.goals_per_frame)]
     order += [f"{name}_blind" for name in order]
-    order += ["straight_line", "recorded", "labels", "planner"]
+    order += ["straight_line", "recorded", "labels"]
+    order += [f"labels_{p}x{i}" for p, i in cfg.label_budgets] + ["planner"]
     lines = [
         "# Paper effect (benchmarks/paper_effect.py)",
         "",
@@ -808,6 +870,8 @@ def run_seed(cfg: PaperEffectConfig, seed: int, bar) -> tuple[dict, dict]:
     }
     if cfg.eval_blind:  # only when set: earlier runs' evaluations stay valid
         eval_settings["blind"] = True
+    if cfg.eval_label_budgets:
+        eval_settings["label_budgets"] = list(cfg.eval_label_budgets)
     s_eval = Stage(base / "eval", eval_settings)
     ev = run_stage(
         s_eval,

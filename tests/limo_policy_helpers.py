@@ -73,3 +73,49 @@ def save_tiny_checkpoint(folder, seed: int = 0, **overrides):
     pre.save_pretrained(folder)
     post.save_pretrained(folder)
     return folder
+
+
+def write_box_dataset(
+    root, repo_id: str, episodes: int = 3, frames: int = 4, image_hw=(56, 84), slots: int = 2
+):
+    """A small LiMo dataset with elevation maps (no videos): odd frames have a 0.8 m box 2 m ahead
+    (x 1.8..2.2 m, y -0.2..0.2 m) in their map and an orange patch in their green image; slot 0 is a
+    teleop goal 1.5 m ahead, slot 1 a geometric goal 3 m ahead (``slots`` = 2) with random paths."""
+    import numpy as np
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_limo.dataset_schema import DEFAULT_TASK, SOURCE_GEOMETRIC, limo_features
+
+    features_ = limo_features(slots, image_hw=image_hw, with_elevation=True, use_videos=False)
+    dataset = LeRobotDataset.create(repo_id, fps=3, features=features_, root=root, use_videos=False)
+    rng = np.random.default_rng(0)
+    goals = np.zeros((slots, 3), np.float32)
+    goals[:, 0] = np.linspace(1.5, 3.0, slots)
+    sources = np.array([0] + [SOURCE_GEOMETRIC] * (slots - 1), dtype=np.int64)
+    for _episode in range(episodes):
+        for frame in range(frames):
+            elevation = np.zeros((200, 200), np.float32)
+            image = np.full((*image_hw, 3), (60, 140, 60), np.uint8)
+            if frame % 2:
+                elevation[145:155, 95:105] = 0.8
+                image[
+                    image_hw[0] // 3 : image_hw[0] * 2 // 3, image_hw[1] * 2 // 5 : image_hw[1] * 3 // 5
+                ] = (
+                    200,
+                    90,
+                    40,
+                )
+            dataset.add_frame(
+                {
+                    "observation.images.front": image,
+                    "observation.state": rng.normal(size=3).astype(np.float32),
+                    "observation.goal": goals,
+                    "observation.goal_source": sources,
+                    "action": rng.normal(size=(slots, 50, 3)).astype(np.float32),
+                    "observation.elevation": elevation,
+                    "task": DEFAULT_TASK,
+                }
+            )
+        dataset.save_episode()
+    dataset.finalize()
+    return root

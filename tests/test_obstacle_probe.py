@@ -8,10 +8,7 @@ import numpy as np
 import pytest
 import torch
 from benchmark_testing import benchmark_module
-
-from lerobot_limo.dataset_schema import DEFAULT_TASK, SOURCE_EMPTY, limo_features
-
-IMAGE_HW = (56, 84)  # resized to the small network's 112 x 168 by the probe
+from limo_policy_helpers import write_box_dataset
 
 
 @pytest.fixture(scope="module")
@@ -23,33 +20,7 @@ def probe():
 @pytest.fixture(scope="module")
 def dataset_root(tmp_path_factory):
     """Three episodes of four frames; odd frames have a box 2 m ahead in their map and an orange image."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    root = tmp_path_factory.mktemp("probe") / "dataset"
-    features = limo_features(2, image_hw=IMAGE_HW, with_elevation=True, use_videos=False)
-    dataset = LeRobotDataset.create("local/probe", fps=3, features=features, root=root, use_videos=False)
-    rng = np.random.default_rng(0)
-    for _episode in range(3):
-        for frame in range(4):
-            elevation = np.zeros((200, 200), np.float32)
-            image = np.full((*IMAGE_HW, 3), (60, 140, 60), np.uint8)
-            if frame % 2:
-                elevation[145:155, 95:105] = 0.8  # x 1.8..2.2 m, y -0.2..0.2 m
-                image[20:40, 35:50] = (200, 90, 40)
-            dataset.add_frame(
-                {
-                    "observation.images.front": image,
-                    "observation.state": rng.normal(size=3).astype(np.float32),
-                    "observation.goal": rng.normal(size=(2, 3)).astype(np.float32),
-                    "observation.goal_source": np.array([0, SOURCE_EMPTY], dtype=np.int64),
-                    "action": rng.normal(size=(2, 50, 3)).astype(np.float32),
-                    "observation.elevation": elevation,
-                    "task": DEFAULT_TASK,
-                }
-            )
-        dataset.save_episode()
-    dataset.finalize()
-    return root
+    return write_box_dataset(tmp_path_factory.mktemp("probe") / "dataset", "local/probe")
 
 
 def test_probe_trains_both_encoders_and_reports_against_the_image_free_prior(probe, dataset_root, tmp_path):

@@ -184,3 +184,46 @@ def test_blind_probe_gives_the_policy_one_uniform_colour_and_the_same_goals(pe):
     torch.testing.assert_close(blind, mean[None, :, None, None].expand(4, 3, 8, 12))
     assert seen["batch"].goals is goals
     assert batch.images["observation.images.front"] is images["observation.images.front"]  # not modified
+
+
+def test_label_budgets_parse_and_bad_ones_are_refused(pe, tmp_path):
+    cfg = pe.PaperEffectConfig(output_dir=tmp_path, eval_label_budgets=["512x15", "256x12"])
+    assert cfg.label_budgets == [(512, 15), (256, 12)]
+    for bad in ("512", "512x0", "1x15", "ax15"):
+        with pytest.raises(
+            ValueError, match=f"--eval_label_budgets: '{bad}' is not '<population>x<iterations>'"
+        ):
+            pe.PaperEffectConfig(output_dir=tmp_path, eval_label_budgets=[bad])
+
+
+def test_replanned_labels_plan_on_the_recorded_map_not_the_batch_one(pe, tmp_path):
+    """The method reads each frame's own (recorded) map from the dataset: with the box in the recorded map,
+    the 3 m geometric goal's plan goes around it even though the batch's map is empty; empty slots stay NaN."""
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from limo_policy_helpers import write_box_dataset
+
+    from lerobot_limo.evaluation.dataset import FrameBatch
+    from lerobot_limo.planning import PlannerConfig
+    from lerobot_limo.planning.costs import prepare_maps
+    from lerobot_limo.planning.mppi import plan_paths
+
+    root = write_box_dataset(tmp_path / "ds", "local/replan", episodes=1, frames=2)
+    ds = LeRobotDataset("local/replan", root=root)
+    method = pe.replanned_labels_method(ds, 64, 4, seed=0)
+    assert method.name == "labels_64x4" and "64 x 4" in method.label
+    goals = torch.tensor([[[1.5, 0.0, 0.0], [3.0, 0.0, 0.0]]] * 2)
+    sources = torch.tensor([[0, 1], [0, -1]])  # frame 1's second slot is empty
+    batch = FrameBatch(
+        images={}, goals=goals, sources=sources, labels=torch.zeros(2, 2, 50, 3), states=torch.zeros(2, 3),
+        elevation=torch.zeros(2, 200, 200), maps=None, oracle_paths=torch.zeros(2, 2, 50, 3),
+        indices=torch.tensor([0, 1]), episodes=torch.tensor([0, 0]),
+    )  # fmt: skip
+    paths = method(batch)
+    assert paths.shape == (2, 2, 50, 3)
+    assert torch.isfinite(paths[0]).all() and torch.isfinite(paths[1, 0]).all() and paths[1, 1].isnan().all()
+    # Frame 1 has the box: its plans are those made on the recorded map (same seeds), not on a free one.
+    planner = PlannerConfig(population_size=64, num_iterations=4)
+    recorded = torch.from_numpy(ds.hf_dataset.with_format("numpy")[1]["observation.elevation"]).float()[None]
+    expected = plan_paths(prepare_maps(recorded, planner), goals[1, :1], planner, seed=[2]).paths
+    torch.testing.assert_close(paths[1, :1], expected.float())
