@@ -37,7 +37,7 @@ from torch import nn
 NEAR_M = 2.0  # the cells that matter most: what the next two metres of a path run through
 
 
-def load_frames(repo_id: str, root: Path, cell_m: float, image_hw: tuple[int, int], progress: bool):
+def load_frames(repo_id: str, root: Path, block: int, image_hw: tuple[int, int], progress: bool):
     """Front images (N, 3, H, W) float, obstacle-map targets (N, rows, cols) float and episode indices (N,)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
@@ -48,8 +48,7 @@ def load_frames(repo_id: str, root: Path, cell_m: float, image_hw: tuple[int, in
     dataset = LeRobotDataset(repo_id, root=root)
     if ELEVATION_KEY not in dataset.meta.features:
         raise SystemExit(f"{root}: the dataset has no {ELEVATION_KEY!r}; the probe's targets come from it")
-    block = round(cell_m / 0.04)
-    targets_of = ObstacleMapTarget(block)
+    targets_of = ObstacleMapTarget(block)  # map cells per grid cell (LimoConfig.obstacle_map_grid)
     images, targets, episodes = [], [], []
     for i in tqdm(range(len(dataset)), desc="frames", disable=not progress):
         frame = dataset[i]
@@ -115,10 +114,10 @@ def make_probe(encoder: str, cell_m: float) -> tuple[nn.Module, nn.Module]:
 
 
 def balanced_bce(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """The head's training loss: obstacle cells weighted as the free ones (as LimoPolicy.forward)."""
-    positives = target.sum()
-    pos_weight = ((target.numel() - positives) / positives.clamp(min=1)).clamp(1.0, 100.0)
-    return F.binary_cross_entropy_with_logits(logits, target, pos_weight=pos_weight)
+    """The head's training loss in LimoPolicy.forward, over all frames."""
+    from lerobot_limo.obstacle_loss import balanced_obstacle_bce
+
+    return balanced_obstacle_bce(logits, target).mean()
 
 
 def scores(logits: torch.Tensor, target: torch.Tensor, near_rows: int) -> dict:
@@ -138,9 +137,10 @@ def scores(logits: torch.Tensor, target: torch.Tensor, near_rows: int) -> dict:
 
 def prior_logits(train_targets: torch.Tensor, n: int) -> torch.Tensor:
     """Each cell's training frequency as the balanced loss' best constant logit: no image needed."""
+    from lerobot_limo.obstacle_loss import obstacle_pos_weight
+
     frequency = train_targets.mean(0).clamp(1e-4, 1 - 1e-4)
-    share = train_targets.mean().clamp(1e-4, 1 - 1e-4)
-    pos_weight = ((1 - share) / share).clamp(1.0, 100.0)
+    pos_weight = obstacle_pos_weight(train_targets)
     return torch.log(pos_weight * frequency / (1 - frequency)).expand(n, -1, -1)
 
 
@@ -251,9 +251,7 @@ def main(argv=None) -> dict:
         rows, cols, block = LimoConfig(**asdict(small), obstacle_map_cell_m=args.cell_m).obstacle_map_grid
     except ValueError as e:
         raise SystemExit(f"--cell_m: {e}") from None
-    images, targets, episodes = load_frames(
-        args.repo_id, args.root, args.cell_m, small.image_size, args.progress
-    )
+    images, targets, episodes = load_frames(args.repo_id, args.root, block, small.image_size, args.progress)
     known = sorted(set(episodes.tolist()))
     test = args.test_episodes or known[-1:]
     train = args.train_episodes or [e for e in known if e not in test]

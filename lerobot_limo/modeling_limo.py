@@ -19,7 +19,6 @@ import logging
 from contextvars import ContextVar
 
 import torch
-import torch.nn.functional as F
 from huggingface_hub import ModelCard, ModelCardData
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
@@ -461,33 +460,39 @@ class LimoPolicy(PreTrainedPolicy):
         call: no action queue."""
         return self.predict_action_chunk(batch)
 
-    def _clearance_penalty(self, batch: dict[str, Tensor]):
-        """The obstacle term of ``obstacle_loss_weight`` (built once; it caches each frame's grids)."""
+    def _map_term(self, batch: dict[str, Tensor], weight_name: str, slot: str, build):
+        """The helper of a training term on the frame's elevation map (``weight_name`` > 0), built once by
+        ``build()`` and kept under ``slot`` (not a submodule: nothing in the state_dict; it caches each
+        frame's grids). The batch must hold the maps."""
         if ELEVATION_KEY not in batch:
             raise ValueError(
-                f"--policy.obstacle_loss_weight={self.config.obstacle_loss_weight} needs the elevation maps "
+                f"--policy.{weight_name}={getattr(self.config, weight_name)} needs the elevation maps "
                 f"{ELEVATION_KEY!r} (B, 200, 200) in the training batch; the batch has {sorted(batch)}"
             )
-        penalty = self.__dict__.get("_clearance")  # not a submodule: nothing in the state_dict
-        if penalty is None:
-            from lerobot_limo.obstacle_loss import ClearancePenalty
+        term = self.__dict__.get(slot)
+        if term is None:
+            term = self.__dict__[slot] = build()
+        return term
 
-            penalty = self.__dict__["_clearance"] = ClearancePenalty(self.config.obstacle_margin_m)
-        return penalty
+    def _clearance_penalty(self, batch: dict[str, Tensor]):
+        """The obstacle term of ``obstacle_loss_weight``."""
+        from lerobot_limo.obstacle_loss import ClearancePenalty
+
+        return self._map_term(
+            batch,
+            "obstacle_loss_weight",
+            "_clearance",
+            lambda: ClearancePenalty(self.config.obstacle_margin_m),
+        )
 
     def _obstacle_map_target(self, batch: dict[str, Tensor]):
-        """The targets of ``obstacle_map_loss_weight``'s head (built once; it caches each frame's grid)."""
-        if ELEVATION_KEY not in batch:
-            raise ValueError(
-                f"--policy.obstacle_map_loss_weight={self.config.obstacle_map_loss_weight} needs the elevation "
-                f"maps {ELEVATION_KEY!r} (B, 200, 200) in the training batch; the batch has {sorted(batch)}"
-            )
-        target = self.__dict__.get("_obstacle_map")  # not a submodule: nothing in the state_dict
-        if target is None:
-            from lerobot_limo.obstacle_loss import ObstacleMapTarget
+        """The targets of ``obstacle_map_loss_weight``'s head."""
+        from lerobot_limo.obstacle_loss import ObstacleMapTarget
 
-            target = self.__dict__["_obstacle_map"] = ObstacleMapTarget(self.config.obstacle_map_grid[2])
-        return target
+        block = self.config.obstacle_map_grid[2]
+        return self._map_term(
+            batch, "obstacle_map_loss_weight", "_obstacle_map", lambda: ObstacleMapTarget(block)
+        )
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """L2 loss over the goal slots whose source is in ``train_goal_sources``; empty slots never count.
@@ -543,16 +548,10 @@ class LimoPolicy(PreTrainedPolicy):
         else:
             raise ValueError(f"reduction must be 'mean' or 'none', got {reduction!r}")
         if self.model.obstacle_head is not None:  # per frame, whatever its slots
-            logits = self.model.obstacle_head(memory)
+            from lerobot_limo.obstacle_loss import balanced_obstacle_bce
+
             target = self._obstacle_map_target(batch)(batch[ELEVATION_KEY], batch.get("index"))
-            target = target.to(logits.device)
-            # Obstacles fill a few percent of the cells: weighted as the free ones in the batch, or the head
-            # learns "free everywhere" and teaches the backbone nothing.
-            positives = target.sum()
-            pos_weight = ((target.numel() - positives) / positives.clamp(min=1)).clamp(1.0, 100.0)
-            map_loss = F.binary_cross_entropy_with_logits(
-                logits.float(), target, pos_weight=pos_weight, reduction="none"
-            ).mean(dim=(1, 2))
+            map_loss = balanced_obstacle_bce(self.model.obstacle_head(memory), target)
             weighted = self.config.obstacle_map_loss_weight * map_loss
             loss = loss + (weighted if reduction == "none" else weighted.mean())
 

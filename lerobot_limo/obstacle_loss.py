@@ -72,6 +72,23 @@ class _ObstacleCells:
         return prepare_maps(elevation.detach().float().cpu(), self.config, self._traversability).obstacle
 
 
+def obstacle_pos_weight(target: torch.Tensor) -> torch.Tensor:
+    """The weight of an obstacle cell against a free one for ``target`` (0/1 cells): their ratio, so both
+    classes count alike, within 1 to 100."""
+    positives = target.sum()
+    return ((target.numel() - positives) / positives.clamp(min=1)).clamp(1.0, 100.0)
+
+
+def balanced_obstacle_bce(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Per-frame cross-entropy ``(B,)`` of obstacle-map logits ``(B, rows, cols)`` against 0/1 targets, the
+    obstacle cells weighted as the free ones of the batch (`obstacle_pos_weight`). Obstacles fill a few
+    percent of the cells: unweighted, the head learns "free everywhere" and teaches the backbone nothing."""
+    target = target.to(logits.device)
+    return F.binary_cross_entropy_with_logits(
+        logits.float(), target, pos_weight=obstacle_pos_weight(target), reduction="none"
+    ).mean(dim=(1, 2))
+
+
 class ObstacleMapTarget:
     """``(elevation (B, H, W), keys (B,) | None) -> (B, rows, cols)`` float 0/1 obstacle-map targets.
 
