@@ -96,7 +96,8 @@ def main():
     fast_cfg = PlannerConfig(mode="fast")
     exact_cfg = PlannerConfig(mode="exact", batch_size=8)
 
-    run(elevation[:1], goals[:2], map_index[:2], fast_cfg, args.seed)  # warm-up (allocator, kernels)
+    first = map_index == 0  # warm-up (allocator, kernels) on the first frame's goals, however many it has
+    run(elevation[:1], goals[first], map_index[first], fast_cfg, args.seed)
     fast_times, fast_cpu, fast_result = [], [], None
     for _ in range(args.repeats):
         fast_result, seconds, cpu = run(elevation, goals, map_index, fast_cfg, args.seed)
