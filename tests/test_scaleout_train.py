@@ -15,6 +15,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import pytest
@@ -32,28 +33,51 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _run_in_own_session(command, env, timeout_s: float, checkpoint: Path) -> tuple[int, str]:
-    """Run the launcher in its own session; past the timeout, kill it with its rank processes (killing only
-    the launcher would leave the ranks running) and fail naming where it stopped."""
+# PyTorch's known teardown race (pytorch/pytorch#56297, benchmarks/RESULTS.md "Test suite"): now and then a
+# rank hangs at interpreter exit in ~ProcessGroupGloo, after training and the checkpoint are done.
+EXIT_HANG = "a rank hung at exit in PyTorch's gloo process-group teardown (pytorch/pytorch#56297)"
+
+
+def _run_in_own_session(
+    command, env, timeout_s: float, checkpoint: Path, exit_grace_s: float = 60.0
+) -> tuple[int | None, str]:
+    """Run the launcher in its own session; returns its exit code and output.
+
+    Past ``timeout_s`` without a finished training, kill it with its rank processes (killing only the
+    launcher would leave the ranks running) and fail. A run whose training ended and wrote its checkpoint
+    but that has not exited ``exit_grace_s`` later is the teardown race: killed, returned with ``None``.
+    """
     with tempfile.TemporaryFile("w+") as out:
         proc = subprocess.Popen(
             command, stdout=out, stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True
         )
+        started, trained_at = time.monotonic(), None
         try:
-            returncode = proc.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
+            while proc.poll() is None:
+                now = time.monotonic()
+                if trained_at is None and (checkpoint / "pretrained_model" / "model.safetensors").is_file():
+                    out.seek(0)
+                    if "End of training" in out.read():
+                        trained_at = now
+                if now - (started if trained_at is None else trained_at) > (
+                    timeout_s if trained_at is None else exit_grace_s
+                ):
+                    break
+                time.sleep(0.5)
+        except BaseException:
+            os.killpg(proc.pid, signal.SIGKILL)
+            raise
+        if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
             out.seek(0)
-            where = (
-                "the checkpoint was written, so it hung after training (as seen here: a rank stuck at exit "
-                "in PyTorch's gloo process-group teardown)"
-                if (checkpoint / "pretrained_model" / "model.safetensors").is_file()
-                else "no checkpoint was written"
-            )
-            pytest.fail(f"accelerate launch ran past {timeout_s} s; {where}:\n{out.read()[-3000:]}")
+            if trained_at is None:
+                pytest.fail(
+                    f"accelerate launch ran past {timeout_s} s before training ended:\n{out.read()[-3000:]}"
+                )
+            return None, out.read()
         out.seek(0)
-        return returncode, out.read()
+        return proc.returncode, out.read()
 
 
 def test_accelerate_two_cpu_processes_train_limo(tmp_path):
@@ -90,12 +114,14 @@ def test_accelerate_two_cpu_processes_train_limo(tmp_path):
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1"}
     checkpoint = tmp_path / "run" / "checkpoints" / "000003"
     returncode, log = _run_in_own_session(command, env, timeout_s=400, checkpoint=checkpoint)
-    assert returncode == 0, log[-4000:]
+    assert returncode in (0, None), log[-4000:]
     # The converter's default dataset (zero geometric goals: one slot per frame, which LeRobot stores as
     # scalars) trains on the teleop loss alone.
     assert "loss_teleop" in log and "loss_geometric" not in log, log[-4000:]
     assert (checkpoint / "pretrained_model" / "model.safetensors").is_file()
     assert load_training_num_processes(checkpoint) == 2  # the world size LeRobot recorded: 2 DDP processes
+    if returncode is None:  # everything above held; only the exit hung (upstream, not this project's code)
+        pytest.xfail(EXIT_HANG)
 
 
 def test_logged_keys_do_not_depend_on_the_batch():
@@ -117,3 +143,27 @@ def test_logged_keys_do_not_depend_on_the_batch():
         keys.append(sorted(logs))
     assert keys[0] == keys[1] == keys[2]
     assert {"loss_teleop", "loss_geometric", "final_waypoint_error_m"} <= set(keys[0])
+
+
+_HANGS_AFTER = """
+import pathlib, sys, time
+if sys.argv[1] == "trains":
+    model = pathlib.Path(sys.argv[2]) / "pretrained_model" / "model.safetensors"
+    model.parent.mkdir(parents=True)
+    model.write_bytes(b"weights")
+    print("End of training", flush=True)
+time.sleep(600)
+"""
+
+
+def test_a_launch_hanging_after_training_is_killed_and_told_apart(tmp_path):
+    checkpoint = tmp_path / "checkpoints" / "000003"
+    hangs = [sys.executable, "-c", _HANGS_AFTER]
+    started = time.monotonic()
+    returncode, log = _run_in_own_session(
+        [*hangs, "trains", str(checkpoint)], {}, 30, checkpoint, exit_grace_s=1
+    )
+    assert returncode is None and "End of training" in log  # the teardown race: training itself is checked
+    with pytest.raises(pytest.fail.Exception, match="before training ended"):
+        _run_in_own_session([*hangs, "stalls", str(checkpoint.parent / "x")], {}, 2, checkpoint.parent / "x")
+    assert time.monotonic() - started < 30  # both were killed, not waited for
