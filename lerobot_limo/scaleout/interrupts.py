@@ -7,7 +7,8 @@ terminates the workers (SIGTERM) and waits for them; the merge's staging folder 
 clean-up. Finished shards stay in the work folder (a rerun resumes from them); nothing unfinished carries a
 completion marker, so a rerun never trusts a half-written shard.
 
-A worker process (`worker_signals`): SIGINT is ignored (a Ctrl-C reaches the whole process group; the
+A worker process (`worker_signals`, and before its first task the command's handler, which tells it apart by
+its process id): SIGINT is ignored (a Ctrl-C reaches the whole process group; the
 command ends the workers itself), SIGTERM and SIGHUP unwind the current mission (its writer removes its
 partial folder) and end the worker quietly. On Linux a worker also gets SIGTERM when the process that
 forked it dies (``PR_SET_PDEATHSIG``), so a killed command (even SIGKILL) leaves no orphaned worker.
@@ -52,7 +53,17 @@ def command_signals(work_dir):
         yield
         return
 
+    command_pid = os.getpid()
+
     def on_signal(signum, _frame):
+        if os.getpid() != command_pid:
+            # A pool worker forked inside the block inherits this handler until its first task installs
+            # `worker_signals`. Raising here would unwind datatrove's pool loop, maybe while it holds a queue
+            # lock, and the command's clean-up would then wait on it forever: act as a worker would.
+            if signum != signal.SIGINT:  # SIGTERM/SIGHUP from the pool or the command: end at once
+                signal.signal(signum, signal.SIG_DFL)
+                os.kill(os.getpid(), signum)
+            return
         _ignore_ending_signals()  # the clean-up (terminating workers, removing staging) must not be cut short
         raise ScaleoutInterrupted(signum, work_dir)
 
