@@ -182,6 +182,14 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+def _assert_every_marker_has_its_shard(work: Path) -> None:
+    """No completion marker without its finished shard: a rerun trusts only what is really there."""
+    for marker in (work / "convert").glob("*.done.json"):
+        assert (work / "convert" / marker.name.removesuffix(".done.json") / "meta/info.json").is_file(), (
+            marker
+        )
+
+
 # Open bug: under a loaded machine (the suite's other workers beside it) about one run in five did not end
 # within 60 s of the signal, in its clean-up of datatrove's pool; not yet diagnosed. Told apart from the
 # other failures of this test, which still fail it.
@@ -227,10 +235,7 @@ def test_signal_ends_the_scaled_run_with_its_workers(tmp_path, capsys, missions,
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.communicate()
-            # Even a run killed in its clean-up left no completion marker without its finished shard.
-            for marker in (work / "convert").glob("*.done.json"):
-                shard = work / "convert" / marker.name.removesuffix(".done.json")
-                assert (shard / "meta/info.json").is_file(), marker
+            _assert_every_marker_has_its_shard(work)  # even a run killed in its clean-up
             pytest.xfail(SIGNAL_HANG)
         took = time.monotonic() - started
     finally:
@@ -249,8 +254,7 @@ def test_signal_ends_the_scaled_run_with_its_workers(tmp_path, capsys, missions,
     # Nothing half-written where a rerun would trust it: no partial folder, no marker without a shard.
     assert not root.exists() and not lock_path(root).exists()
     assert not list(tmp_path.rglob("*.partial")) and not list(tmp_path.rglob(".*.aggregate"))
-    for marker in (work / "convert").glob("*.done.json"):
-        assert (work / "convert" / marker.name.removesuffix(".done.json") / "meta/info.json").is_file()
+    _assert_every_marker_has_its_shard(work)
     if signame == "SIGINT":
         return
     # The rerun resumes and completes.

@@ -51,18 +51,13 @@ def _run_in_own_session(
         proc = subprocess.Popen(
             command, stdout=out, stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True
         )
-        started, trained_at = time.monotonic(), None
+        trained, deadline = False, time.monotonic() + timeout_s
         try:
-            while proc.poll() is None:
-                now = time.monotonic()
-                if trained_at is None and (checkpoint / "pretrained_model" / "model.safetensors").is_file():
+            while proc.poll() is None and time.monotonic() < deadline:
+                if not trained and (checkpoint / "pretrained_model" / "model.safetensors").is_file():
                     out.seek(0)
                     if "End of training" in out.read():
-                        trained_at = now
-                if now - (started if trained_at is None else trained_at) > (
-                    timeout_s if trained_at is None else exit_grace_s
-                ):
-                    break
+                        trained, deadline = True, time.monotonic() + exit_grace_s
                 time.sleep(0.5)
         except BaseException:
             os.killpg(proc.pid, signal.SIGKILL)
@@ -71,7 +66,7 @@ def _run_in_own_session(
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
             out.seek(0)
-            if trained_at is None:
+            if not trained:
                 pytest.fail(
                     f"accelerate launch ran past {timeout_s} s before training ended:\n{out.read()[-3000:]}"
                 )
