@@ -171,6 +171,7 @@ class LimoDatasetWriter:
         self._missions: dict[str, dict] = {}
         self._dataset = None
         self._finalized = False
+        self._signalled: int | None = None  # a termination signal that arrived inside the `with` block
         target = self.root
         if target.exists() and not overwrite:
             raise FileExistsError(
@@ -202,17 +203,27 @@ class LimoDatasetWriter:
 
     def __enter__(self) -> LimoDatasetWriter:
         self._old_handlers = {}
+        self._signalled = None
         if threading.current_thread() is threading.main_thread():  # handlers can only be set there
             for signum in TERMINATION_SIGNALS:
                 self._old_handlers[signum] = signal.signal(signum, self._on_signal)
         return self
 
     def _on_signal(self, signum, _frame) -> None:
+        # Python runs the handler wherever the main thread is, a finaliser (``__del__``) included, where the
+        # exception is only printed ("Exception ignored in ...") and the conversion would go on: remember the
+        # signal, so the next frame raises it again (`_raise_if_signalled`) and the end does not finalize.
+        self._signalled = signum
         raise ConversionInterrupted(signum)
 
+    def _raise_if_signalled(self) -> None:
+        if self._signalled is not None:
+            raise ConversionInterrupted(self._signalled)
+
     def __exit__(self, exc_type, exc, tb) -> None:
+        swallowed = exc_type is None and self._signalled is not None
         try:
-            if exc_type is None:
+            if exc_type is None and not swallowed:
                 self.finalize()
             else:
                 # A second signal must not cut the clean-up short (it would leave the partial folder).
@@ -223,6 +234,8 @@ class LimoDatasetWriter:
             for signum, handler in self._old_handlers.items():
                 signal.signal(signum, handler)
             self._old_handlers = {}
+        if swallowed:  # the signal's exception was lost where it was raised: nothing was written, say so
+            raise ConversionInterrupted(self._signalled)
 
     # ---- dataset creation
 
@@ -409,6 +422,7 @@ class LimoDatasetWriter:
     # ---- episodes
 
     def _add(self, item: FrameRow, report: MissionReport, drops: DropCounter) -> None:
+        self._raise_if_signalled()
         cfg = self.config
         if self._segment_size:
             # LeRobot's ``timestamp`` is frame_index / fps. An episode goes on only while that stays within

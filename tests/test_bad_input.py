@@ -34,7 +34,7 @@ from convert_testing import ODOM_IN_DLIO, T_BASE_HESAI_YAW, base_pose_odom
 
 from converters.generic_bags import BagMission
 from converters.mission import MissionError
-from converters.to_lerobot import LimoDatasetWriter, WriterConfig
+from converters.to_lerobot import ConversionInterrupted, LimoDatasetWriter, WriterConfig
 from converters.topic_config import TopicConfig
 from lerobot_limo import se2
 from lerobot_limo.cli import convert as cli
@@ -127,6 +127,39 @@ def test_termination_signal_leaves_no_partial_folder(tmp_path, capsys, fmt, sign
     assert (root / "meta/info.json").read_text() == info_before
     assert sorted(str(p.relative_to(root)) for p in root.rglob("*")) == files_before
     assert json.loads(info_before)["total_frames"] > 0
+
+
+class _SignalInAFinaliser:
+    """Sends SIGTERM from ``__del__``: Python runs the handler there, and an exception raised in a finaliser is
+    only printed ("Exception ignored in ..."), the conversion goes on (seen with regex's ``Group.__del__``)."""
+
+    def __del__(self):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)  # the handler runs here, inside the finaliser
+
+
+def test_a_signal_lost_in_a_finaliser_still_ends_the_conversion(tmp_path, capsys, monkeypatch):
+    bag = write_bag(tmp_path / "bags", "ros1")
+    topics = write_yaml(tmp_path / "topics.yaml", mapping())
+    add, calls = LimoDatasetWriter._add, []
+
+    def add_then_lose_a_signal(self, *args):
+        calls.append(1)
+        if len(calls) == 3:
+            _SignalInAFinaliser()  # dropped at once: its __del__ swallows the handler's ConversionInterrupted
+        return add(self, *args)
+
+    monkeypatch.setattr(LimoDatasetWriter, "_add", add_then_lose_a_signal)
+    lost = []  # what Python printed as "Exception ignored in ..."
+    monkeypatch.setattr(sys, "unraisablehook", lambda unraisable: lost.append(unraisable.exc_type))
+    root = tmp_path / "ds"
+    code, _, err = _convert(capsys, bag, topics, root)
+    assert code == 128 + signal.SIGTERM, err
+    assert lost == [ConversionInterrupted]  # the first raise really was lost
+    assert "limo-convert: interrupted by SIGTERM; nothing was written" in err
+    assert len(calls) == 3  # the writer raised it again before it wrote the frame
+    assert not root.exists()
+    _no_partial(root)
 
 
 # ---- the topic YAML is validated completely

@@ -18,6 +18,7 @@ from bad_input_testing import BLOCKING_CONVERT_SCRIPT, convert_args, mapping, wr
 
 from lerobot_limo.cli import convert as cli
 from lerobot_limo.locking import lock_path, lock_target
+from lerobot_limo.scaleout.interrupts import descendants, process_alive
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -158,42 +159,12 @@ def _scaled_args(missions, root, *extra):
     ]
 
 
-def _descendants(pid: int) -> set[int]:
-    children: dict[int, list[int]] = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
-    out, todo = set(), [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            out.add(child)
-            todo.append(child)
-    return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
 def _assert_every_marker_has_its_shard(work: Path) -> None:
     """No completion marker without its finished shard: a rerun trusts only what is really there."""
     for marker in (work / "convert").glob("*.done.json"):
         assert (work / "convert" / marker.name.removesuffix(".done.json") / "meta/info.json").is_file(), (
             marker
         )
-
-
-# Open bug: under a loaded machine (the suite's other workers beside it) about one run in five did not end
-# within 60 s of the signal, in its clean-up of datatrove's pool; not yet diagnosed. Told apart from the
-# other failures of this test, which still fail it.
-SIGNAL_HANG = "known open bug: the interrupted scaled-out run hung in its clean-up (under load, intermittent)"
 
 
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to follow the worker processes")
@@ -223,20 +194,14 @@ def test_signal_ends_the_scaled_run_with_its_workers(tmp_path, capsys, missions,
         assert proc.poll() is None, proc.communicate()[1][-3000:]
         assert any((work / "convert").glob(".*.partial")), "no shard was being written"
         time.sleep(0.5)
-        family = _descendants(proc.pid)
+        family = set(descendants(proc.pid))
         assert family, "the run has no worker processes"
         started = time.monotonic()
         if signame == "SIGINT":
             os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches every process of the group
         else:
             proc.send_signal(signal.SIGTERM)
-        try:
-            _, err = proc.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.communicate()
-            _assert_every_marker_has_its_shard(work)  # even a run killed in its clean-up
-            pytest.xfail(SIGNAL_HANG)
+        _, err = proc.communicate(timeout=60)
         took = time.monotonic() - started
     finally:
         if proc.poll() is None:
@@ -247,10 +212,14 @@ def test_signal_ends_the_scaled_run_with_its_workers(tmp_path, capsys, missions,
     assert line.startswith(f"limo-convert: interrupted by {signame}; nothing was written"), line
     assert "rerun the same command to resume" in line
     assert took < 30, took
+    # Every worker ended on the pool's SIGTERM: the command's last resort (killing what is left 15 s after the
+    # signal) was not needed. Under load the signal's exception was once lost in a finaliser and the worker
+    # went on, its pool's clean-up waiting for it forever (converters/to_lerobot.py `_on_signal`).
+    assert "had not ended" not in err, err[-3000:]
     deadline = time.monotonic() + 10
-    while any(_alive(p) for p in family) and time.monotonic() < deadline:
+    while any(process_alive(p) for p in family) and time.monotonic() < deadline:
         time.sleep(0.2)
-    assert not [p for p in family if _alive(p)], "worker processes outlived the run"
+    assert not [p for p in family if process_alive(p)], "worker processes outlived the run"
     # Nothing half-written where a rerun would trust it: no partial folder, no marker without a shard.
     assert not root.exists() and not lock_path(root).exists()
     assert not list(tmp_path.rglob("*.partial")) and not list(tmp_path.rglob(".*.aggregate"))

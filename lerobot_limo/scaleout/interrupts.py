@@ -4,13 +4,17 @@ The command's process (`command_signals`): SIGINT, SIGTERM and SIGHUP raise `Sca
 ``ConversionInterrupted``, so limo-convert prints the one-process converter's line and exits 128 + signal)
 wherever the run is; further signals are ignored while it cleans up. Unwinding out of datatrove's pool
 terminates the workers (SIGTERM) and waits for them; the merge's staging folder is removed by its own
-clean-up. Finished shards stay in the work folder (a rerun resumes from them); nothing unfinished carries a
-completion marker, so a rerun never trusts a half-written shard.
+clean-up. Datatrove waits for its workers without a timeout, so whatever of the run is still alive
+`WORKERS_GRACE_S` after the signal is killed (SIGKILL, with one warning line): the command always ends.
+Finished shards stay in the work folder (a rerun resumes from them); nothing unfinished carries a completion
+marker, so a rerun never trusts a half-written shard.
 
 A worker process (`worker_signals`, and before its first task the command's handler, which tells it apart by
 its process id): SIGINT is ignored (a Ctrl-C reaches the whole process group; the
 command ends the workers itself), SIGTERM and SIGHUP unwind the current mission (its writer removes its
-partial folder) and end the worker quietly. On Linux a worker also gets SIGTERM when the process that
+partial folder) and end the worker quietly, even when the signal's exception is lost on the way (Python may
+run the handler inside a finaliser, which only prints it; the writer then raises it again at its next frame,
+and the worker ends when its task does). On Linux a worker also gets SIGTERM when the process that
 forked it dies (``PR_SET_PDEATHSIG``), so a killed command (even SIGKILL) leaves no orphaned worker.
 """
 
@@ -21,6 +25,8 @@ import logging
 import os
 import signal
 import threading
+import time
+from pathlib import Path
 
 from converters.to_lerobot import TERMINATION_SIGNALS, ConversionInterrupted
 
@@ -28,6 +34,10 @@ logger = logging.getLogger("limo-convert")
 
 _ENDING_SIGNALS = (signal.SIGINT, *TERMINATION_SIGNALS)
 _PR_SET_PDEATHSIG = 1
+WORKERS_GRACE_S = 15.0
+"""After a signal, how long the command waits for the processes of its run before it kills them (SIGKILL). A
+worker ends within a second of the pool's SIGTERM (its writer removes its partial folder); one that does not
+would keep the pool's clean-up waiting forever (datatrove joins its workers without a timeout)."""
 
 
 class ScaleoutInterrupted(ConversionInterrupted):
@@ -65,6 +75,7 @@ def command_signals(work_dir):
                 os.kill(os.getpid(), signum)
             return
         _ignore_ending_signals()  # the clean-up (terminating workers, removing staging) must not be cut short
+        _kill_stragglers_later(command_pid, WORKERS_GRACE_S)
         raise ScaleoutInterrupted(signum, work_dir)
 
     previous = {signum: signal.signal(signum, on_signal) for signum in _ENDING_SIGNALS}
@@ -79,6 +90,61 @@ def command_signals(work_dir):
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+
+
+def descendants(pid: int) -> list[int]:
+    """The processes below ``pid`` (children, their children, ...), from /proc; [] where there is no /proc."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:  # the command name (field 2) may hold spaces and parentheses: the parent pid follows the last ")"
+            parent = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):  # a process that ended meanwhile
+            continue
+        children.setdefault(parent, []).append(int(stat.parent.name))
+    found, todo = [], [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.append(child)
+            todo.append(child)
+    return found
+
+
+def _kill_stragglers_later(command_pid: int, grace_s: float) -> None:
+    """In ``grace_s``, SIGKILL whatever still runs below the command (a daemon thread; the command's exit ends
+    it first when the clean-up was quick). Once its workers are gone, datatrove's clean-up returns."""
+
+    def kill_stragglers():
+        time.sleep(grace_s)
+        # Not the resource tracker: it never holds the clean-up up, and it unlinks the run's semaphores at exit.
+        left = [
+            pid for pid in descendants(command_pid) if process_alive(pid) and not _is_resource_tracker(pid)
+        ]
+        if not left:
+            return
+        logger.warning(
+            "processes %s of the run had not ended %.0f s after the signal; killing them (their unfinished shards "
+            "carry no completion marker, so a rerun redoes them)", left, grace_s,
+        )  # fmt: skip
+        for pid in left:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.kill(pid, signal.SIGKILL)
+
+    threading.Thread(target=kill_stragglers, name="limo-kill-stragglers", daemon=True).start()
+
+
+def _is_resource_tracker(pid: int) -> bool:
+    try:
+        return b"resource_tracker" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return False
+
+
+def process_alive(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie, ended but not yet reaped, is not alive); needs /proc."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
 
 
 def in_pool_worker() -> bool:
@@ -118,9 +184,12 @@ def worker_signals():
         yield
         return
 
+    signalled: list[int] = []
+
     def on_signal(signum, _frame):
         _ignore_ending_signals()
         _silence_stderr()
+        signalled.append(signum)  # in case the exception is lost where it is raised (a finaliser)
         raise ConversionInterrupted(signum)
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # for the worker's life: the command ends it
@@ -135,6 +204,9 @@ def worker_signals():
         logger.info("worker %d: interrupted by %s", os.getpid(), signal.Signals(err.signum).name)
         os._exit(128 + err.signum)
     finally:
+        if signalled:  # the task ended some other way after the signal: the worker must end all the same
+            logger.info("worker %d: interrupted by %s", os.getpid(), signal.Signals(signalled[0]).name)
+            os._exit(128 + signalled[0])
         # An idle worker is ended by the pool (SIGTERM) when the stage is over: the default action, at once.
         for signum, handler in previous.items():
             signal.signal(signum, handler)
