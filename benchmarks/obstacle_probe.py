@@ -12,6 +12,11 @@ can do without the image: each cell's obstacle frequency over the training frame
 Encoders: ``limo`` is the small network of limo-demo and paper_effect.py (a random 4-layer width-96 DINOv2,
 `lerobot_limo.small_network.SmallNetworkConfig`); ``cnn`` is a plain 4-layer convolutional reference of
 similar width (convolutions know that neighbouring pixels belong together, a ViT from scratch must learn it).
+The ablations of issue 19 that multiply a training step's cost are options here, where they cost minutes:
+``--image_size`` (the images are resized to it), ``--backbone_hidden_size`` / ``--backbone_num_layers`` /
+``--backbone_num_heads`` (the small DINOv2's width and depth) and ``--cameras front left right`` (the three
+views' tokens side by side, as LimoNet.encode does; benchmarks/obstacle_probe_dataset.py builds a dataset with
+them).
 
     # the 4000-step run's seed 0 dataset (3 training missions + 1 held-out, 716 frames, benchmarks/RESULTS.md)
     PYTHONPATH=. .venv/bin/python benchmarks/obstacle_probe.py --repo_id=local/paper_effect \\
@@ -37,8 +42,16 @@ from torch import nn
 NEAR_M = 2.0  # the cells that matter most: what the next two metres of a path run through
 
 
-def load_frames(repo_id: str, root: Path, block: int, image_hw: tuple[int, int], progress: bool):
-    """Front images (N, 3, H, W) float, obstacle-map targets (N, rows, cols) float and episode indices (N,)."""
+def load_frames(
+    repo_id: str,
+    root: Path,
+    block: int,
+    image_hw: tuple[int, int],
+    progress: bool,
+    cameras: tuple[str, ...] = ("front",),
+):
+    """Images (N, V, 3, H, W) uint8 of the V ``cameras`` (a quarter of float's memory: three cameras at
+    224 x 336 are 1.4 GB for 2000 frames), obstacle-map targets (N, rows, cols) float and episode indices (N,)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     from tqdm import tqdm
 
@@ -48,23 +61,28 @@ def load_frames(repo_id: str, root: Path, block: int, image_hw: tuple[int, int],
     dataset = LeRobotDataset(repo_id, root=root)
     if ELEVATION_KEY not in dataset.meta.features:
         raise SystemExit(f"{root}: the dataset has no {ELEVATION_KEY!r}; the probe's targets come from it")
+    if missing := [c for c in cameras if image_key(c) not in dataset.meta.features]:
+        stored = sorted(k for k in dataset.meta.features if k.startswith("observation.images."))
+        raise SystemExit(f"--cameras: {root} has no images of {missing} (it stores {stored})")
     targets_of = ObstacleMapTarget(block)  # map cells per grid cell (LimoConfig.obstacle_map_grid)
     images, targets, episodes = [], [], []
     for i in tqdm(range(len(dataset)), desc="frames", disable=not progress):
         frame = dataset[i]
-        image = frame[image_key("front")].float()
-        if tuple(image.shape[-2:]) != image_hw:
-            image = F.interpolate(image[None], size=image_hw, mode="bilinear", align_corners=False)[0]
-        images.append(image)
+        views = torch.stack([frame[image_key(c)].float() for c in cameras])
+        # antialias: a downsized image keeps what a camera of that resolution would see
+        if tuple(views.shape[-2:]) != image_hw:
+            views = F.interpolate(views, size=image_hw, mode="bilinear", align_corners=False, antialias=True)
+        images.append((views * 255).round().clamp(0, 255).to(torch.uint8))
         targets.append(targets_of(frame[ELEVATION_KEY][None])[0])
         episodes.append(int(frame["episode_index"]))
     return torch.stack(images), torch.stack(targets), torch.tensor(episodes)
 
 
 class ConvEncoder(nn.Module):
-    """A 4-layer CNN (stride 16) with a learned position embedding: images -> tokens (B, N, dim)."""
+    """A 4-layer CNN (stride 16) with learned position and view embeddings: images (B, V, 3, H, W) -> tokens
+    (B, V * N, dim)."""
 
-    def __init__(self, dim: int, image_hw: tuple[int, int]):
+    def __init__(self, dim: int, image_hw: tuple[int, int], views: int = 1):
         super().__init__()
         self.layers = nn.Sequential(
             nn.Conv2d(3, 32, 5, 2, 2), nn.ReLU(),
@@ -74,19 +92,35 @@ class ConvEncoder(nn.Module):
         )  # fmt: skip
         grid = [math.ceil(s / 16) for s in image_hw]
         self.position = nn.Parameter(torch.zeros(1, dim, *grid))
+        self.view = nn.Parameter(torch.zeros(views, 1, dim))
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return (self.layers(images) + self.position).flatten(2).transpose(1, 2)
+        batch, views = images.shape[:2]
+        tokens = (self.layers(images.flatten(0, 1)) + self.position).flatten(2).transpose(1, 2)
+        return (tokens.unflatten(0, (batch, views)) + self.view[:views]).flatten(1, 2)
 
 
-def make_probe(encoder: str, cell_m: float) -> tuple[nn.Module, nn.Module]:
-    """(encoder: images (B, 3, H, W) -> tokens, head: tokens -> logits (B, rows, cols))."""
+def network_config(args: argparse.Namespace, cell_m: float | None = None):
+    """The probe's LimoConfig: the small network with the command's size, image and camera options."""
     from lerobot_limo.configuration_limo import LimoConfig
-    from lerobot_limo.modeling_limo import LimoNet, ObstacleMapHead
     from lerobot_limo.small_network import SmallNetworkConfig
 
-    small = SmallNetworkConfig()
-    config = LimoConfig(**asdict(small), obstacle_map_loss_weight=1.0, obstacle_map_cell_m=cell_m)
+    small = asdict(SmallNetworkConfig())
+    for name in ("backbone_hidden_size", "backbone_num_layers", "backbone_num_heads"):
+        small[name] = getattr(args, name) or small[name]
+    small["image_size"] = tuple(args.image_size or small["image_size"])
+    return LimoConfig(
+        **small,
+        cameras=tuple(args.cameras),
+        obstacle_map_loss_weight=1.0,
+        obstacle_map_cell_m=args.cell_m if cell_m is None else cell_m,
+    )
+
+
+def make_probe(encoder: str, config) -> tuple[nn.Module, nn.Module]:
+    """(encoder: images (B, V, 3, H, W) -> tokens, head: tokens -> logits (B, rows, cols)) for ``config``."""
+    from lerobot_limo.modeling_limo import LimoNet, ObstacleMapHead
+
     if encoder == "limo":
         net = LimoNet(config)
         net.backbone.requires_grad_(True)  # random weights are trained, as lerobot-train does
@@ -100,15 +134,15 @@ def make_probe(encoder: str, cell_m: float) -> tuple[nn.Module, nn.Module]:
                 self.net = net
 
             def forward(self, images):
-                return self.net.encode(images[:, None])
+                return self.net.encode(images)
 
         head = net.obstacle_head
         net.obstacle_head = None  # the head is returned on its own
         return LimoEncoder(), head
     if encoder == "cnn":
-        dim = small.backbone_hidden_size
-        return ConvEncoder(dim, small.image_size), ObstacleMapHead(
-            dim, small.n_heads, config.obstacle_map_grid[:2]
+        dim = config.backbone_hidden_size
+        return ConvEncoder(dim, config.image_size, len(config.cameras)), ObstacleMapHead(
+            dim, config.n_heads, config.obstacle_map_grid[:2]
         )
     raise SystemExit(f"--encoders: unknown encoder {encoder!r}; expected limo or cnn")
 
@@ -144,9 +178,13 @@ def prior_logits(train_targets: torch.Tensor, n: int) -> torch.Tensor:
     return torch.log(pos_weight * frequency / (1 - frequency)).expand(n, -1, -1)
 
 
-def train_probe(encoder_name, images, targets, train_idx, test_idx, args, near_rows) -> list[dict]:
+def as_float(images: torch.Tensor) -> torch.Tensor:
+    return images.float() / 255
+
+
+def train_probe(encoder_name, images, targets, train_idx, test_idx, args, near_rows, config) -> list[dict]:
     torch.manual_seed(args.seed)
-    encoder, head = make_probe(encoder_name, args.cell_m)
+    encoder, head = make_probe(encoder_name, config)
     params = [p for p in list(encoder.parameters()) + list(head.parameters()) if p.requires_grad]
     optimiser = torch.optim.AdamW(params, lr=args.learning_rate)
     generator = torch.Generator().manual_seed(args.seed)
@@ -155,7 +193,7 @@ def train_probe(encoder_name, images, targets, train_idx, test_idx, args, near_r
     def evaluate(step, train_loss):
         encoder.eval(), head.eval()
         with torch.no_grad():
-            logits = torch.cat([head(encoder(images[b])) for b in test_idx.split(64)])
+            logits = torch.cat([head(encoder(as_float(images[b]))) for b in test_idx.split(64)])
         encoder.train(), head.train()
         row = {"step": step, "train_bce": train_loss, **scores(logits, targets[test_idx], near_rows)}
         row["seconds"] = time.perf_counter() - start
@@ -170,7 +208,7 @@ def train_probe(encoder_name, images, targets, train_idx, test_idx, args, near_r
     evaluate(0, float("nan"))
     for step in range(1, args.steps + 1):
         batch = train_idx[torch.randint(len(train_idx), (args.batch_size,), generator=generator)]
-        loss = balanced_bce(head(encoder(images[batch])), targets[batch])
+        loss = balanced_bce(head(encoder(as_float(images[batch]))), targets[batch])
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
@@ -209,6 +247,18 @@ def plot(curves: dict, prior: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def test_split(root: Path) -> list[int]:
+    """The episodes of the dataset's ``test`` split (meta/limo.json, limo-convert's --split_file), or []."""
+    meta = root / "meta" / "limo.json"
+    if not meta.is_file():
+        return []
+    return sorted(
+        e["episode_index"]
+        for e in json.loads(meta.read_text()).get("episodes", [])
+        if e.get("split") == "test"
+    )
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
@@ -218,7 +268,11 @@ def parse_args(argv=None) -> argparse.Namespace:
         "--root", type=Path, required=True, help="local LiMo dataset with observation.elevation"
     )
     parser.add_argument(
-        "--test_episodes", type=int, nargs="+", default=None, help="held out (default: the last)"
+        "--test_episodes",
+        type=int,
+        nargs="+",
+        default=None,
+        help="held out (default: the dataset's test split in meta/limo.json, else the last episode)",
     )
     parser.add_argument("--train_episodes", type=int, nargs="+", default=None, help="default: all the others")
     parser.add_argument("--encoders", nargs="+", default=["limo", "cnn"], help="limo and/or cnn")
@@ -227,6 +281,17 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--learning_rate", type=float, default=1e-3, help="AdamW, constant")
     parser.add_argument("--eval_every", type=int, default=200, help="steps between held-out evaluations")
     parser.add_argument("--cell_m", type=float, default=0.4, help="the head's grid cells (m)")
+    parser.add_argument(
+        "--cameras", nargs="+", default=["front"], help="views fed to the encoder: front, or front left right"
+    )
+    parser.add_argument(
+        "--image_size", type=int, nargs=2, default=None, metavar=("H", "W"),
+        help="images resized to H x W, multiples of the patch (default: the small network's 112 168)",
+    )  # fmt: skip
+    for name, what in (("hidden_size", "width"), ("num_layers", "depth"), ("num_heads", "attention heads")):
+        parser.add_argument(
+            f"--backbone_{name}", type=int, default=None, help=f"the small DINOv2's {what} (default: its own)"
+        )
     parser.add_argument("--seed", type=int, default=0, help="initialisation and batch order")
     parser.add_argument(
         "--output_dir", type=Path, default=Path("outputs/obstacle_probe"), help="report.json, probe.png"
@@ -243,17 +308,20 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
-    from lerobot_limo.configuration_limo import LimoConfig
-    from lerobot_limo.small_network import SmallNetworkConfig
-
-    small = SmallNetworkConfig()
     try:
-        rows, cols, block = LimoConfig(**asdict(small), obstacle_map_cell_m=args.cell_m).obstacle_map_grid
+        network_config(args, cell_m=0.4)
+    except ValueError as e:  # a bad --cameras, --image_size or backbone size
+        raise SystemExit(f"network options: {e}") from None
+    try:
+        config = network_config(args)
     except ValueError as e:
         raise SystemExit(f"--cell_m: {e}") from None
-    images, targets, episodes = load_frames(args.repo_id, args.root, block, small.image_size, args.progress)
+    rows, cols, block = config.obstacle_map_grid
+    images, targets, episodes = load_frames(
+        args.repo_id, args.root, block, config.image_size, args.progress, config.cameras
+    )
     known = sorted(set(episodes.tolist()))
-    test = args.test_episodes or known[-1:]
+    test = args.test_episodes or test_split(args.root) or known[-1:]
     train = args.train_episodes or [e for e in known if e not in test]
     for name, chosen in (("--test_episodes", test), ("--train_episodes", train)):
         if missing := sorted(set(chosen) - set(known)):
@@ -273,7 +341,7 @@ def main(argv=None) -> dict:
         flush=True,
     )
     curves = {
-        name: train_probe(name, images, targets, train_idx, test_idx, args, near_rows)
+        name: train_probe(name, images, targets, train_idx, test_idx, args, near_rows, config)
         for name in args.encoders
     }
     report = {
@@ -282,6 +350,10 @@ def main(argv=None) -> dict:
                     "cores": os.cpu_count()},
         "frames": {"train": len(train_idx), "test": len(test_idx), "train_episodes": train, "test_episodes": test},
         "grid": {"rows": rows, "cols": cols, "cell_m": args.cell_m, "block": block},
+        "network": {"cameras": list(config.cameras), "image_size": list(config.image_size),
+                    "backbone_hidden_size": config.backbone_hidden_size,
+                    "backbone_num_layers": config.backbone_num_layers,
+                    "backbone_num_heads": config.backbone_num_heads},
         "prior": prior,
         "curves": curves,
     }  # fmt: skip
@@ -295,8 +367,8 @@ def main(argv=None) -> dict:
     for name, curve in curves.items():
         last = curve[-1]
         print(
-            f"| {name} ({last['step']} steps) | {last['bce']:.3f} | {last['iou']:.3f} | {last['iou_near']:.3f} "
-            f"| {last['train_bce']:.3f} |"
+            f"| {name} ({last['step']} steps, {last['seconds']:.0f} s) | {last['bce']:.3f} | {last['iou']:.3f} "
+            f"| {last['iou_near']:.3f} | {last['train_bce']:.3f} |"
         )
     print(f"report: {args.output_dir / 'report.json'}, picture: {args.output_dir / 'probe.png'}")
     return report

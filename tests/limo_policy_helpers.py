@@ -76,17 +76,21 @@ def save_tiny_checkpoint(folder, seed: int = 0, **overrides):
 
 
 def write_box_dataset(
-    root, repo_id: str, episodes: int = 3, frames: int = 4, image_hw=(56, 84), slots: int = 2
-):
+    root, repo_id: str, episodes: int = 3, frames: int = 4, image_hw=(56, 84), slots: int = 2,
+    cameras=("front",),
+):  # fmt: skip
     """A small LiMo dataset with elevation maps (no videos): odd frames have a 0.8 m box 2 m ahead
-    (x 1.8..2.2 m, y -0.2..0.2 m) in their map and an orange patch in their green image; slot 0 is a
-    teleop goal 1.5 m ahead, slot 1 a geometric goal 3 m ahead (``slots`` = 2) with random paths."""
+    (x 1.8..2.2 m, y -0.2..0.2 m) in their map and an orange patch in their green front image; slot 0 is a
+    teleop goal 1.5 m ahead, slot 1 a geometric goal 3 m ahead (``slots`` = 2) with random paths. Other
+    ``cameras`` get a plain grey image."""
     import numpy as np
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from lerobot_limo.dataset_schema import DEFAULT_TASK, SOURCE_GEOMETRIC, limo_features
 
-    features_ = limo_features(slots, image_hw=image_hw, with_elevation=True, use_videos=False)
+    features_ = limo_features(
+        slots, image_hw=image_hw, cameras=tuple(cameras), with_elevation=True, use_videos=False
+    )
     dataset = LeRobotDataset.create(repo_id, fps=3, features=features_, root=root, use_videos=False)
     rng = np.random.default_rng(0)
     goals = np.zeros((slots, 3), np.float32)
@@ -108,6 +112,11 @@ def write_box_dataset(
             dataset.add_frame(
                 {
                     "observation.images.front": image,
+                    **{
+                        f"observation.images.{cam}": np.full((*image_hw, 3), 128, np.uint8)
+                        for cam in cameras
+                        if cam != "front"
+                    },
                     "observation.state": rng.normal(size=3).astype(np.float32),
                     "observation.goal": goals,
                     "observation.goal_source": sources,

@@ -61,3 +61,70 @@ def test_bad_episodes_and_cells_are_refused(probe, dataset_root, tmp_path):
         probe.main([*base, "--test_episodes", "1", "--train_episodes", "1"])
     with pytest.raises(SystemExit, match="--cell_m: obstacle_map_cell_m=0.3"):
         probe.main([*base, "--cell_m=0.3"])
+
+
+def test_probe_takes_the_side_cameras_a_resolution_and_a_backbone_size(probe, tmp_path):
+    root = write_box_dataset(
+        tmp_path / "ds", "local/probe3", episodes=2, frames=2, cameras=("front", "left", "right")
+    )
+    out = tmp_path / "out"
+    report = probe.main(
+        ["--repo_id=local/probe3", f"--root={root}", "--steps=2", "--eval_every=1", f"--output_dir={out}",
+         "--no-progress", "--cameras", "front", "left", "right", "--image_size", "56", "84",
+         "--backbone_hidden_size=48", "--backbone_num_layers=2"]
+    )  # fmt: skip
+    assert report["network"] == {
+        "cameras": ["front", "left", "right"], "image_size": [56, 84], "backbone_hidden_size": 48,
+        "backbone_num_layers": 2, "backbone_num_heads": 4,
+    }  # fmt: skip
+    for curve in report["curves"].values():
+        assert [row["step"] for row in curve] == [0, 1, 2] and all(np.isfinite(r["bce"]) for r in curve)
+
+
+def test_three_views_give_three_times_the_tokens(probe):
+    args = probe.parse_args(["--root=x", "--cameras", "front", "left", "right", "--image_size", "28", "42"])
+    config = probe.network_config(args)
+    images = torch.rand(2, 3, 3, 28, 42)
+    for name in ("limo", "cnn"):
+        encoder, head = probe.make_probe(name, config)
+        tokens = encoder(images)
+        one_view = encoder(images[:, :1])
+        assert tokens.shape[:2] == (2, 3 * one_view.shape[1])
+        assert head(tokens).shape == (2, *config.obstacle_map_grid[:2])
+
+
+def test_bad_network_options_are_refused(probe, dataset_root, tmp_path):
+    base = ["--repo_id=local/probe", f"--root={dataset_root}", "--steps=1", f"--output_dir={tmp_path}"]
+    with pytest.raises(SystemExit, match=r"--cameras: .* has no images of \['left', 'right'\]"):
+        probe.main([*base, "--cameras", "front", "left", "right"])
+    with pytest.raises(SystemExit, match="network options: image_size=.*multiples"):
+        probe.main([*base, "--image_size", "50", "84"])
+    with pytest.raises(SystemExit, match="network options: cameras="):
+        probe.main([*base, "--cameras", "left"])
+
+
+def test_probe_dataset_has_the_side_cameras_and_the_probe_reads_them(tmp_path):
+    with benchmark_module("obstacle_probe_dataset") as builder:
+        with pytest.raises(SystemExit, match="duration_s must be at least 5 s"):
+            builder.main([f"--output_dir={tmp_path / 'short'}", "--missions=2", "--duration_s=2"])
+        root = builder.main(
+            [f"--output_dir={tmp_path / 'probe'}", "--missions=2", "--duration_s=5", "--camera_rate_hz=2",
+             "--image_height=28", "--image_width=42", "--cameras", "front", "right"]
+        )  # fmt: skip
+        with pytest.raises(SystemExit, match="exists; pick a new --output_dir"):
+            builder.main([f"--output_dir={tmp_path / 'probe'}", "--missions=2"])
+    info = json.loads((root / "meta/info.json").read_text())
+    for cam in ("front", "right"):
+        assert info["features"][f"observation.images.{cam}"]["shape"][:2] == [28, 42]
+    assert "observation.images.left" not in info["features"]
+    meta = json.loads((root / "meta/limo.json").read_text())
+    held_out = [e["episode_index"] for e in meta["episodes"] if e["split"] == "test"]
+    assert len(held_out) == 1 and len(meta["episodes"]) == 2  # the last mission is the test split
+    with benchmark_module("obstacle_probe") as probe:
+        report = probe.main(
+            ["--repo_id=local/limo_obstacle_probe", f"--root={root}", "--steps=1", "--no-progress",
+             f"--output_dir={tmp_path / 'out'}", "--image_size", "28", "42", "--encoders", "limo"]
+        )  # fmt: skip
+        with pytest.raises(SystemExit, match=r"--cameras: .* has no images of \['left'\]"):
+            probe.main([f"--root={root}", "--steps=1", "--cameras", "front", "left", "right"])
+    assert report["frames"]["test_episodes"] == held_out and report["frames"]["train"] > 0  # by default
