@@ -247,6 +247,33 @@ def plot(curves: dict, prior: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def run_name(report: dict, encoder: str) -> str:
+    """A run's line label from what its network options were (the reports of issue 19's ablations)."""
+    net = report.get("network", {})
+    cameras = "+".join(net.get("cameras", ["front"]))
+    size = "x".join(str(v) for v in net.get("image_size", []))
+    width, depth = net.get("backbone_hidden_size", "?"), net.get("backbone_num_layers", "?")
+    return f"{encoder}, {cameras}, {size}, width {width} depth {depth}"
+
+
+def compare(paths: list[Path], out: Path) -> dict:
+    """One figure of several probe runs on the same held-out frames; refuses runs that held out others."""
+    reports = []
+    for path in paths:
+        try:
+            reports.append(json.loads(path.read_text()))
+        except (OSError, ValueError) as e:
+            raise SystemExit(f"--compare: {path} is not a readable report.json ({e})") from None
+    frames = {json.dumps(r["frames"], sort_keys=True) for r in reports}
+    if len(frames) > 1:
+        raise SystemExit("--compare: the reports held out different frames; their curves do not compare")
+    curves = {run_name(r, enc): curve for r in reports for enc, curve in r["curves"].items()}
+    out.mkdir(parents=True, exist_ok=True)
+    plot(curves, reports[0]["prior"], out / "compare.png")
+    print(f"picture: {out / 'compare.png'}")
+    return curves
+
+
 def test_split(root: Path) -> list[int]:
     """The episodes of the dataset's ``test`` split (meta/limo.json, limo-convert's --split_file), or []."""
     meta = root / "meta" / "limo.json"
@@ -265,8 +292,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         "--repo_id", default="local/limo", help="dataset repo id (with --root: read from there)"
     )
     parser.add_argument(
-        "--root", type=Path, required=True, help="local LiMo dataset with observation.elevation"
+        "--root", type=Path, default=None, help="local LiMo dataset with observation.elevation (required)"
     )
+    parser.add_argument(
+        "--compare", type=Path, nargs="+", default=None, metavar="REPORT",
+        help="instead of training: draw the curves of these report.json files (same held-out frames) into "
+        "<output_dir>/compare.png, one line per run, named by its network options",
+    )  # fmt: skip
     parser.add_argument(
         "--test_episodes",
         type=int,
@@ -300,6 +332,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         "--progress", action=argparse.BooleanOptionalAction, default=True, help="progress bar"
     )
     args = parser.parse_args(argv)
+    if args.root is None and args.compare is None:
+        parser.error("--root is required (or --compare REPORT ...)")
     for name in ("steps", "batch_size", "eval_every"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
@@ -308,6 +342,8 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> dict:
     args = parse_args(argv)
+    if args.compare:
+        return compare(args.compare, args.output_dir)
     try:
         network_config(args, cell_m=0.4)
     except ValueError as e:  # a bad --cameras, --image_size or backbone size

@@ -79,6 +79,18 @@ def test_probe_takes_the_side_cameras_a_resolution_and_a_backbone_size(probe, tm
     }  # fmt: skip
     for curve in report["curves"].values():
         assert [row["step"] for row in curve] == [0, 1, 2] and all(np.isfinite(r["bce"]) for r in curve)
+    # Several runs in one picture, named by their options; runs that held out other frames are refused.
+    curves = probe.main(["--compare", str(out / "report.json"), f"--output_dir={tmp_path / 'cmp'}"])
+    assert set(curves) == {
+        "limo, front+left+right, 56x84, width 48 depth 2",
+        "cnn, front+left+right, 56x84, width 48 depth 2",
+    }
+    assert (tmp_path / "cmp" / "compare.png").stat().st_size > 10_000
+    other = json.loads((out / "report.json").read_text())
+    other["frames"]["test_episodes"] = [0]
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    with pytest.raises(SystemExit, match="held out different frames"):
+        probe.main(["--compare", str(out / "report.json"), str(tmp_path / "other.json")])
 
 
 def test_three_views_give_three_times_the_tokens(probe):
