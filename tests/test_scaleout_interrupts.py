@@ -44,12 +44,13 @@ def test_a_worker_forked_inside_the_block_ignores_ctrl_c_and_ends_on_sigterm(tmp
 
 
 # A worker that misses the pool's SIGTERM (it ignores it here) would keep datatrove's clean-up waiting forever:
-# the command kills what is left of its run once the grace period after its signal has passed. Run in a
-# process of its own: the killer takes every process below the command, and below pytest are other tests'.
+# the command kills what is left of its run once the grace period after its signal has passed, unless the
+# interrupted block is over by then. Run in a process of its own: the killer takes every process below the
+# command, and below pytest are other tests'.
 STRAGGLER = """
 import os, signal, sys, time
 from lerobot_limo.scaleout import interrupts
-interrupts.WORKERS_GRACE_S = float(sys.argv[1])
+grace = interrupts.WORKERS_GRACE_S = float(sys.argv[1])
 with interrupts.command_signals("work"):
     stubborn = os.fork()
     if stubborn == 0:
@@ -61,22 +62,34 @@ with interrupts.command_signals("work"):
                 f.write(str(grandchild))
         time.sleep(60)
         os._exit(0)
-    polite = os.fork()
-    if polite == 0:
-        time.sleep(0.3)
-        os._exit(0)  # ends by itself within the grace period
 try:
     with interrupts.command_signals("work"):
-        time.sleep(0.5)
-        started = time.monotonic()
+        try:
+            time.sleep(0.5)
+            started = time.monotonic()
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(10)
+        finally:  # as datatrove's pool clean-up: it waits for its workers, without a timeout
+            _, status = os.waitpid(stubborn, 0)
+            waited = time.monotonic() - started
+except interrupts.ScaleoutInterrupted:
+    pass
+# A clean-up that ends in time: a process of the caller's outlives the grace period.
+bystander = os.fork()
+if bystander == 0:
+    time.sleep(60)
+    os._exit(0)
+try:
+    with interrupts.command_signals("work"):
         os.kill(os.getpid(), signal.SIGTERM)
         time.sleep(10)
 except interrupts.ScaleoutInterrupted:
     pass
-_, polite_status = os.waitpid(polite, 0)
-_, status = os.waitpid(stubborn, 0)
-print(os.WTERMSIG(status) if os.WIFSIGNALED(status) else -1, os.WEXITSTATUS(polite_status),
-      round(time.monotonic() - started, 1))
+time.sleep(grace + 1)
+spared = os.waitpid(bystander, os.WNOHANG) == (0, 0)
+os.kill(bystander, signal.SIGKILL)
+os.waitpid(bystander, 0)
+print(os.WTERMSIG(status) if os.WIFSIGNALED(status) else -1, spared, round(waited, 1))
 """
 
 
@@ -93,10 +106,10 @@ def test_processes_left_after_the_grace_period_are_killed(tmp_path):
         timeout=120,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
-    killed_by, polite_exit, waited = done.stdout.split()
-    assert int(killed_by) == signal.SIGKILL and int(polite_exit) == 0
+    killed_by, spared, waited = done.stdout.split()
+    assert int(killed_by) == signal.SIGKILL and spared == "True"
     assert 1.0 <= float(waited) < 8, waited
-    assert "had not ended 1 s after the signal; killing them" in done.stderr
+    assert done.stderr.count("had not ended 1 s after the signal; killing them") == 1  # not the bystander
     grandchild = int((tmp_path / "grandchild.pid").read_text())
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline and process_alive(grandchild):

@@ -25,7 +25,6 @@ import logging
 import os
 import signal
 import threading
-import time
 from pathlib import Path
 
 from converters.to_lerobot import TERMINATION_SIGNALS, ConversionInterrupted
@@ -64,6 +63,7 @@ def command_signals(work_dir):
         return
 
     command_pid = os.getpid()
+    finished = threading.Event()  # the block is over: nothing left to kill (the caller may go on living)
 
     def on_signal(signum, _frame):
         if os.getpid() != command_pid:
@@ -75,7 +75,7 @@ def command_signals(work_dir):
                 os.kill(os.getpid(), signum)
             return
         _ignore_ending_signals()  # the clean-up (terminating workers, removing staging) must not be cut short
-        _kill_stragglers_later(command_pid, WORKERS_GRACE_S)
+        _kill_stragglers_later(command_pid, WORKERS_GRACE_S, finished)
         raise ScaleoutInterrupted(signum, work_dir)
 
     previous = {signum: signal.signal(signum, on_signal) for signum in _ENDING_SIGNALS}
@@ -88,6 +88,7 @@ def command_signals(work_dir):
     except KeyboardInterrupt:
         raise ScaleoutInterrupted(signal.SIGINT, work_dir) from None
     finally:
+        finished.set()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
 
@@ -109,12 +110,14 @@ def descendants(pid: int) -> list[int]:
     return found
 
 
-def _kill_stragglers_later(command_pid: int, grace_s: float) -> None:
-    """In ``grace_s``, SIGKILL whatever still runs below the command (a daemon thread; the command's exit ends
-    it first when the clean-up was quick). Once its workers are gone, datatrove's clean-up returns."""
+def _kill_stragglers_later(command_pid: int, grace_s: float, finished: threading.Event) -> None:
+    """In ``grace_s``, SIGKILL whatever still runs below the command, unless the interrupted block is over by
+    then (``finished``: its clean-up returned; a library caller that goes on keeps its other processes). Once
+    its workers are gone, datatrove's clean-up returns."""
 
     def kill_stragglers():
-        time.sleep(grace_s)
+        if finished.wait(grace_s):
+            return
         # Not the resource tracker: it never holds the clean-up up, and it unlinks the run's semaphores at exit.
         left = [
             pid for pid in descendants(command_pid) if process_alive(pid) and not _is_resource_tracker(pid)
