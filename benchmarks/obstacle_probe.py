@@ -344,6 +344,7 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.compare:
         return compare(args.compare, args.output_dir)
+    # First with the default cells, so the error names the flags that caused it: the network's, then --cell_m.
     try:
         network_config(args, cell_m=0.4)
     except ValueError as e:  # a bad --cameras, --image_size or backbone size
