@@ -55,7 +55,7 @@ import numpy as np
 import torch
 
 from lerobot_limo.pipeline.training_view import training_view
-from lerobot_limo.small_network import SmallNetworkConfig
+from lerobot_limo.small_network import SmallNetworkConfig, flag_value
 from lerobot_limo.video_backend import video_backend
 
 logger = logging.getLogger("paper_effect")
@@ -105,6 +105,10 @@ class PaperEffectConfig:
             D_AUG-trained one and the straight line; false saves a third of the stage).
         closed_loop_world_m: side of the closed-loop worlds (the missions' worlds: 40 m).
         device: "cpu" or "cuda" (labelling, training, evaluation).
+        cameras: the cameras rendered, converted and fed to the policies: ``[front]`` or
+            ``[front, left, right]`` (the side cameras: about 3x the backbone's work per training sample;
+            benchmarks/obstacle_probe.py found they let the encoder see the boxes). The closed loop renders
+            the same cameras.
         backbone: the small network (`lerobot_limo.small_network.SmallNetworkConfig`, LimoConfig's field
             names: ``--backbone.backbone_hidden_size``, ``--backbone.image_size``, ...).
         progress: progress bars.
@@ -138,6 +142,7 @@ class PaperEffectConfig:
     closed_loop_d_tel: bool = True
     closed_loop_world_m: float = 40.0
     device: str = "cpu"
+    cameras: list[str] = field(default_factory=lambda: ["front"])
     backbone: SmallNetworkConfig = field(default_factory=SmallNetworkConfig)
     progress: bool = True
 
@@ -161,6 +166,8 @@ class PaperEffectConfig:
                 f"--train_episodes must be in 0..train_missions={self.train_missions}, got {self.train_episodes}"
             )
         _ = self.label_budgets  # raises on a malformed --eval_label_budgets
+        if list(self.cameras) not in (["front"], ["front", "left", "right"]):
+            raise ValueError(f"--cameras={self.cameras}: expected [front] or [front,left,right]")
         bad = [f for f in self.train_flags if not f.startswith("--") or "=" not in f]
         if bad:
             raise ValueError(f"--train_flags {bad}: expected lerobot-train flags like '--policy.field=value'")
@@ -270,6 +277,7 @@ def synthesise(cfg: PaperEffectConfig, seed: int, folder: Path) -> dict:
         image_hw=(cfg.render_height, cfg.render_width),
         camera_rate_hz=cfg.camera_rate_hz,
         elevation_rate_hz=cfg.elevation_rate_hz,
+        cameras=tuple(f"hdr_{c}" for c in cfg.cameras),
         write_zarr=False,
         show_progress=False,
     )
@@ -321,6 +329,7 @@ def convert(cfg: PaperEffectConfig, seed: int, synth: dict, folder: Path) -> dic
         planner_config(cfg),
         cfg.device,
         progress=False,
+        cameras=list(cfg.cameras),
     )
     meta = json.loads((root / "meta" / "limo.json").read_text())
     episodes = {
@@ -377,6 +386,7 @@ def train(cfg: PaperEffectConfig, seed: int, k: int, dataset: dict, folder: Path
         f"--policy.train_goal_sources={sources}",
         f"--policy.optimizer_lr={cfg.learning_rate}",
         *cfg.backbone.policy_flags(),
+        f"--policy.cameras={flag_value(list(cfg.cameras))}",
         f"--steps={cfg.train_steps}",
         f"--batch_size={cfg.batch_size}",
         "--num_workers=0",
@@ -599,6 +609,7 @@ def closed_loop(cfg: PaperEffectConfig, seed: int, trained: dict, folder: Path) 
         image_height=cfg.backbone.image_size[0],
         image_width=cfg.backbone.image_size[1],
         world_size_m=cfg.closed_loop_world_m,
+        cameras=list(cfg.cameras),
         bird_view=False,
     )
     start_seed = CLOSED_LOOP_SEED_BASE + 1000 * seed
@@ -713,7 +724,7 @@ def format_report(cfg: PaperEffectConfig, report: dict) -> str:
         "# Paper effect (benchmarks/paper_effect.py)",
         "",
         f"Seeds {seeds}; per seed {cfg.train_missions} training + {cfg.test_missions} held-out synthetic "
-        f"missions of {cfg.duration_s:.0f} s in `{cfg.difficulty}` worlds, cameras at {cfg.camera_rate_hz} Hz, "
+        f"missions of {cfg.duration_s:.0f} s in `{cfg.difficulty}` worlds, cameras {'+'.join(cfg.cameras)} at {cfg.camera_rate_hz} Hz, "
         f"{cfg.goals_per_frame} MPPI goals per frame (population {cfg.planner_population}, "
         f"{cfg.planner_iterations} iterations); lerobot-train {cfg.train_steps} steps, batch {cfg.batch_size}, "
         f"peak lr {cfg.learning_rate}, random DINOv2 ({cfg.backbone.backbone_num_layers} layers, width "
@@ -819,7 +830,9 @@ def run_seed(cfg: PaperEffectConfig, seed: int, bar) -> tuple[dict, dict]:
     base = Path(cfg.output_dir) / f"seed_{seed}"
     times: dict[str, float] = {}
 
-    s_synth = Stage(base / "synth", {k: getattr(cfg, k) for k in SYNTH_FIELDS} | {"seed": seed})
+    # The cameras only when not the default, so that runs from before the option keep their fingerprints.
+    cameras = {} if list(cfg.cameras) == ["front"] else {"cameras": list(cfg.cameras)}
+    s_synth = Stage(base / "synth", {k: getattr(cfg, k) for k in SYNTH_FIELDS} | {"seed": seed} | cameras)
     synth = run_stage(
         s_synth, lambda f: synthesise(cfg, seed, f) | {"folder": str(f)}, bar, f"seed {seed} synth"
     )
@@ -831,7 +844,7 @@ def run_seed(cfg: PaperEffectConfig, seed: int, bar) -> tuple[dict, dict]:
         "goals_per_frame": cfg.goals_per_frame,
         "planner": [cfg.planner_population, cfg.planner_iterations],
         "image": [cfg.backbone.image_size[0], cfg.backbone.image_size[1]],
-    }
+    } | cameras
     s_conv = Stage(base / "convert", conv_settings)
     conv = run_stage(s_conv, lambda f: convert(cfg, seed, synth["result"], f), bar, f"seed {seed} convert")
     times["convert"] = conv["seconds"]

@@ -68,6 +68,10 @@ def test_train_d_tel_false_trains_only_the_geometric_policies(pe, tmp_path):
         ({"train_episodes": 5}, "--train_episodes must be in 0..train_missions=4"),
         ({"train_flags": ["policy.use_amp=true"]}, "--train_flags"),
         ({"train_flags": ["--policy.use_amp"]}, "--train_flags"),
+        (
+            {"cameras": ["front", "left"]},
+            "--cameras=['front', 'left']: expected [front] or [front,left,right]",
+        ),
     ],
 )
 def test_bad_ablation_options_are_one_clear_error(pe, tmp_path, options, message):
@@ -106,6 +110,19 @@ def test_default_options_keep_earlier_fingerprints(pe, tmp_path):
     ablated = _stage_settings(pe, tmp_path, train_flags=["--policy.use_amp=true"], closed_loop_d_tel=False)
     assert ablated["train_k10"]["train_flags"] == ["--policy.use_amp=true"]
     assert set(ablated["closed_loop"]["trained"]) == {10}
+
+
+def test_the_side_cameras_reach_synthesis_conversion_training_and_their_fingerprints(
+    pe, tmp_path, monkeypatch
+):
+    assert "--policy.cameras=[front]" in _train_command(pe, tmp_path, monkeypatch)
+    three = ["front", "left", "right"]
+    assert "--policy.cameras=[front, left, right]" in _train_command(pe, tmp_path, monkeypatch, cameras=three)
+    default = _stage_settings(pe, tmp_path)
+    assert "cameras" not in default["synth"] and "cameras" not in default["convert"]  # earlier runs reused
+    sides = _stage_settings(pe, tmp_path, cameras=three)
+    assert sides["synth"]["cameras"] == three and sides["convert"]["cameras"] == three
+    assert sides["train_k10"]["upstream"] != default["train_k10"]["upstream"]  # trained again on them
 
 
 def _seed_eval(d_aug_spl, d_tel_spl, line_spl, d_aug_col, line_col, closed=None):

@@ -218,11 +218,12 @@ def convert_synthetic_missions(
     planner: PlannerConfig,
     device: str,
     progress: bool = True,
+    cameras: list[str] | None = None,
 ):
     """Convert the synthetic missions under ``bags`` into ``out/dataset`` at the network's ``image_size``
     with elevation maps and ``geometric``'s slots; ``test_missions`` form the test split (``out/split.yaml``),
-    every other mission trains. Returns ``(root, reports)`` of `lerobot_limo.pipeline.convert.convert`.
-    Also used by benchmarks/paper_effect.py."""
+    every other mission trains; ``cameras`` (default ``[front]``) are the cameras stored. Returns ``(root,
+    reports)`` of `lerobot_limo.pipeline.convert.convert`. Also used by benchmarks/paper_effect.py."""
     from converters.to_lerobot import WriterConfig
     from lerobot_limo.pipeline.convert import ConvertConfig, GeometricConfig, GrandTourBagsSource, convert
 
@@ -234,7 +235,11 @@ def convert_synthetic_missions(
             repo_id=repo_id,
             root=out / "dataset",
             writer=WriterConfig(
-                image_height=image_size[0], image_width=image_size[1], with_elevation=True, fps=fps
+                image_height=image_size[0],
+                image_width=image_size[1],
+                with_elevation=True,
+                fps=fps,
+                cameras=list(cameras or ["front"]),
             ),
             split_file=split_file,
             geometric=GeometricConfig(**{f.name: getattr(geometric, f.name) for f in fields(geometric)}),
