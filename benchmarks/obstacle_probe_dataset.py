@@ -99,32 +99,27 @@ def sys_path_benchmarks() -> None:
 
 def main(argv=None) -> Path:
     args = parse_args(argv)
-    from converters.to_lerobot import WriterConfig
-    from lerobot_limo.pipeline.convert import ConvertConfig, GrandTourBagsSource, convert
+    from lerobot_limo.pipeline.convert import GeometricConfig
+    from lerobot_limo.pipeline.demo import convert_synthetic_missions
+    from lerobot_limo.planning import PlannerConfig
 
-    synth = args.output_dir / "synth"
     if (args.output_dir / "dataset").exists():
         raise SystemExit(
             f"obstacle_probe_dataset: error: {args.output_dir / 'dataset'} exists; pick a new --output_dir"
         )
-    names = synthesise(args, synth)
-    split_file = args.output_dir / "split.yaml"
+    names = synthesise(args, args.output_dir / "synth")
     test = names[-args.test_missions :]
-    split_file.write_text("default: train\ntest:\n" + "".join(f"  - '{n}'\n" for n in test))
-    root, _ = convert(
-        ConvertConfig(
-            source=GrandTourBagsSource(path=synth / "bags"),
-            repo_id=args.repo_id,
-            root=args.output_dir / "dataset",
-            writer=WriterConfig(
-                image_height=args.image_height,
-                image_width=args.image_width,
-                with_elevation=True,
-                fps=args.camera_rate_hz,
-                cameras=list(args.cameras),
-            ),
-            split_file=split_file,
-        )
+    root, _ = convert_synthetic_missions(  # paper_effect's conversion, without planner goals
+        args.output_dir / "synth" / "bags",
+        args.output_dir,
+        test,
+        args.repo_id,
+        (args.image_height, args.image_width),
+        args.camera_rate_hz,
+        GeometricConfig(goals_per_frame=0),
+        PlannerConfig(),  # unused: no goals to plan
+        "cpu",
+        cameras=list(args.cameras),
     )
     meta = json.loads((root / "meta" / "limo.json").read_text())
     frames = {e["episode_index"]: e["num_frames"] for e in meta["episodes"]}

@@ -203,7 +203,6 @@ class LimoDatasetWriter:
 
     def __enter__(self) -> LimoDatasetWriter:
         self._old_handlers = {}
-        self._signalled = None
         if threading.current_thread() is threading.main_thread():  # handlers can only be set there
             for signum in TERMINATION_SIGNALS:
                 self._old_handlers[signum] = signal.signal(signum, self._on_signal)

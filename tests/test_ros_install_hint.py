@@ -9,8 +9,8 @@ import pytest
 import lerobot_limo.ros.rospy_env as rospy_env
 from lerobot_limo.cli import ros, sim_ros
 
-# The message packages import_rospy loads, plus rospy itself and what it brings.
-HIDDEN = (*rospy_env.ROS_MODULES, "rospy.impl", "rosgraph", "roslib")
+# The message packages import_rospy loads, rospy and what it brings (submodules are hidden by prefix below).
+HIDDEN = (*rospy_env.ROS_MODULES, "rosgraph", "roslib")
 
 
 @pytest.fixture

@@ -200,14 +200,14 @@ def worker_signals():
     _die_with_parent()
     try:
         yield
-    except ConversionInterrupted as err:
-        # The mission's writer has removed its partial folder while this unwound; the command reports the
+    except ConversionInterrupted as err:  # raised here or by the mission's writer (its own handler)
+        signalled.append(err.signum)
+    finally:
+        # Interrupted, whether the exception got here or the task ended some other way after the signal: the
+        # mission's writer has removed its partial folder while this unwound and the command reports the
         # interruption, so the worker ends without a traceback of its own (and without exit handlers,
         # which could wait on the pool's queues).
-        logger.info("worker %d: interrupted by %s", os.getpid(), signal.Signals(err.signum).name)
-        os._exit(128 + err.signum)
-    finally:
-        if signalled:  # the task ended some other way after the signal: the worker must end all the same
+        if signalled:
             logger.info("worker %d: interrupted by %s", os.getpid(), signal.Signals(signalled[0]).name)
             os._exit(128 + signalled[0])
         # An idle worker is ended by the pool (SIGTERM) when the stage is over: the default action, at once.
