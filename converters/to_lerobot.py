@@ -29,6 +29,7 @@ import json
 import logging
 import shutil
 import signal
+import sys
 import threading
 import time
 from collections import Counter
@@ -203,10 +204,22 @@ class LimoDatasetWriter:
 
     def __enter__(self) -> LimoDatasetWriter:
         self._old_handlers = {}
+        self._old_unraisablehook = None
         if threading.current_thread() is threading.main_thread():  # handlers can only be set there
             for signum in TERMINATION_SIGNALS:
                 self._old_handlers[signum] = signal.signal(signum, self._on_signal)
+            self._old_unraisablehook = sys.unraisablehook
+            sys.unraisablehook = self._on_unraisable
         return self
+
+    def _on_unraisable(self, unraisable) -> None:
+        # A signal's exception lost in a finaliser would print a traceback ("Exception ignored in ..."); it is
+        # raised again at the next frame (`_on_signal`) and the command says it in one line: note it quietly.
+        if isinstance(unraisable.exc_value, ConversionInterrupted):
+            logger.debug("a termination signal's exception was lost in %r; raised again at the next frame",
+                         unraisable.object)  # fmt: skip
+            return
+        self._old_unraisablehook(unraisable)
 
     def _on_signal(self, signum, _frame) -> None:
         # Python runs the handler wherever the main thread is, a finaliser (``__del__``) included, where the
@@ -233,6 +246,8 @@ class LimoDatasetWriter:
             for signum, handler in self._old_handlers.items():
                 signal.signal(signum, handler)
             self._old_handlers = {}
+            if self._old_unraisablehook is not None:
+                sys.unraisablehook, self._old_unraisablehook = self._old_unraisablehook, None
         if swallowed:  # the signal's exception was lost where it was raised: nothing was written, say so
             raise ConversionInterrupted(self._signalled)
 

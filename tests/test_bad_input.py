@@ -7,6 +7,7 @@ silently wrong or lost, and no command deletes anything it did not write.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -34,7 +35,7 @@ from convert_testing import ODOM_IN_DLIO, T_BASE_HESAI_YAW, base_pose_odom
 
 from converters.generic_bags import BagMission
 from converters.mission import MissionError
-from converters.to_lerobot import ConversionInterrupted, LimoDatasetWriter, WriterConfig
+from converters.to_lerobot import LimoDatasetWriter, WriterConfig
 from converters.topic_config import TopicConfig
 from lerobot_limo import se2
 from lerobot_limo.cli import convert as cli
@@ -138,7 +139,7 @@ class _SignalInAFinaliser:
         time.sleep(0.05)  # the handler runs here, inside the finaliser
 
 
-def test_a_signal_lost_in_a_finaliser_still_ends_the_conversion(tmp_path, capsys, monkeypatch):
+def test_a_signal_lost_in_a_finaliser_still_ends_the_conversion(tmp_path, capsys, caplog, monkeypatch):
     bag = write_bag(tmp_path / "bags", "ros1")
     topics = write_yaml(tmp_path / "topics.yaml", mapping())
     add, calls = LimoDatasetWriter._add, []
@@ -150,12 +151,13 @@ def test_a_signal_lost_in_a_finaliser_still_ends_the_conversion(tmp_path, capsys
         return add(self, *args)
 
     monkeypatch.setattr(LimoDatasetWriter, "_add", add_then_lose_a_signal)
-    lost = []  # what Python printed as "Exception ignored in ..."
-    monkeypatch.setattr(sys, "unraisablehook", lambda unraisable: lost.append(unraisable.exc_type))
     root = tmp_path / "ds"
-    code, _, err = _convert(capsys, bag, topics, root)
+    with caplog.at_level(logging.DEBUG, logger="converters.to_lerobot"):
+        code, _, err = _convert(capsys, bag, topics, root)
     assert code == 128 + signal.SIGTERM, err
-    assert lost == [ConversionInterrupted]  # the first raise really was lost
+    lost = [r for r in caplog.records if "termination signal's exception was lost" in r.getMessage()]
+    assert len(lost) == 1 and "_SignalInAFinaliser" in lost[0].getMessage()  # the first raise really was lost
+    assert "Traceback" not in err and "Exception ignored" not in err  # no traceback: the one line says it
     assert "limo-convert: interrupted by SIGTERM; nothing was written" in err
     assert len(calls) == 3  # the writer raised it again before it wrote the frame
     assert not root.exists()
