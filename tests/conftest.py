@@ -47,6 +47,7 @@ LONGEST_FILES_FIRST = (
     "test_env_baselines.py",
     "test_scaleout_place.py",
     "test_env_limo_nav.py",
+    "test_obstacle_probe.py",  # with this session's probe dataset built end to end (about 60 s in all)
     "test_scaleout.py",
     "test_layers.py",
     "test_video_backend.py",
