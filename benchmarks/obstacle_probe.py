@@ -51,31 +51,61 @@ def load_frames(
     cameras: tuple[str, ...] = ("front",),
 ):
     """Images (N, V, 3, H, W) uint8 of the V ``cameras`` (a quarter of float's memory: three cameras at
-    224 x 336 are 1.4 GB for 2000 frames), obstacle-map targets (N, rows, cols) float and episode indices (N,)."""
+    224 x 336 are 1.4 GB for 2000 frames), obstacle-map targets (N, rows, cols) float and episode indices (N,).
+
+    Reads one episode at a time and decodes only the chosen cameras' videos, each in one forward pass: going
+    through ``dataset[i]`` decodes every stored camera and seeks again for every frame."""
+    import numpy as np
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.datasets.video_utils import decode_video_frames
     from tqdm import tqdm
 
     from lerobot_limo.dataset_schema import ELEVATION_KEY, image_key
     from lerobot_limo.obstacle_loss import ObstacleMapTarget
+    from lerobot_limo.video_backend import video_backend
 
-    dataset = LeRobotDataset(repo_id, root=root)
-    if ELEVATION_KEY not in dataset.meta.features:
+    backend = video_backend()
+    dataset = LeRobotDataset(repo_id, root=root, video_backend=backend)
+    meta = dataset.meta
+    if ELEVATION_KEY not in meta.features:
         raise SystemExit(f"{root}: the dataset has no {ELEVATION_KEY!r}; the probe's targets come from it")
-    if missing := [c for c in cameras if image_key(c) not in dataset.meta.features]:
-        stored = sorted(k for k in dataset.meta.features if k.startswith("observation.images."))
+    if missing := [c for c in cameras if image_key(c) not in meta.features]:
+        stored = sorted(k for k in meta.features if k.startswith("observation.images."))
         raise SystemExit(f"--cameras: {root} has no images of {missing} (it stores {stored})")
     targets_of = ObstacleMapTarget(block)  # map cells per grid cell (LimoConfig.obstacle_map_grid)
+    table = dataset.hf_dataset
+    episode_of_row = np.asarray(table["episode_index"])
+    timestamp_of_row = np.asarray(table["timestamp"])
+
+    def column(key: str, rows: list[int]) -> torch.Tensor:  # one column: a row would convert them all
+        return torch.stack(table.select_columns([key])[rows][key])
+
+    def views_of(episode: int, rows: list[int], key: str) -> torch.Tensor:
+        if key not in meta.video_keys:  # stored as images in the parquet files
+            return column(key, rows).float()
+        start = meta.episodes[episode][f"videos/{key}/from_timestamp"]
+        timestamps = [start + float(t) for t in timestamp_of_row[rows]]
+        path = root / meta.get_video_file_path(episode, key)
+        return decode_video_frames(path, timestamps, dataset.tolerance_s, backend)
+
     images, targets, episodes = [], [], []
-    for i in tqdm(range(len(dataset)), desc="frames", disable=not progress):
-        frame = dataset[i]
-        views = torch.stack([frame[image_key(c)].float() for c in cameras])
-        # antialias: a downsized image keeps what a camera of that resolution would see
-        if tuple(views.shape[-2:]) != image_hw:
-            views = F.interpolate(views, size=image_hw, mode="bilinear", align_corners=False, antialias=True)
-        images.append((views * 255).round().clamp(0, 255).to(torch.uint8))
-        targets.append(targets_of(frame[ELEVATION_KEY][None])[0])
-        episodes.append(int(frame["episode_index"]))
-    return torch.stack(images), torch.stack(targets), torch.tensor(episodes)
+    for episode in tqdm(sorted(set(episode_of_row.tolist())), desc="episodes", disable=not progress):
+        rows = np.flatnonzero(episode_of_row == episode).tolist()
+        views = torch.stack(
+            [views_of(episode, rows, image_key(c)) for c in cameras], dim=1
+        )  # (T, V, 3, h, w)
+        for start in range(0, len(rows), 64):  # float copies of a few frames at a time
+            chunk = views[start : start + 64].float()
+            if tuple(chunk.shape[-2:]) != image_hw:
+                # antialias: a downsized image keeps what a camera of that resolution would see
+                t, v = chunk.shape[:2]
+                chunk = F.interpolate(
+                    chunk.flatten(0, 1), size=image_hw, mode="bilinear", align_corners=False, antialias=True
+                ).unflatten(0, (t, v))
+            images.append((chunk * 255).round().clamp(0, 255).to(torch.uint8))
+        targets.append(targets_of(column(ELEVATION_KEY, rows)))
+        episodes.append(torch.full((len(rows),), episode))
+    return torch.cat(images), torch.cat(targets), torch.cat(episodes)
 
 
 class ConvEncoder(nn.Module):

@@ -139,4 +139,21 @@ def test_probe_dataset_has_the_side_cameras_and_the_probe_reads_them(tmp_path):
         )  # fmt: skip
         with pytest.raises(SystemExit, match=r"--cameras: .* has no images of \['left'\]"):
             probe.main([f"--root={root}", "--steps=1", "--cameras", "front", "left", "right"])
+        # The loader decodes each episode's video of the chosen camera only, in one pass: the same frames
+        # (pixel for pixel), maps and episodes as LeRobotDataset's own reading frame by frame.
+        images, targets, episodes = probe.load_frames(
+            "local/limo_obstacle_probe", root, 10, (28, 42), False, ("right",)
+        )
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_limo.obstacle_loss import ObstacleMapTarget
+
+    dataset = LeRobotDataset("local/limo_obstacle_probe", root=root)
+    assert images.shape == (len(dataset), 1, 3, 28, 42) and images.dtype == torch.uint8
+    for i in (0, len(dataset) // 2, len(dataset) - 1):
+        frame = dataset[i]
+        expected = (frame["observation.images.right"] * 255).round().to(torch.uint8)
+        assert torch.equal(images[i, 0], expected)
+        assert torch.equal(targets[i], ObstacleMapTarget(10)(frame["observation.elevation"][None])[0])
+        assert episodes[i] == frame["episode_index"]
     assert report["frames"]["test_episodes"] == held_out and report["frames"]["train"] > 0  # by default
