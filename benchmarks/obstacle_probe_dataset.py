@@ -61,30 +61,23 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def synthesise(args, folder: Path) -> list[str]:
-    """The missions (names in order); paper_effect's mission settings plus the chosen cameras."""
-    from lerobot_limo.sim.mission import SyntheticMissionConfig, generate_mission
+    """The missions (names in order): paper_effect's missions of the seed, with the chosen cameras."""
+    from lerobot_limo.sim.mission import generate_mission
 
     sys_path_benchmarks()
-    from paper_effect import PaperEffectConfig, _set_difficulty
+    from paper_effect import PaperEffectConfig, mission_config, mission_seed
 
-    defaults = PaperEffectConfig()
     try:
-        config = SyntheticMissionConfig(
-            duration_s=args.duration_s,
-            image_hw=(defaults.render_height, defaults.render_width),
-            camera_rate_hz=args.camera_rate_hz,
-            elevation_rate_hz=defaults.elevation_rate_hz,
-            cameras=tuple(CAMERAS[c] for c in args.cameras),
-            write_zarr=False,
-            show_progress=False,
+        run = PaperEffectConfig(
+            duration_s=args.duration_s, camera_rate_hz=args.camera_rate_hz, difficulty=args.difficulty
         )
-        _set_difficulty(config, args.difficulty)
+        config = mission_config(run, cameras=args.cameras)
     except ValueError as e:  # the simulator's own checks (mission length, difficulty, ...)
         raise SystemExit(f"obstacle_probe_dataset: error: {e}") from None
     names = []
     for i in range(args.missions):
         started = time.monotonic()
-        names.append(generate_mission(folder, seed=1000 * args.seed + i, config=config).name)
+        names.append(generate_mission(folder, seed=mission_seed(args.seed, i), config=config).name)
         print(f"mission {i + 1}/{args.missions} {names[-1]}: {time.monotonic() - started:.0f} s", flush=True)
     return names
 

@@ -48,6 +48,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -269,24 +270,37 @@ def run_stage(stage: Stage, fn, bar=None, name: str = "") -> dict:
 
 
 # ---- 1. synthesise -------------------------------------------------------------------------------------------
-def synthesise(cfg: PaperEffectConfig, seed: int, folder: Path) -> dict:
-    from lerobot_limo.sim.mission import SyntheticMissionConfig, generate_mission
+def mission_config(cfg: PaperEffectConfig, cameras: Sequence[str] | None = None):
+    """The simulator's settings for the run's missions, with ``cameras`` (short names, default
+    ``cfg.cameras``; benchmarks/obstacle_probe_dataset.py renders any subset with front)."""
+    from lerobot_limo.sim.mission import SyntheticMissionConfig
 
     mission_cfg = SyntheticMissionConfig(
         duration_s=cfg.duration_s,
         image_hw=(cfg.render_height, cfg.render_width),
         camera_rate_hz=cfg.camera_rate_hz,
         elevation_rate_hz=cfg.elevation_rate_hz,
-        cameras=tuple(f"hdr_{c}" for c in cfg.cameras),
+        cameras=tuple(f"hdr_{c}" for c in (cfg.cameras if cameras is None else cameras)),
         write_zarr=False,
         show_progress=False,
     )
     _set_difficulty(mission_cfg, cfg.difficulty)
+    return mission_cfg
+
+
+def mission_seed(seed: int, i: int) -> int:
+    """Mission seeds of different pipeline seeds never overlap."""
+    return 1000 * seed + i
+
+
+def synthesise(cfg: PaperEffectConfig, seed: int, folder: Path) -> dict:
+    from lerobot_limo.sim.mission import generate_mission
+
+    mission_cfg = mission_config(cfg)
     missions = []
     total = cfg.train_missions + cfg.test_missions
     for i in range(total):
-        # Mission seeds of different pipeline seeds never overlap.
-        m = generate_mission(folder, seed=1000 * seed + i, config=mission_cfg)
+        m = generate_mission(folder, seed=mission_seed(seed, i), config=mission_cfg)
         role = "test" if i >= cfg.train_missions else "train"
         missions.append({"name": m.name, "split": role, "ground_truth": str(m.ground_truth_npz)})
     return {"missions": missions}

@@ -125,6 +125,17 @@ def test_the_side_cameras_reach_synthesis_conversion_training_and_their_fingerpr
     assert sides["train_k10"]["upstream"] != default["train_k10"]["upstream"]  # trained again on them
 
 
+def test_missions_render_the_chosen_cameras_in_the_chosen_worlds(pe, tmp_path):
+    three = pe.mission_config(pe.PaperEffectConfig(output_dir=tmp_path, cameras=["front", "left", "right"]))
+    assert three.cameras == ("hdr_front", "hdr_left", "hdr_right")
+    cfg = pe.PaperEffectConfig(output_dir=tmp_path, difficulty="cluttered", duration_s=20)
+    front = pe.mission_config(cfg)
+    assert front.cameras == ("hdr_front",) and front.duration_s == 20
+    assert front.world.difficulty == "cluttered"
+    assert pe.mission_config(cfg, cameras=["front", "right"]).cameras == ("hdr_front", "hdr_right")
+    assert pe.mission_seed(2, 5) == 2005  # seeds of different runs' missions never overlap
+
+
 def _seed_eval(d_aug_spl, d_tel_spl, line_spl, d_aug_col, line_col, closed=None):
     def m(spl, col):
         return {"spl": spl, "collision": col}
