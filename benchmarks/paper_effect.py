@@ -445,12 +445,14 @@ def _run_logged(command, env, log_path: Path, steps: int, desc: str, progress: b
 
 
 # ---- 4. evaluate ---------------------------------------------------------------------------------------------
-def path_shape(paths: torch.Tensor) -> dict[str, torch.Tensor]:
+def path_shape(paths: torch.Tensor, goals: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """Per-path shape statistics of ``paths (P, N, 3)`` starting at the robot (the origin).
 
     length_m: sum of segment lengths (the SPL's p); jitter_m: mean norm of the xy second differences (a
     smooth path at constant speed has ~0); heading_error_rad: mean |yaw - direction of travel| over moving
-    segments (how far the predicted yaw is from where the path goes).
+    segments (how far the predicted yaw is from where the path goes). With ``goals (P, 3)`` also
+    lateral_offset_m: the signed offset of largest magnitude from the line robot -> goal (left positive), how
+    far and to which side the path detours.
     """
     xy = torch.cat([torch.zeros_like(paths[:, :1, :2]), paths[..., :2]], dim=1)
     seg = xy[:, 1:] - xy[:, :-1]
@@ -460,7 +462,32 @@ def path_shape(paths: torch.Tensor) -> dict[str, torch.Tensor]:
     diff = torch.remainder(travel - paths[..., 2] + torch.pi, 2 * torch.pi) - torch.pi
     moving = seg_len > 0.02
     heading = (diff.abs() * moving).sum(-1) / moving.sum(-1).clamp(min=1)
-    return {"length_m": seg_len.sum(-1), "jitter_m": jitter, "heading_error_rad": heading}
+    out = {"length_m": seg_len.sum(-1), "jitter_m": jitter, "heading_error_rad": heading}
+    if goals is not None:
+        toward = goals[:, None, :2] / goals[:, None, :2].norm(dim=-1, keepdim=True).clamp(min=1e-6)
+        lateral = toward[..., 0] * paths[..., 1] - toward[..., 1] * paths[..., 0]  # 2-D cross product
+        out["lateral_offset_m"] = lateral.gather(1, lateral.abs().argmax(1, keepdim=True)).squeeze(1)
+    return out
+
+
+DETOUR_M = (
+    0.3  # a label that leaves the straight line by more than this detours (the footprint is 0.9 m wide)
+)
+
+
+def detour_stats(offset: np.ndarray, label_offset: np.ndarray, chosen: np.ndarray) -> dict:
+    """How a method detours where it must: on the ``chosen`` goals (the straight line collides) whose label
+    leaves the straight line by more than ``DETOUR_M``, the share of the method's paths that leave it to the
+    label's side and the median of their offset over the label's (1: as far; 0: straight ahead)."""
+    must = chosen & (np.abs(label_offset) > DETOUR_M)
+    if not must.any():
+        return {}
+    same = np.sign(offset[must]) == np.sign(label_offset[must])
+    return {
+        "detour_goals": int(must.sum()),
+        "detour_same_side_pct": 100 * float(same.mean()),
+        "detour_offset_ratio": float(np.median(np.abs(offset[must]) / np.abs(label_offset[must]))),
+    }
 
 
 class ShapeRecorder:
@@ -473,7 +500,9 @@ class ShapeRecorder:
     def __call__(self, batch):
         paths = torch.as_tensor(self.predict(batch)).float()
         used = (batch.sources >= 0) & torch.isfinite(batch.goals).all(dim=-1)
-        for key, value in path_shape(torch.nan_to_num(paths[used.to(paths.device)][..., :3]).cpu()).items():
+        used = used.to(paths.device)
+        goals = batch.goals.to(paths.device)[used]
+        for key, value in path_shape(torch.nan_to_num(paths[used][..., :3]).cpu(), goals.cpu()).items():
             self.stats.setdefault(key, []).append(value)
         return paths
 
@@ -585,10 +614,17 @@ def evaluate(
             "num_goals_before_filter": gs.num_goals_before_filter,
             "methods": {},
         }
+        line, labels = rec.scores.get("straight_line"), recorders.get("labels")
         for name, scores in gs.methods.items():
             s = rec.scores[name]
             chosen = in_set & rec.kept & s.scored
             shape = recorders[name].arrays()
+            detours = {}
+            if line is not None and labels is not None and key == "d_aug":
+                must = chosen & rec.scores["labels"].scored & line.collided
+                detours = detour_stats(
+                    shape["lateral_offset_m"], labels.arrays()["lateral_offset_m"], must & line.scored
+                )
             success = chosen & s.success
             ratio = shape["length_m"][success] / np.maximum(rec.shortest_m[success], 1e-3)
             entry["methods"][name] = {
@@ -599,7 +635,7 @@ def evaluate(
                 "length_over_geodesic_on_success": float(np.mean(ratio)) if ratio.size else float("nan"),
                 "jitter_cm": 100 * float(np.mean(shape["jitter_m"][chosen])),
                 "heading_error_rad": float(np.mean(shape["heading_error_rad"][chosen])),
-            }
+            } | detours
         out["goal_sets"][key] = entry
     (folder / "eval.json").write_text(json.dumps(out, indent=2))
     return out
@@ -720,11 +756,11 @@ def hypothesis_checks(ev: dict) -> dict:
     return checks
 
 
-def _cell(stats: dict, metric: str) -> str:
+def _cell(stats: dict, metric: str, digits: int = 1) -> str:
     s = stats.get(metric)
     if s is None or s["n"] == 0:
         return "-"
-    return f"{s['mean']:.1f} ± {s['std']:.1f}"
+    return f"{s['mean']:.{digits}f} ± {s['std']:.{digits}f}"
 
 
 def format_report(cfg: PaperEffectConfig, report: dict) -> str:
@@ -793,6 +829,25 @@ def format_report(cfg: PaperEffectConfig, report: dict) -> str:
             f"| {labels.get(method, method)} | {stats['length_over_geodesic_on_success']['mean']:.2f} | "
             f"{stats['jitter_cm']['mean']:.2f} | {stats['heading_error_rad']['mean']:.2f} |"
         )
+    detouring = [
+        m
+        for m in order
+        if m not in ("labels", "straight_line") and "detour_goals" in agg.get("d_aug", {}).get(m, {})
+    ]
+    if detouring:
+        lines += [
+            "",
+            f"## Detours (D_AUG goals where the straight line collides and the label leaves it by > {DETOUR_M} m)",
+            "",
+            "| method | goals / seed | to the label's side % | lateral offset / the label's (median) |",
+            "|---|---|---|---|",
+        ]
+        for method in detouring:
+            stats = agg["d_aug"][method]
+            lines.append(
+                f"| {labels.get(method, method)} | {stats['detour_goals']['mean']:.0f} | "
+                f"{_cell(stats, 'detour_same_side_pct')} | {_cell(stats, 'detour_offset_ratio', 2)} |"
+            )
     closed = report.get("closed_loop") or {}
     if closed:
         lines += [

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import torch
 from benchmark_testing import benchmark_module
 
 
@@ -255,3 +256,34 @@ def test_replanned_labels_plan_on_the_recorded_map_not_the_batch_one(pe, tmp_pat
     recorded = torch.from_numpy(ds.hf_dataset.with_format("numpy")[1]["observation.elevation"]).float()[None]
     expected = plan_paths(prepare_maps(recorded, planner), goals[1, :1], planner, seed=[2]).paths
     torch.testing.assert_close(paths[1, :1], expected.float())
+
+
+def _bump_path(length: float, side: float, toward_y: bool = False):
+    """50 waypoints from the robot to (length, 0) leaving the line by ``side`` metres half-way."""
+    t = torch.linspace(0.02, 1, 50)
+    along, across = length * t, side * torch.sin(torch.pi * t)
+    xy = torch.stack([-across, along] if toward_y else [along, across], dim=-1)
+    return torch.cat([xy, torch.zeros(50, 1)], dim=-1)
+
+
+def test_lateral_offset_is_signed_left_of_the_line_to_the_goal(pe):
+    paths = torch.stack(
+        [_bump_path(4, 1.0), _bump_path(4, -0.5), _bump_path(4, 0.0), _bump_path(3, 0.8, True)]
+    )
+    goals = torch.tensor([[4.0, 0, 0], [4.0, 0, 0], [4.0, 0, 0], [0, 3.0, 1.57]])
+    offset = pe.path_shape(paths, goals)["lateral_offset_m"]
+    assert offset.tolist() == pytest.approx([1.0, -0.5, 0.0, 0.8], abs=0.01)
+    assert "lateral_offset_m" not in pe.path_shape(paths)  # without goals: no line to measure from
+
+
+def test_detours_score_the_side_and_depth_where_the_label_leaves_the_line(pe):
+    import numpy as np
+
+    offset = np.array([1.0, 0.5, -0.5, 0.0, 2.0])
+    label = np.array([1.0, 1.0, 1.0, 0.1, 1.0])  # the fourth label barely detours, the fifth is not chosen
+    chosen = np.array([True, True, True, True, False])
+    stats = pe.detour_stats(offset, label, chosen)
+    assert stats["detour_goals"] == 3
+    assert stats["detour_same_side_pct"] == pytest.approx(200 / 3)
+    assert stats["detour_offset_ratio"] == pytest.approx(0.5)
+    assert pe.detour_stats(offset, label, np.zeros(5, bool)) == {}  # nothing to detour around: no entry
