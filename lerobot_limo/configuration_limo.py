@@ -157,6 +157,14 @@ class LimoConfig(PreTrainedConfig):
             labelled paths that bend around them. The head is used in training only (inference, export and
             the released weights never see it); 0 (default) gives the paper's loss and no head; > 0 needs
             the elevation maps in the training batches.
+        detour_loss_weight: Extra weight (this project's, not the paper's) of the goal slots whose label
+            detours: leaves the straight line from the robot to the goal by more than ``detour_threshold_m``
+            somewhere. A slot's loss counts ``1 + detour_loss_weight`` times (a weighted mean over the
+            batch's slots), so the few paths that bend around an obstacle weigh more against the many that
+            run straight, which an L2 loss otherwise shrinks towards the straight line (benchmarks/RESULTS.md,
+            "Paper effect": the policy's detours were half as wide as its labels'). 0 (default) gives the
+            paper's loss; it needs no elevation maps.
+        detour_threshold_m: Lateral offset of a label from the straight line above which it detours.
         obstacle_map_cell_m: Side of the head's grid cells: a whole number of the map's 0.04 m cells that
             divides its 4 m (0.4 m: a 10 x 20 grid).
         pretrained_backbone: Hugging Face hub id or local directory of the DINOv2 weights (transformers
@@ -208,6 +216,8 @@ class LimoConfig(PreTrainedConfig):
     obstacle_margin_m: float = 0.5
     obstacle_map_loss_weight: float = 0.0
     obstacle_map_cell_m: float = 0.4
+    detour_loss_weight: float = 0.0
+    detour_threshold_m: float = 0.3
 
     # Backbone (DINOv2 through transformers).
     pretrained_backbone: str = "facebook/dinov2-small"
@@ -283,6 +293,10 @@ class LimoConfig(PreTrainedConfig):
         if not self.obstacle_map_loss_weight >= 0:
             raise ValueError(f"obstacle_map_loss_weight must be >= 0, got {self.obstacle_map_loss_weight}")
         _ = self.obstacle_map_grid  # raises on a bad obstacle_map_cell_m
+        if not self.detour_loss_weight >= 0:
+            raise ValueError(f"detour_loss_weight must be >= 0, got {self.detour_loss_weight}")
+        if not self.detour_threshold_m > 0:
+            raise ValueError(f"detour_threshold_m must be > 0 m, got {self.detour_threshold_m}")
         if self.num_waypoints < 1:
             raise ValueError(f"num_waypoints must be >= 1, got {self.num_waypoints}")
         if self.backbone_hidden_size % self.backbone_num_heads:

@@ -494,6 +494,13 @@ class LimoPolicy(PreTrainedPolicy):
             batch, "obstacle_map_loss_weight", "_obstacle_map", lambda: ObstacleMapTarget(block)
         )
 
+    def _detours(self, goals: Tensor, targets: Tensor) -> Tensor:
+        """(B, S) float: 1 where the label leaves the straight line robot -> goal by more than
+        ``detour_threshold_m`` (``detour_loss_weight``), else 0."""
+        toward = goals[..., :2] / goals[..., :2].norm(dim=-1, keepdim=True).clamp(min=1e-6)
+        lateral = toward[..., None, 0] * targets[..., 1] - toward[..., None, 1] * targets[..., 0]
+        return (lateral.abs().amax(dim=-1) > self.config.detour_threshold_m).to(targets.dtype)
+
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """L2 loss over the goal slots whose source is in ``train_goal_sources``; empty slots never count.
 
@@ -539,12 +546,15 @@ class LimoPolicy(PreTrainedPolicy):
         if self.config.obstacle_loss_weight > 0:
             obstacle_loss = self._clearance_penalty(batch)(paths, batch[ELEVATION_KEY], batch.get("index"))
             slot_loss = slot_loss + self.config.obstacle_loss_weight * obstacle_loss
-        slot_loss = torch.where(selected, slot_loss, 0.0)
+        slot_weight = selected.to(slot_loss.dtype)
+        if self.config.detour_loss_weight > 0:
+            slot_weight = slot_weight * (1 + self.config.detour_loss_weight * self._detours(goals, targets))
+        slot_loss = torch.where(selected, slot_loss, 0.0) * slot_weight
         slot_count = selected.sum(dim=1)
         if reduction == "none":
-            loss = slot_loss.sum(dim=1) / slot_count.clamp(min=1)
+            loss = slot_loss.sum(dim=1) / slot_weight.sum(dim=1).clamp(min=1)
         elif reduction == "mean":
-            loss = slot_loss.sum() / slot_count.sum().clamp(min=1)
+            loss = slot_loss.sum() / slot_weight.sum().clamp(min=1)
         else:
             raise ValueError(f"reduction must be 'mean' or 'none', got {reduction!r}")
         if self.model.obstacle_head is not None:  # per frame, whatever its slots
@@ -573,6 +583,9 @@ class LimoPolicy(PreTrainedPolicy):
                 logs["loss_obstacle"] = obstacle_loss[selected].mean().item() if any_selected else 0.0
             if self.model.obstacle_head is not None:
                 logs["loss_obstacle_map"] = map_loss.mean().item()
+            if self.config.detour_loss_weight > 0:
+                detours = self._detours(goals, targets)
+                logs["detour_slot_share"] = detours[selected].mean().item() if any_selected else 0.0
             final_error = (paths[..., -1, :2] - targets[..., -1, :2]).norm(dim=-1)
             logs["final_waypoint_error_m"] = final_error[selected].mean().item() if any_selected else 0.0
         return loss, logs

@@ -90,3 +90,31 @@ def test_bad_training_aid_values_are_refused():
         tiny_config(path_velocity_loss_weight=-1.0)
     with pytest.raises(ValueError, match="train_geometric_goals_per_frame"):
         tiny_config(train_geometric_goals_per_frame=-2)
+
+
+def test_detour_weight_counts_the_slots_whose_label_leaves_the_straight_line_more():
+    torch.manual_seed(0)
+    policy = LimoPolicy(tiny_config(num_slots=2, dropout=0.0, path_velocity_loss_weight=0.0))
+    batch = random_batch(policy.config, batch_size=2, num_slots=2)
+    batch["observation.goal_source"] = torch.tensor([[0, 1], [0, 1]])
+    t = torch.linspace(0.02, 1, 50)
+    straight = torch.stack([4 * t, 0.1 * t, torch.zeros(50)], dim=-1)  # 0.1 m off at most: no detour
+    detour = torch.stack([4 * t, 0.8 * torch.sin(torch.pi * t), torch.zeros(50)], dim=-1)  # 0.8 m off
+    batch["observation.goal"] = torch.tensor([[4.0, 0, 0]]).expand(2, 2, 3).clone()
+    batch["action"] = torch.stack([torch.stack([straight, detour]), torch.stack([straight, straight])])
+    with torch.no_grad():
+        paths = policy.model(batch["observation.images.front"][:, None], batch["observation.goal"])
+    per_slot = (paths - batch["action"]).square().mean(dim=(-1, -2))
+    plain, _ = policy(batch)
+    torch.testing.assert_close(plain, per_slot.mean())  # weight 0: the paper's mean over slots
+    policy.config.detour_loss_weight = 3.0
+    weighted, logs = policy(batch)
+    weights = torch.tensor([[1.0, 4.0], [1.0, 1.0]])  # only frame 0's second label detours
+    torch.testing.assert_close(weighted, (weights * per_slot).sum() / weights.sum())
+    assert logs["detour_slot_share"] == pytest.approx(0.25)
+    per_frame, _ = policy(batch, reduction="none")
+    torch.testing.assert_close(per_frame, (weights * per_slot).sum(1) / weights.sum(1))
+    with pytest.raises(ValueError, match="detour_loss_weight must be >= 0"):
+        tiny_config(detour_loss_weight=-1.0)
+    with pytest.raises(ValueError, match="detour_threshold_m must be > 0"):
+        tiny_config(detour_threshold_m=0.0)
