@@ -55,6 +55,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from lerobot_limo.metrics import lateral_offsets
 from lerobot_limo.pipeline.training_view import training_view
 from lerobot_limo.small_network import SmallNetworkConfig, flag_value
 from lerobot_limo.video_backend import video_backend
@@ -464,15 +465,13 @@ def path_shape(paths: torch.Tensor, goals: torch.Tensor | None = None) -> dict[s
     heading = (diff.abs() * moving).sum(-1) / moving.sum(-1).clamp(min=1)
     out = {"length_m": seg_len.sum(-1), "jitter_m": jitter, "heading_error_rad": heading}
     if goals is not None:
-        toward = goals[:, None, :2] / goals[:, None, :2].norm(dim=-1, keepdim=True).clamp(min=1e-6)
-        lateral = toward[..., 0] * paths[..., 1] - toward[..., 1] * paths[..., 0]  # 2-D cross product
+        lateral = lateral_offsets(paths, goals)
         out["lateral_offset_m"] = lateral.gather(1, lateral.abs().argmax(1, keepdim=True)).squeeze(1)
     return out
 
 
-DETOUR_M = (
-    0.3  # a label that leaves the straight line by more than this detours (the footprint is 0.9 m wide)
-)
+# A label that leaves the straight line by more than this detours (the footprint is 0.9 m wide).
+DETOUR_M = 0.3
 
 
 def detour_stats(offset: np.ndarray, label_offset: np.ndarray, chosen: np.ndarray) -> dict:
@@ -500,9 +499,10 @@ class ShapeRecorder:
     def __call__(self, batch):
         paths = torch.as_tensor(self.predict(batch)).float()
         used = (batch.sources >= 0) & torch.isfinite(batch.goals).all(dim=-1)
-        used = used.to(paths.device)
-        goals = batch.goals.to(paths.device)[used]
-        for key, value in path_shape(torch.nan_to_num(paths[used][..., :3]).cpu(), goals.cpu()).items():
+        goals = batch.goals[used].cpu()
+        for key, value in path_shape(
+            torch.nan_to_num(paths[used.to(paths.device)][..., :3]).cpu(), goals
+        ).items():
             self.stats.setdefault(key, []).append(value)
         return paths
 
@@ -614,17 +614,17 @@ def evaluate(
             "num_goals_before_filter": gs.num_goals_before_filter,
             "methods": {},
         }
-        line, labels = rec.scores.get("straight_line"), recorders.get("labels")
+        line, labels = rec.scores.get("straight_line"), rec.scores.get("labels")
+        # The goals a method must detour around: the straight line collides there and the label is scored.
+        needs_detour = None if line is None or labels is None else line.scored & line.collided & labels.scored
+        label_offset = recorders["labels"].arrays()["lateral_offset_m"] if needs_detour is not None else None
         for name, scores in gs.methods.items():
             s = rec.scores[name]
             chosen = in_set & rec.kept & s.scored
             shape = recorders[name].arrays()
             detours = {}
-            if line is not None and labels is not None and key == "d_aug":
-                must = chosen & rec.scores["labels"].scored & line.collided
-                detours = detour_stats(
-                    shape["lateral_offset_m"], labels.arrays()["lateral_offset_m"], must & line.scored
-                )
+            if needs_detour is not None and key == "d_aug":
+                detours = detour_stats(shape["lateral_offset_m"], label_offset, chosen & needs_detour)
             success = chosen & s.success
             ratio = shape["length_m"][success] / np.maximum(rec.shortest_m[success], 1e-3)
             entry["methods"][name] = {

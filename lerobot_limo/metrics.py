@@ -55,6 +55,13 @@ def path_length(paths: torch.Tensor, start: torch.Tensor | None = None) -> torch
     return torch.linalg.vector_norm(xy[:, 1:] - xy[:, :-1], dim=-1).sum(dim=-1)
 
 
+def lateral_offsets(paths: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
+    """Signed offset of every waypoint of ``paths (..., N, >=2)`` from the straight line robot (the origin)
+    -> ``goals (..., >=2)``, left positive: ``(..., N)`` metres (how far and to which side a path detours)."""
+    toward = goals[..., None, :2] / goals[..., None, :2].norm(dim=-1, keepdim=True).clamp(min=1e-6)
+    return toward[..., 0] * paths[..., 1] - toward[..., 1] * paths[..., 0]  # 2-D cross product
+
+
 def collision_mask(paths: torch.Tensor, obstacle: torch.Tensor, resolution: float) -> torch.Tensor:
     """``(B,)`` True where a waypoint centre of ``paths (B, N, >=2)`` is on an obstacle of ``(B, H, W)``.
 

@@ -34,6 +34,7 @@ from lerobot_limo.dataset_schema import (
     SOURCE_GEOMETRIC,
     SOURCE_NAMES,
 )
+from lerobot_limo.metrics import lateral_offsets
 from lerobot_limo.nn.backbone import Dinov2PatchEncoder
 from lerobot_limo.nn.decoder import WaypointDecoder
 from lerobot_limo.se2 import straight_line_path
@@ -497,9 +498,8 @@ class LimoPolicy(PreTrainedPolicy):
     def _detours(self, goals: Tensor, targets: Tensor) -> Tensor:
         """(B, S) float: 1 where the label leaves the straight line robot -> goal by more than
         ``detour_threshold_m`` (``detour_loss_weight``), else 0."""
-        toward = goals[..., :2] / goals[..., :2].norm(dim=-1, keepdim=True).clamp(min=1e-6)
-        lateral = toward[..., None, 0] * targets[..., 1] - toward[..., None, 1] * targets[..., 0]
-        return (lateral.abs().amax(dim=-1) > self.config.detour_threshold_m).to(targets.dtype)
+        offset = lateral_offsets(targets, goals).abs().amax(dim=-1)
+        return (offset > self.config.detour_threshold_m).to(targets.dtype)
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """L2 loss over the goal slots whose source is in ``train_goal_sources``; empty slots never count.
@@ -548,7 +548,8 @@ class LimoPolicy(PreTrainedPolicy):
             slot_loss = slot_loss + self.config.obstacle_loss_weight * obstacle_loss
         slot_weight = selected.to(slot_loss.dtype)
         if self.config.detour_loss_weight > 0:
-            slot_weight = slot_weight * (1 + self.config.detour_loss_weight * self._detours(goals, targets))
+            detours = self._detours(goals, targets)
+            slot_weight = slot_weight * (1 + self.config.detour_loss_weight * detours)
         slot_loss = torch.where(selected, slot_loss, 0.0) * slot_weight
         slot_count = selected.sum(dim=1)
         if reduction == "none":
@@ -584,7 +585,6 @@ class LimoPolicy(PreTrainedPolicy):
             if self.model.obstacle_head is not None:
                 logs["loss_obstacle_map"] = map_loss.mean().item()
             if self.config.detour_loss_weight > 0:
-                detours = self._detours(goals, targets)
                 logs["detour_slot_share"] = detours[selected].mean().item() if any_selected else 0.0
             final_error = (paths[..., -1, :2] - targets[..., -1, :2]).norm(dim=-1)
             logs["final_waypoint_error_m"] = final_error[selected].mean().item() if any_selected else 0.0
