@@ -188,6 +188,49 @@ def test_geometric_traversability_flat_slope_step_roughness_and_unknown():
     assert int(torch.isnan(t).sum()) == (2 * half + 1) ** 2
 
 
+def _reference_geometric(z: np.ndarray, cfg: PlannerConfig, i: int, j: int) -> float:
+    """Traversability of cell (i, j) of a map without unknown cells, from its windows one at a time: a
+    least-squares plane (numpy lstsq) over the slope and roughness windows, max - min over the step
+    window, the map's edge replicated."""
+    res = cfg.map_resolution_m
+    padded = np.pad(z, 10, mode="edge")
+
+    def window(half):
+        return padded[i + 10 - half : i + 11 + half, j + 10 - half : j + 11 + half]
+
+    def plane_fit(half):
+        offsets = (np.arange(2 * half + 1) - half) * res
+        ox, oy = np.meshgrid(offsets, offsets, indexing="ij")
+        design = np.stack([np.ones(ox.size), ox.ravel(), oy.ravel()], axis=1)
+        values = window(half).ravel()
+        coef, *_ = np.linalg.lstsq(design, values, rcond=None)
+        return coef, np.mean((values - design @ coef) ** 2)
+
+    (_, gx, gy), _ = plane_fit(cfg.slope_window_cells)
+    _, variance = plane_fit(cfg.roughness_window_cells)
+    s_slope = math.atan(math.hypot(gx, gy)) / cfg.slope_critical_rad
+    s_step = np.ptp(window(cfg.step_window_cells)) / cfg.step_critical_m
+    s_rough = math.sqrt(variance) / cfg.roughness_critical_m
+    if max(s_slope, s_step, s_rough) >= 1:
+        return 0.0
+    risk = cfg.slope_weight * s_slope + cfg.step_weight * s_step + cfg.roughness_weight * s_rough
+    return 1.0 - min(max(risk, 0.0), 1.0)
+
+
+def test_geometric_traversability_equals_a_cell_by_cell_plane_fit_on_rough_ground():
+    cfg = PlannerConfig()
+    rng = np.random.default_rng(3)
+    n = 48
+    z = np.cumsum(rng.normal(0, 0.01, (n, n)), axis=0) + 0.3  # rough, rolling ground
+    z[30:34, 10:14] += 0.12  # a low box: some cells critical, some not
+    out = GeometricTraversability(cfg)(torch.from_numpy(z).float()[None])[0].numpy()
+    cells = [(0, 0), (5, 47), (12, 20), (29, 12), (31, 9), (32, 11), (40, 40), (47, 3)]
+    cells += [tuple(c) for c in rng.integers(0, n, (24, 2))]
+    for i, j in cells:
+        assert out[i, j] == pytest.approx(_reference_geometric(z, cfg, i, j), abs=2e-5), (i, j)
+    assert (out == 0).any() and ((out > 0) & (out < 1)).any()
+
+
 def test_risk_to_cost_thresholds_exact():
     cfg = PlannerConfig()
     risk = torch.tensor([0.0, 0.29, 0.3, 0.55, 0.8, 0.85, 0.8999, 0.9, 1.0, float("nan")])

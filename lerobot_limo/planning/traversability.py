@@ -187,6 +187,29 @@ class CnnTraversability(nn.Module):
         return trav.masked_fill(reach > 0, float("nan"))
 
 
+def _window_sum(z: torch.Tensor, weights: list[float], dim: int) -> torch.Tensor:
+    """``sum_j weights[j] * z`` shifted by ``j`` along ``dim`` (a 1-D valid correlation; ``len(weights) - 1``
+    fewer entries along ``dim``)."""
+    size = z.shape[dim] - len(weights) + 1
+    out = z.narrow(dim, 0, size) * weights[0]
+    for shift, weight in enumerate(weights[1:], start=1):
+        if weight:
+            out.add_(z.narrow(dim, shift, size), alpha=weight)
+    return out
+
+
+def _window_extreme(z: torch.Tensor, size: int, combine) -> torch.Tensor:
+    """``combine`` (torch.maximum, torch.minimum, torch.logical_or) over ``size x size`` windows of the last
+    two dims of ``z`` (valid windows: ``size - 1`` fewer entries along each), as two separable 1-D passes."""
+    for dim in (-2, -1):
+        length = z.shape[dim] - size + 1
+        out = z.narrow(dim, 0, length)
+        for shift in range(1, size):
+            out = combine(out, z.narrow(dim, shift, length))
+        z = out
+    return z
+
+
 class GeometricTraversability(nn.Module):
     """Slope, step and roughness traversability (grid_map traversability_estimation style).
 
@@ -201,24 +224,27 @@ class GeometricTraversability(nn.Module):
         self.config = config or PlannerConfig()
 
     def _plane_fit(self, z_pad: torch.Tensor, half: int, pad: int, res: float):
-        """Plane gradient (gx, gy) and residual variance over a (2 half + 1)^2 window."""
+        """Plane gradient (gx, gy) and residual variance over a (2 half + 1)^2 window.
+
+        The window sums of 1, x and y are separable (an outer product of a row and a column weight), so
+        they are taken as two 1-D passes of shifted adds: 2k instead of k^2 terms per cell, and no float64
+        conv2d (PyTorch's slow fallback on a CPU, most of the labeller's map preparation before)."""
         k = 2 * half + 1
-        offsets = (torch.arange(k, device=z_pad.device, dtype=z_pad.dtype) - half) * res
-        ox = offsets.view(k, 1).expand(k, k)
-        oy = offsets.view(1, k).expand(k, k)
+        offsets = [(i - half) * res for i in range(k)]
+        ones = [1.0] * k
         n = float(k * k)
-        sxx = float((ox**2).sum())
-        kernels = torch.stack([torch.ones_like(ox), ox, oy]).unsqueeze(1)
+        sxx = k * sum(o * o for o in offsets)
         crop = pad - half
-        zc = z_pad[..., crop : z_pad.shape[-2] - crop, crop : z_pad.shape[-1] - crop]
-        sums = F.conv2d(zc, kernels)
-        sq = F.conv2d(zc**2, kernels[:1])
-        mean = sums[:, 0] / n
-        gx = sums[:, 1] / sxx
-        gy = sums[:, 2] / sxx
+        zc = z_pad[:, 0, crop : z_pad.shape[-2] - crop, crop : z_pad.shape[-1] - crop]
+        rows = _window_sum(zc, ones, dim=-2)  # the x offset runs along dim -2 (the map's [x_idx, y_idx])
+        rows_x = _window_sum(zc, offsets, dim=-2)
+        mean = _window_sum(rows, ones, dim=-1) / n
+        gx = _window_sum(rows_x, ones, dim=-1) / sxx
+        gy = _window_sum(rows, offsets, dim=-1) / sxx
+        sq = _window_sum(_window_sum(zc * zc, ones, dim=-2), ones, dim=-1)
         # Residual variance of the fit: var(z) minus what the plane explains (x, y, 1 are orthogonal on a
         # symmetric window).
-        var = sq[:, 0] / n - mean**2 - (gx**2 + gy**2) * sxx / n
+        var = sq / n - mean**2 - (gx**2 + gy**2) * sxx / n
         return gx, gy, var.clamp_min(0.0)
 
     @torch.no_grad()
@@ -244,7 +270,8 @@ class GeometricTraversability(nn.Module):
         hs = cfg.step_window_cells
         crop = half_max - hs
         zs = z_pad[..., crop : z_pad.shape[-2] - crop, crop : z_pad.shape[-1] - crop]
-        step = (F.max_pool2d(zs, 2 * hs + 1, stride=1) + F.max_pool2d(-zs, 2 * hs + 1, stride=1)).squeeze(1)
+        zs = zs[:, 0]
+        step = _window_extreme(zs, 2 * hs + 1, torch.maximum) - _window_extreme(zs, 2 * hs + 1, torch.minimum)
 
         s_slope = slope / cfg.slope_critical_rad
         s_step = step / cfg.step_critical_m
@@ -252,8 +279,8 @@ class GeometricTraversability(nn.Module):
         risk = cfg.slope_weight * s_slope + cfg.step_weight * s_step + cfg.roughness_weight * s_rough
         critical = (s_slope >= 1) | (s_step >= 1) | (s_rough >= 1)
         trav = torch.where(critical, torch.zeros_like(risk), 1.0 - risk.clamp(0.0, 1.0))
-        reach = F.max_pool2d(unknown.float().unsqueeze(1), 2 * half_max + 1, stride=1, padding=half_max)
-        return trav.float().masked_fill(reach.squeeze(1) > 0, float("nan"))
+        reach = _window_extreme(F.pad(unknown, (half_max,) * 4), 2 * half_max + 1, torch.logical_or)
+        return trav.float().masked_fill(reach, float("nan"))
 
 
 @functools.lru_cache(maxsize=4)
