@@ -369,13 +369,16 @@ MAP_TERMS = ("--policy.obstacle_loss_weight", "--policy.obstacle_map_loss_weight
 
 
 def uses_elevation_maps(train_flags: list[str]) -> bool:
-    """Whether lerobot-train needs the elevation maps in its batches (``--policy.obstacle_loss_weight`` or
-    ``--policy.obstacle_map_loss_weight`` > 0)."""
-    for flag in train_flags:
-        name, _, value = flag.partition("=")
-        if name in MAP_TERMS and float(value) > 0:
-            return True
-    return False
+    """Whether lerobot-train needs the elevation maps in its batches: ``--policy.obstacle_loss_weight`` or
+    ``--policy.obstacle_map_loss_weight`` > 0, or ``--policy.detour_loss_weight`` > 0 with
+    ``--policy.detour_criterion=blocked_line`` (the last of repeated flags wins, as in draccus)."""
+    flags = dict(flag.partition("=")[::2] for flag in train_flags)
+    if any(float(flags.get(name, 0)) > 0 for name in MAP_TERMS):
+        return True
+    return (
+        float(flags.get("--policy.detour_loss_weight", 0)) > 0
+        and flags.get("--policy.detour_criterion") == "blocked_line"
+    )
 
 
 def train(cfg: PaperEffectConfig, seed: int, k: int, dataset: dict, folder: Path) -> dict:

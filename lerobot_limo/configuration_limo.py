@@ -25,6 +25,7 @@ GOAL_SOURCES = tuple(SOURCE_NAMES[k] for k in sorted(SOURCE_NAMES))  # ("teleop"
 CAMERA_LAYOUTS = (("front",), ("front", "left", "right"))
 IMAGE_NORMALIZATIONS = ("none", "imagenet")
 PATH_PRIORS = ("none", "straight_line")
+DETOUR_CRITERIA = ("label_offset", "blocked_line")
 ELEVATION_CELL_M = 0.04  # the robot-centric map's cells (lerobot_limo.gridmap)
 
 
@@ -165,6 +166,10 @@ class LimoConfig(PreTrainedConfig):
             "Paper effect": the policy's detours were half as wide as its labels'). 0 (default) gives the
             paper's loss; it needs no elevation maps.
         detour_threshold_m: Lateral offset of a label from the straight line above which it detours.
+        detour_criterion: Which slots ``detour_loss_weight`` weighs more. "label_offset": the label leaves
+            the straight line by more than ``detour_threshold_m`` (needs no maps; also counts heading goals
+            and curved teleop paths). "blocked_line": the straight path robot -> goal collides on the frame's
+            elevation map (``observation.elevation``), the slots where going straight fails.
         obstacle_map_cell_m: Side of the head's grid cells: a whole number of the map's 0.04 m cells that
             divides its 4 m (0.4 m: a 10 x 20 grid).
         pretrained_backbone: Hugging Face hub id or local directory of the DINOv2 weights (transformers
@@ -218,6 +223,7 @@ class LimoConfig(PreTrainedConfig):
     obstacle_map_cell_m: float = 0.4
     detour_loss_weight: float = 0.0
     detour_threshold_m: float = 0.3
+    detour_criterion: str = "label_offset"
 
     # Backbone (DINOv2 through transformers).
     pretrained_backbone: str = "facebook/dinov2-small"
@@ -297,6 +303,10 @@ class LimoConfig(PreTrainedConfig):
             raise ValueError(f"detour_loss_weight must be >= 0, got {self.detour_loss_weight}")
         if not self.detour_threshold_m > 0:
             raise ValueError(f"detour_threshold_m must be > 0 m, got {self.detour_threshold_m}")
+        if self.detour_criterion not in DETOUR_CRITERIA:
+            raise ValueError(
+                f"detour_criterion must be one of {DETOUR_CRITERIA}, got {self.detour_criterion!r}"
+            )
         if self.num_waypoints < 1:
             raise ValueError(f"num_waypoints must be >= 1, got {self.num_waypoints}")
         if self.backbone_hidden_size % self.backbone_num_heads:

@@ -495,9 +495,20 @@ class LimoPolicy(PreTrainedPolicy):
             batch, "obstacle_map_loss_weight", "_obstacle_map", lambda: ObstacleMapTarget(block)
         )
 
-    def _detours(self, goals: Tensor, targets: Tensor) -> Tensor:
-        """(B, S) float: 1 where the label leaves the straight line robot -> goal by more than
-        ``detour_threshold_m`` (``detour_loss_weight``), else 0."""
+    def _detours(self, batch: dict[str, Tensor], goals: Tensor, targets: Tensor) -> Tensor:
+        """(B, S) float: 1 for the slots ``detour_loss_weight`` weighs more (``detour_criterion``), else 0:
+        the label leaves the straight line robot -> goal by more than ``detour_threshold_m``, or that
+        straight line collides on the frame's elevation map."""
+        if self.config.detour_criterion == "blocked_line":
+            from lerobot_limo.obstacle_loss import BlockedStraightLine
+
+            blocked_line = self._map_term(
+                batch,
+                "detour_loss_weight",
+                "_blocked_line",
+                lambda: BlockedStraightLine(self.config.num_waypoints),
+            )
+            return blocked_line(goals, batch[ELEVATION_KEY], batch.get("index")).to(targets.dtype)
         offset = lateral_offsets(targets, goals).abs().amax(dim=-1)
         return (offset > self.config.detour_threshold_m).to(targets.dtype)
 
@@ -548,7 +559,7 @@ class LimoPolicy(PreTrainedPolicy):
             slot_loss = slot_loss + self.config.obstacle_loss_weight * obstacle_loss
         slot_weight = selected.to(slot_loss.dtype)
         if self.config.detour_loss_weight > 0:
-            detours = self._detours(goals, targets)
+            detours = self._detours(batch, goals, targets)
             slot_weight = slot_weight * (1 + self.config.detour_loss_weight * detours)
         slot_loss = torch.where(selected, slot_loss, 0.0) * slot_weight
         slot_count = selected.sum(dim=1)

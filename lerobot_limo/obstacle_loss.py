@@ -16,6 +16,11 @@ dataset index and kept (a bounded cache, float16).
 The obstacle-map targets (``LimoConfig.obstacle_map_loss_weight``): the same obstacle cells over the front
 half of the map (what the camera can see), max-pooled to a coarse grid: a cell is 1 when any of its map
 cells is an obstacle. Cached per dataset index the same way.
+
+The blocked straight lines (``LimoConfig.detour_criterion="blocked_line"``): the goal slots whose straight
+path robot -> goal (the straight-line baseline of paper IV-C) puts the robot's footprint on one of those
+obstacle cells, the slots where a policy must leave the straight line. The obstacle cells are cached per
+dataset index.
 """
 
 from __future__ import annotations
@@ -111,6 +116,46 @@ class ObstacleMapTarget:
         if elevation.dim() != 3:
             raise ValueError(f"elevation must be (B, H, W), got {tuple(elevation.shape)}")
         return self._cache(elevation, keys)
+
+
+class BlockedStraightLine:
+    """``(goals (B, S, 3), elevation (B, H, W), keys (B,) | None) -> (B, S)`` bool: True where the straight
+    path to the goal (`se2.straight_line_path`, at most ``max_length_m``) collides on the frame's map, with
+    the evaluation's footprint test (`metrics.footprint_collision_mask`)."""
+
+    def __init__(
+        self,
+        num_waypoints: int,
+        max_length_m: float = 5.0,
+        max_cached_frames: int = 8192,
+        config: PlannerConfig | None = None,
+    ):
+        from lerobot_limo.metrics import footprint_points
+
+        self.num_waypoints, self.max_length_m = num_waypoints, max_length_m
+        self.config = config or PlannerConfig()
+        self._footprint = footprint_points(
+            self.config.footprint_x, self.config.footprint_y, self.config.map_resolution_m
+        )
+        self._cache = _FrameCache(_ObstacleCells(self.config), max_cached_frames, torch.bool)
+
+    def __call__(self, goals: torch.Tensor, elevation: torch.Tensor, keys: torch.Tensor | None = None):
+        from lerobot_limo.metrics import footprint_collision_mask
+        from lerobot_limo.se2 import straight_line_path
+
+        batch, slots = goals.shape[:2]
+        if elevation.shape[0] != batch or elevation.dim() != 3:
+            raise ValueError(f"elevation must be (B={batch}, H, W), got {tuple(elevation.shape)}")
+        obstacle = self._cache(elevation, keys).bool()
+        lines = straight_line_path(goals.detach().float().cpu(), self.num_waypoints, self.max_length_m)
+        per_slot = obstacle[:, None].expand(-1, slots, -1, -1).reshape(batch * slots, *obstacle.shape[1:])
+        blocked = footprint_collision_mask(
+            lines.reshape(batch * slots, self.num_waypoints, 3),
+            per_slot,
+            self.config.map_resolution_m,
+            self._footprint,
+        )
+        return blocked.reshape(batch, slots).to(goals.device)
 
 
 class ClearancePenalty:

@@ -55,6 +55,14 @@ def test_training_reads_the_copy_without_maps_unless_the_obstacle_term_needs_the
     assert f"--dataset.root={tmp_path / 'ds'}" in with_maps
     head = _train_command(pe, tmp_path, monkeypatch, train_flags=["--policy.obstacle_map_loss_weight=0.5"])
     assert f"--dataset.root={tmp_path / 'ds'}" in head
+    label_offset = ["--policy.detour_loss_weight=4"]
+    assert view in _train_command(pe, tmp_path, monkeypatch, train_flags=label_offset)
+    blocked = [*label_offset, "--policy.detour_criterion=blocked_line"]
+    assert f"--dataset.root={tmp_path / 'ds'}" in _train_command(
+        pe, tmp_path, monkeypatch, train_flags=blocked
+    )
+    assert not pe.uses_elevation_maps(["--policy.detour_criterion=blocked_line"])  # weight 0: no term
+    assert not pe.uses_elevation_maps(["--policy.obstacle_loss_weight=1", "--policy.obstacle_loss_weight=0"])
 
 
 def test_train_d_tel_false_trains_only_the_geometric_policies(pe, tmp_path):

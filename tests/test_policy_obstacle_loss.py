@@ -8,7 +8,7 @@ import torch
 from limo_policy_helpers import random_batch, tiny_config
 
 from lerobot_limo.modeling_limo import LimoPolicy
-from lerobot_limo.obstacle_loss import ClearancePenalty
+from lerobot_limo.obstacle_loss import BlockedStraightLine, ClearancePenalty
 
 RES, HALF = 0.04, 4.0  # the planner's map: 200 cells of 4 cm, robot at the centre
 
@@ -126,3 +126,48 @@ def test_training_with_the_term_keeps_paths_off_the_box():
     without, with_term = _train_through_the_box(0.0), _train_through_the_box(5.0)
     assert without > 0.05, without
     assert with_term < 0.5 * without, (without, with_term)
+
+
+def test_blocked_straight_lines_are_the_goals_behind_the_box_for_the_robots_footprint():
+    blocked = BlockedStraightLine(num_waypoints=50)
+    goals = torch.tensor(
+        [
+            [4.0, 0.0, 0.0],  # straight through the box
+            [4.0, 0.5, 0.0],  # the line passes 0.25 m beside the box: the 0.52 m wide robot touches it
+            [4.0, 2.0, 0.0],  # 1 m beside it at x = 2 m
+            [0.0, 3.0, 0.0],  # to the left, nowhere near it
+            [1.0, 0.0, 0.0],  # stops 0.8 m short of it (the robot's front half reaches 1.55 m)
+        ]
+    )[None]
+    assert blocked(goals, box_map()).tolist() == [[True, True, False, False, False]]
+    assert not blocked(goals, torch.zeros(1, 200, 200)).any()
+    nan = torch.full((1, 200, 200), float("nan"))  # unknown cells are never obstacles
+    assert not blocked(goals, nan).any()
+
+
+def test_blocked_line_criterion_weighs_the_slots_where_going_straight_collides():
+    torch.manual_seed(0)
+    config = tiny_config(
+        num_slots=2,
+        dropout=0.0,
+        path_velocity_loss_weight=0.0,
+        detour_loss_weight=3.0,
+        detour_criterion="blocked_line",
+    )
+    policy = LimoPolicy(config)
+    batch = random_batch(config, batch_size=2, num_slots=2)
+    batch["observation.goal_source"] = torch.tensor([[0, 1], [0, 1]])
+    batch["observation.goal"] = torch.tensor([[[4.0, 0, 0], [0.0, 3.0, 0]], [[4.0, 0, 0], [0.0, 3.0, 0]]])
+    batch["observation.elevation"] = torch.stack([box_map()[0], torch.zeros(200, 200)])
+    with torch.no_grad():
+        paths = policy.model(batch["observation.images.front"][:, None], batch["observation.goal"])
+    per_slot = (paths - batch["action"]).square().mean(dim=(-1, -2))
+    weighted, logs = policy(batch)
+    weights = torch.tensor([[4.0, 1.0], [1.0, 1.0]])  # only frame 0 has the box, on its first goal's line
+    torch.testing.assert_close(weighted, (weights * per_slot).sum() / weights.sum())
+    assert logs["detour_slot_share"] == pytest.approx(0.25)
+    del batch["observation.elevation"]
+    with pytest.raises(ValueError, match="detour_loss_weight=3.0 needs the elevation maps"):
+        policy(batch)
+    with pytest.raises(ValueError, match="detour_criterion must be one of"):
+        tiny_config(detour_criterion="blocked")
