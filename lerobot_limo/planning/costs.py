@@ -161,6 +161,31 @@ def _correlate(maps: torch.Tensor, kernels: torch.Tensor, group: int = 4) -> tor
     return torch.cat(out)
 
 
+_INSIDE_CACHE: dict[tuple, torch.Tensor] = {}
+
+
+def _footprint_points_inside(config: PlannerConfig, h: int, w: int, device) -> torch.Tensor:
+    """``(1, Hd, H + 2R, W + 2R)``: footprint points inside an ``H x W`` map per robot cell and heading
+    (at least 1). The same for every map of a shape, so computed once per footprint, shape and device
+    (a quarter of the correlations of a one-map call, as a replanning robot makes)."""
+    key = (
+        tuple(config.footprint_x),
+        tuple(config.footprint_y),
+        config.num_headings,
+        config.map_resolution_m,
+        h,
+        w,
+        str(device),
+    )
+    inside = _INSIDE_CACHE.get(key)
+    if inside is None:
+        ones = torch.ones(1, h, w, device=device)
+        inside = _correlate(ones, footprint_kernels(config, device)).round().clamp_min(1.0)
+        _INSIDE_CACHE.clear()  # one footprint and map shape at a time in practice: keep the cache small
+        _INSIDE_CACHE[key] = inside
+    return inside
+
+
 @dataclass
 class FootprintCostMaps:
     """Footprint averages for a robot at every cell centre and heading bin.
@@ -182,11 +207,11 @@ def footprint_cost_maps(cost: torch.Tensor, config: PlannerConfig) -> FootprintC
     known = torch.nan_to_num(cost, nan=0.0)
     fatal = known >= config.fatal_cost
     bounded = torch.where(fatal, torch.zeros_like(known), known)
-    channels = [fatal.float(), torch.isnan(cost).float(), bounded, torch.ones_like(cost[:1])]
+    channels = [fatal.float(), torch.isnan(cost).float(), bounded]
     corr = _correlate(torch.cat(channels), kernels)
     n_fatal, n_unknown = corr[:m].round(), corr[m : 2 * m].round()
     bounded_sum = corr[2 * m : 3 * m].clamp_min(0.0)
-    n_inside = corr[3 * m :].round().clamp_min(1.0)  # in-map footprint points (shared by all maps)
+    n_inside = _footprint_points_inside(config, *cost.shape[1:], cost.device)
     mean_cost = (n_fatal * config.fatal_cost + bounded_sum) / n_inside
     frac_unknown = n_unknown / n_inside
     return FootprintCostMaps(values=torch.stack([mean_cost, frac_unknown], dim=-1).contiguous(), pad=r)
