@@ -198,6 +198,7 @@ LIGHT_MODULES = (
     "converters.bag_poses",
     "lerobot_limo.sim.world",
     "lerobot_limo.sim.robot",
+    "lerobot_limo.envs.recorder",  # loaded by lerobot-eval's exit hook and by scripts reading the records
     "lerobot_limo.planning.config",
     "lerobot_limo.scaleout.config",
 )

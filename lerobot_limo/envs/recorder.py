@@ -37,7 +37,6 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-from lerobot.envs.utils import NEW_ROLLOUT_OPTION, FreezeAfterEpisodeEnd
 
 from lerobot_limo.io_utils import json_default, write_json
 
@@ -47,6 +46,8 @@ logger = logging.getLogger(__name__)
 
 
 def _make_env(config):
+    from lerobot.envs.utils import FreezeAfterEpisodeEnd
+
     from lerobot_limo.envs.limo_nav import LimoNavEnv
 
     return FreezeAfterEpisodeEnd(LimoNavEnv(config))
@@ -101,6 +102,10 @@ class LimoNavRecorder(gym.vector.VectorWrapper):
         return self.env.set_attr(name, values)
 
     def reset(self, *, seed=None, options=None):
+        # LeRobot is imported where it is used: the module itself stays light (it is loaded by lerobot-eval's
+        # exit hook and by scripts that only read or write the records).
+        from lerobot.envs.utils import NEW_ROLLOUT_OPTION
+
         out = self.env.reset(seed=seed, options=options)
         if options is None or options.get(NEW_ROLLOUT_OPTION, True):
             self._rollout += 1
