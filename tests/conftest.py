@@ -33,36 +33,37 @@ def _preload_in_the_forkserver() -> None:
 _preload_in_the_forkserver()
 
 
-# The longest files first (`pytest --durations=0`, 2026-12-23, summed per file): `make test` hands whole files
-# to its xdist workers in collection order, and a long file handed out last would run alone at the end. Only
-# the order changes; a file missing from this list keeps its place after them.
+# The longest files first (`pytest -n 3 --dist loadfile --durations=0`, 2026-12-23 night, summed per file):
+# `make test` hands whole files to its xdist workers in collection order, and a long file handed out last
+# would run alone at the end. Only the order changes; a file missing from this list keeps its place after
+# them.
 LONGEST_FILES_FIRST = (
     "test_bad_input_convert.py",
     "test_ros_sim.py",
-    "test_demo.py",
-    "test_slurm_cluster.py",
     "test_scaleout_windows.py",
+    "test_slurm_cluster.py",
     "test_bad_input.py",
-    "test_env_eval_info.py",
-    "test_env_baselines.py",
-    "test_scaleout_place.py",
+    "test_demo.py",
     "test_env_limo_nav.py",
-    "test_obstacle_probe.py",  # with this session's probe dataset built end to end (about 60 s in all)
     "test_scaleout.py",
-    "test_layers.py",
-    "test_video_backend.py",
     "test_scaleout_merge.py",
+    "test_video_backend.py",
+    "test_obstacle_probe.py",
+    "test_scaleout_place.py",
+    "test_ros_node.py",
+    "test_env_difficulty.py",
+    "test_policy_train.py",
+    "test_scaleout_train.py",
+    "test_layers.py",
+    "test_synthetic.py",
     "test_label_dataset.py",
     "test_eval_cli.py",
-    "test_synthetic.py",
-    "test_env_difficulty.py",
-    "test_scaleout_train.py",
-    "test_bad_input_eval.py",
-    "test_convert_synthetic.py",
-    "test_policy_import.py",
-    "test_ros_node.py",
-    "test_convert_train.py",
+    "test_bag_fuzz.py",
+    "test_registration.py",
+    "test_env_baselines.py",
     "test_convert_speed_paths.py",
+    "test_policy_import.py",
+    "test_convert_train.py",
 )
 
 
