@@ -10,29 +10,6 @@ os.environ.setdefault("WANDB_MODE", "disabled")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def _preload_in_the_forkserver() -> None:
-    """datatrove's local executor starts its workers from a forkserver (``multiprocess``); each worker would
-    import torch, LeRobot and the converter again (seconds per worker, several workers per stage and
-    test). Loaded once in the forkserver, every worker forks with them. The workers still unpickle the
-    pipeline and run it in their own processes; a module missing here is skipped by the forkserver."""
-    import multiprocess
-
-    multiprocess.set_forkserver_preload(
-        [
-            "__main__",  # the default
-            "torch",
-            "lerobot.datasets.lerobot_dataset",
-            "lerobot_limo.pipeline.convert",
-            "lerobot_limo.scaleout.steps",
-            "lerobot_limo.scaleout.pipeline",
-            "lerobot_limo.planning.labeller",
-        ]
-    )
-
-
-_preload_in_the_forkserver()
-
-
 # The longest files first (`pytest -n 3 --dist loadfile --durations=0`, 2026-12-23 night, summed per file):
 # `make test` hands whole files to its xdist workers in collection order, and a long file handed out last
 # would run alone at the end. Only the order changes; a file missing from this list keeps its place after

@@ -226,3 +226,20 @@ def test_slurm_submits_job_arrays_in_order(tmp_path, monkeypatch, capsys):
     assert "--partition=gpu" in label_job and "--gpus=1" in label_job
     args = {p.read_text() for p in tmp_path.glob("job_*.args")}
     assert any("--dependency=afterok:" in a for a in args)  # labelling waits for the conversion
+
+
+def test_local_workers_preload_modules_that_exist(monkeypatch):
+    """The forkserver skips a preload module it cannot import without a word, so a renamed module would
+    silently cost every worker its imports again: each one must be importable."""
+    import importlib.util
+
+    import multiprocess
+
+    from lerobot_limo.scaleout.pipeline import WORKER_PRELOAD, preload_local_workers
+
+    asked = []
+    monkeypatch.setattr(multiprocess, "set_forkserver_preload", asked.append)
+    preload_local_workers()
+    assert asked == [list(WORKER_PRELOAD)]
+    missing = [m for m in WORKER_PRELOAD if m != "__main__" and importlib.util.find_spec(m) is None]
+    assert not missing, missing

@@ -417,9 +417,32 @@ def _run_local_place(cfg, layout: ShardLayout, tasks: int) -> None:
     LocalPipelineExecutor([_step(PLACE, cfg, layout)], **_executor_kwargs(cfg, layout, PLACE, tasks)).run()
 
 
+# What every local worker needs before it can unpickle and run a stage: loaded once by the forkserver
+# that datatrove's local executor forks its workers from (``multiprocess``), not once per worker and stage.
+WORKER_PRELOAD = (
+    "__main__",  # multiprocess's default
+    "torch",
+    "lerobot.datasets.lerobot_dataset",
+    "lerobot_limo.pipeline.convert",
+    "lerobot_limo.scaleout.steps",
+    "lerobot_limo.scaleout.pipeline",
+    "lerobot_limo.planning.labeller",
+)
+
+
+def preload_local_workers() -> None:
+    """Make the local executor's forkserver import `WORKER_PRELOAD` (seconds of torch and LeRobot that each
+    worker of each stage would import again). Takes effect when the forkserver starts (the first pool of
+    the process); a module missing is skipped by the forkserver."""
+    import multiprocess
+
+    multiprocess.set_forkserver_preload(list(WORKER_PRELOAD))
+
+
 def _run_local(cfg, layout: ShardLayout, missions: list[PlannedMission], tasks: int) -> None:
     from datatrove.executor.local import LocalPipelineExecutor
 
+    preload_local_workers()
     for stage in (CONVERT, LABEL)[: 2 if cfg.geometric.goals_per_frame > 0 else 1]:
         missing = missing_missions(cfg, layout, stage, missions)
         ranks = _ranks_with_work(missions, missing, tasks)
