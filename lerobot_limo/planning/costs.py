@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 
 from lerobot_limo.planning.config import PlannerConfig
-from lerobot_limo.planning.traversability import make_traversability, risk_map
+from lerobot_limo.planning.traversability import make_traversability, risk_map, square_window
 
 
 def risk_to_cost(risk: torch.Tensor, config: PlannerConfig) -> torch.Tensor:
@@ -53,9 +53,7 @@ def max_pool_known(grid: torch.Tensor, radius: int) -> torch.Tensor:
     if radius < 1:
         return grid
     unknown = torch.isnan(grid)
-    pooled = F.max_pool2d(
-        torch.nan_to_num(grid, nan=0.0).unsqueeze(1), 2 * radius + 1, stride=1, padding=radius
-    ).squeeze(1)
+    pooled = square_window(torch.nan_to_num(grid, nan=0.0), radius, torch.maximum)
     return pooled.masked_fill(unknown, float("nan"))
 
 
@@ -79,7 +77,7 @@ def obstacle_grid(
     obstacle = torch.nan_to_num(cost, nan=0.0) >= config.fatal_cost
     n = config.gdf_obstacle_buffer if dilation_cells is None else dilation_cells
     if n > 0:
-        obstacle = F.max_pool2d(obstacle.float().unsqueeze(1), 2 * n + 1, stride=1, padding=n).squeeze(1) > 0
+        obstacle = square_window(obstacle, n, torch.logical_or)
     return obstacle
 
 
@@ -90,7 +88,7 @@ def _gdf_obstacle(cost: torch.Tensor, config: PlannerConfig) -> torch.Tensor:
     wall = torch.nan_to_num(cost, nan=0.0) >= config.fatal_risk
     n = config.gdf_obstacle_buffer
     if n > 0:
-        wall = F.max_pool2d(wall.float().unsqueeze(1), 2 * n + 1, stride=1, padding=n).squeeze(1) > 0
+        wall = square_window(wall, n, torch.logical_or)
     return wall
 
 

@@ -200,7 +200,8 @@ def _window_sum(z: torch.Tensor, weights: list[float], dim: int) -> torch.Tensor
 
 def _window_extreme(z: torch.Tensor, size: int, combine) -> torch.Tensor:
     """``combine`` (torch.maximum, torch.minimum, torch.logical_or) over ``size x size`` windows of the last
-    two dims of ``z`` (valid windows: ``size - 1`` fewer entries along each), as two separable 1-D passes."""
+    two dims of ``z`` (valid windows: ``size - 1`` fewer entries along each), as two separable 1-D passes
+    (an order of magnitude faster on a CPU than max_pool2d, which has no separable path)."""
     for dim in (-2, -1):
         length = z.shape[dim] - size + 1
         out = z.narrow(dim, 0, length)
@@ -208,6 +209,14 @@ def _window_extreme(z: torch.Tensor, size: int, combine) -> torch.Tensor:
             out = combine(out, z.narrow(dim, shift, length))
         z = out
     return z
+
+
+def square_window(z: torch.Tensor, radius: int, combine) -> torch.Tensor:
+    """``combine`` (torch.maximum or torch.logical_or) over the ``(2 radius + 1)^2`` window around every cell
+    of the last two dims of ``z``, the same size as ``z``; cells off the map take no part (max_pool2d with
+    ``padding=radius``). A boolean ``z`` with torch.logical_or is a square dilation."""
+    fill = False if z.dtype == torch.bool else float("-inf")
+    return _window_extreme(F.pad(z, (radius,) * 4, value=fill), 2 * radius + 1, combine)
 
 
 class GeometricTraversability(nn.Module):
@@ -269,8 +278,7 @@ class GeometricTraversability(nn.Module):
         roughness = var.sqrt()
         hs = cfg.step_window_cells
         crop = half_max - hs
-        zs = z_pad[..., crop : z_pad.shape[-2] - crop, crop : z_pad.shape[-1] - crop]
-        zs = zs[:, 0]
+        zs = z_pad[:, 0, crop : z_pad.shape[-2] - crop, crop : z_pad.shape[-1] - crop]
         step = _window_extreme(zs, 2 * hs + 1, torch.maximum) - _window_extreme(zs, 2 * hs + 1, torch.minimum)
 
         s_slope = slope / cfg.slope_critical_rad
@@ -279,7 +287,7 @@ class GeometricTraversability(nn.Module):
         risk = cfg.slope_weight * s_slope + cfg.step_weight * s_step + cfg.roughness_weight * s_rough
         critical = (s_slope >= 1) | (s_step >= 1) | (s_rough >= 1)
         trav = torch.where(critical, torch.zeros_like(risk), 1.0 - risk.clamp(0.0, 1.0))
-        reach = _window_extreme(F.pad(unknown, (half_max,) * 4), 2 * half_max + 1, torch.logical_or)
+        reach = square_window(unknown, half_max, torch.logical_or)
         return trav.float().masked_fill(reach, float("nan"))
 
 
