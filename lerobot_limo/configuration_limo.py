@@ -172,6 +172,17 @@ class LimoConfig(PreTrainedConfig):
             elevation map (``observation.elevation``), the slots where going straight fails.
         obstacle_map_cell_m: Side of the head's grid cells: a whole number of the map's 0.04 m cells that
             divides its 4 m (0.4 m: a 10 x 20 grid).
+        num_path_hypotheses: Paths the network proposes per goal (this project's, not the paper's, which
+            predicts one). With K > 1 the head gives K paths and a score for each; training fits only the
+            best one to the label (winner takes all) and teaches the scores to pick it, and inference
+            returns the best-scored path. An L2 loss on one path averages the labels it cannot tell apart:
+            half the detours around a box go left, half go right, and their mean runs through it
+            (benchmarks/RESULTS.md, "Paper effect": the detours were half as wide as the labels'). 1
+            (default) is the paper's head and the released weights' layout.
+        hypothesis_score_loss_weight: Weight of the scores' cross-entropy against the best hypothesis, next
+            to the path loss of each supervised slot.
+        hypothesis_relaxation: Share of a slot's path loss spread over the hypotheses that did not win
+            (relaxed winner-takes-all), so that none is left untrained from a bad start. In [0, 1).
         pretrained_backbone: Hugging Face hub id or local directory of the DINOv2 weights (transformers
             format), loaded when the policy is built from scratch. Empty string: same architecture with
             random weights, nothing downloaded (tests, demos, or when weights come from a LiMo checkpoint).
@@ -224,6 +235,9 @@ class LimoConfig(PreTrainedConfig):
     detour_loss_weight: float = 0.0
     detour_threshold_m: float = 0.3
     detour_criterion: str = "label_offset"
+    num_path_hypotheses: int = 1
+    hypothesis_score_loss_weight: float = 0.1
+    hypothesis_relaxation: float = 0.05
 
     # Backbone (DINOv2 through transformers).
     pretrained_backbone: str = "facebook/dinov2-small"
@@ -307,6 +321,16 @@ class LimoConfig(PreTrainedConfig):
             raise ValueError(
                 f"detour_criterion must be one of {DETOUR_CRITERIA}, got {self.detour_criterion!r}"
             )
+        if self.num_path_hypotheses < 1:
+            raise ValueError(
+                f"num_path_hypotheses must be >= 1 (1: the paper's single path), got {self.num_path_hypotheses}"
+            )
+        if not self.hypothesis_score_loss_weight >= 0:
+            raise ValueError(
+                f"hypothesis_score_loss_weight must be >= 0, got {self.hypothesis_score_loss_weight}"
+            )
+        if not 0.0 <= self.hypothesis_relaxation < 1.0:
+            raise ValueError(f"hypothesis_relaxation must be in [0, 1), got {self.hypothesis_relaxation}")
         if self.num_waypoints < 1:
             raise ValueError(f"num_waypoints must be >= 1, got {self.num_waypoints}")
         if self.backbone_hidden_size % self.backbone_num_heads:

@@ -237,7 +237,10 @@ class LimoNet(nn.Module):
         self.decoder = WaypointDecoder(
             config.n_decoder_layers, dim, config.n_heads, config.dim_feedforward, config.dropout
         )
-        self.out_proj = nn.Linear(dim, 3)
+        self.num_hypotheses = config.num_path_hypotheses
+        # K = 1 keeps the reference layout (one Linear(D, 3)); K > 1: K paths per query and a score each.
+        self.out_proj = nn.Linear(dim, 3 * self.num_hypotheses)
+        self.hypothesis_score = nn.Linear(dim, self.num_hypotheses) if self.num_hypotheses > 1 else None
         self.obstacle_head = (
             ObstacleMapHead(dim, config.n_heads, config.obstacle_map_grid[:2])
             if config.obstacle_map_loss_weight > 0
@@ -276,16 +279,27 @@ class LimoNet(nn.Module):
             tokens = tokens + self.view_embed.weight[:views, None, :]
         return tokens.flatten(1, 2)
 
-    def decode(self, memory: Tensor, goals: Tensor) -> Tensor:
-        """Memory (B, N, D) of each frame + its goals (B, G, 3) -> paths (B, G, T, 3)."""
+    def decode_hypotheses(self, memory: Tensor, goals: Tensor) -> tuple[Tensor, Tensor | None]:
+        """Memory (B, N, D) of each frame + its goals (B, G, 3) -> every hypothesis' path (B, G, K, T, 3)
+        and their scores (B, G, K) (logits; None with one hypothesis)."""
         queries = self.time_embed.weight[None, None] + self.goal_proj(goals)[:, :, None]
-        features = self.decoder(queries, self.decoder.project_memory(memory))
-        paths = self.out_proj(features)
+        features = self.decoder(queries, self.decoder.project_memory(memory))  # (B, G, T, D)
+        paths = self.out_proj(features).unflatten(-1, (self.num_hypotheses, 3)).transpose(-3, -2)
         if self.prior_max_length_m is not None:  # LimoConfig.path_prior: the head gives the offset
-            paths = paths + straight_line_path(goals, self.num_waypoints, self.prior_max_length_m).to(
-                paths.dtype
-            )
-        return paths
+            prior = straight_line_path(goals, self.num_waypoints, self.prior_max_length_m)
+            paths = paths + prior[:, :, None].to(paths.dtype)
+        # A path's score reads all of its waypoint features: the mean over the path.
+        scores = None if self.hypothesis_score is None else self.hypothesis_score(features.mean(dim=-2))
+        return paths, scores
+
+    def decode(self, memory: Tensor, goals: Tensor) -> Tensor:
+        """Memory (B, N, D) of each frame + its goals (B, G, 3) -> paths (B, G, T, 3): the best-scored
+        hypothesis with several."""
+        paths, scores = self.decode_hypotheses(memory, goals)
+        if scores is None:
+            return paths[:, :, 0]
+        best = scores.argmax(dim=-1)[..., None, None, None].expand(-1, -1, 1, *paths.shape[-2:])
+        return paths.gather(2, best)[:, :, 0]
 
     def forward(self, images: Tensor, goals: Tensor) -> Tensor:
         return self.decode(self.encode(images), goals)
@@ -512,6 +526,21 @@ class LimoPolicy(PreTrainedPolicy):
         offset = lateral_offsets(targets, goals).abs().amax(dim=-1)
         return (offset > self.config.detour_threshold_m).to(targets.dtype)
 
+    def _winner_takes_all(self, fit_loss: Tensor, scores: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Per slot (B, S) from every hypothesis' fit to its label (B, S, K) and their scores (B, S, K): the
+        slot loss (the best hypothesis' fit, ``hypothesis_relaxation`` of it spread over the others, plus
+        the weighted score cross-entropy), the score cross-entropy alone and the best hypothesis' index."""
+        num_hypotheses = fit_loss.shape[-1]
+        best = fit_loss.detach().argmin(dim=-1)
+        winner = nn.functional.one_hot(best, num_hypotheses).to(fit_loss.dtype)
+        relax = self.config.hypothesis_relaxation
+        share = winner * (1 - relax) + (1 - winner) * (relax / (num_hypotheses - 1))
+        score_loss = nn.functional.cross_entropy(
+            scores.flatten(0, 1).float(), best.flatten(), reduction="none"
+        ).view_as(best)
+        slot_loss = (fit_loss * share).sum(dim=-1) + self.config.hypothesis_score_loss_weight * score_loss
+        return slot_loss, score_loss, best
+
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """L2 loss over the goal slots whose source is in ``train_goal_sources``; empty slots never count.
 
@@ -546,14 +575,26 @@ class LimoPolicy(PreTrainedPolicy):
         targets = torch.where(selected[..., None, None], targets, 0.0)
 
         memory = self.model.encode(self._stack_images(batch))
-        paths = self.model.decode(memory, goals)
-        waypoint_loss = (paths - targets).square().mean(dim=(-1, -2))
-        slot_loss = waypoint_loss
+        hypotheses, scores = self.model.decode_hypotheses(memory, goals)  # (B, S, K, T, 3), (B, S, K)
+        labels = targets[:, :, None]
+        waypoint_loss = (hypotheses - labels).square().mean(dim=(-1, -2))  # (B, S, K)
+        fit_loss = waypoint_loss
         weight = self.config.path_velocity_loss_weight
-        if weight > 0 and paths.shape[-2] > 1:
-            step_error = torch.diff(paths, dim=-2) - torch.diff(targets, dim=-2)
+        if weight > 0 and hypotheses.shape[-2] > 1:
+            step_error = torch.diff(hypotheses, dim=-2) - torch.diff(labels, dim=-2)
             velocity_loss = step_error.square().mean(dim=(-1, -2))
-            slot_loss = waypoint_loss + weight * velocity_loss
+            fit_loss = waypoint_loss + weight * velocity_loss
+        if scores is None:
+            best = torch.zeros(fit_loss.shape[:2], dtype=torch.long, device=fit_loss.device)
+            slot_loss = fit_loss[..., 0]
+        else:
+            slot_loss, score_loss, best = self._winner_takes_all(fit_loss, scores)
+        # The logged terms and the map terms are those of the hypothesis fitted to the label.
+        paths = hypotheses.gather(2, best[..., None, None, None].expand(-1, -1, 1, *hypotheses.shape[-2:]))
+        paths = paths[:, :, 0]
+        waypoint_loss = waypoint_loss.gather(2, best[..., None])[..., 0]
+        if weight > 0 and hypotheses.shape[-2] > 1:
+            velocity_loss = velocity_loss.gather(2, best[..., None])[..., 0]
         if self.config.obstacle_loss_weight > 0:
             obstacle_loss = self._clearance_penalty(batch)(paths, batch[ELEVATION_KEY], batch.get("index"))
             slot_loss = slot_loss + self.config.obstacle_loss_weight * obstacle_loss
@@ -595,6 +636,12 @@ class LimoPolicy(PreTrainedPolicy):
                 logs["loss_obstacle"] = obstacle_loss[selected].mean().item() if any_selected else 0.0
             if self.model.obstacle_head is not None:
                 logs["loss_obstacle_map"] = map_loss.mean().item()
+            if scores is not None:
+                logs["loss_hypothesis_score"] = score_loss[selected].mean().item() if any_selected else 0.0
+                picked = scores.argmax(dim=-1) == best
+                logs["hypothesis_pick_accuracy"] = (
+                    picked[selected].float().mean().item() if any_selected else 0.0
+                )
             if self.config.detour_loss_weight > 0:
                 logs["detour_slot_share"] = detours[selected].mean().item() if any_selected else 0.0
             final_error = (paths[..., -1, :2] - targets[..., -1, :2]).norm(dim=-1)
