@@ -546,7 +546,10 @@ class LimoPolicy(PreTrainedPolicy):
 
         Per slot: the mean squared waypoint error (paper III-D) plus ``path_velocity_loss_weight`` times the
         mean squared error of the waypoint-to-waypoint steps (see `LimoConfig`). With
-        ``train_geometric_goals_per_frame`` only the first K geometric slots of a frame count.
+        ``train_geometric_goals_per_frame`` only the first K geometric slots of a frame count. With
+        ``num_path_hypotheses`` > 1 that is each hypothesis' fit, and a slot's loss is the winner's
+        (``_winner_takes_all``); the logged path terms are the winner's, plus the scores' cross-entropy
+        (``loss_hypothesis_score``) and how often the best-scored hypothesis is the winner.
 
         Returns the loss (scalar, or per frame (B,) with reduction="none") and logged floats: the waypoint
         L2 of each selected source the slot layout can hold (``loss_<source>``, 0 when the batch has none),

@@ -81,10 +81,10 @@ def test_training_loss_is_the_best_hypothesis_fit_plus_the_score_cross_entropy()
     assert policy.model.hypothesis_score.weight.grad.abs().sum() > 0
 
 
-def _train_on_two_detours(num_path_hypotheses: int, steps: int = 150) -> torch.Tensor:
+def _train_on_two_detours(num_path_hypotheses: int, steps: int = 100, seed: int = 0) -> torch.Tensor:
     """The same image and goal, labelled half the time with a detour to the left and half to the right
     (as two planners would go around a box ahead); returns the trained policy's path."""
-    torch.manual_seed(0)
+    torch.manual_seed(seed)
     config = tiny_config(
         num_slots=1,
         num_path_hypotheses=num_path_hypotheses,
