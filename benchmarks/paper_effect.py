@@ -95,6 +95,9 @@ class PaperEffectConfig:
         eval_frame_stride: evaluate every n-th held-out frame.
         eval_blind: also score every trained policy with its camera images replaced by one uniform colour
             (the batch's mean): what is left of its score is what it gets from the goal alone, without seeing.
+        eval_hypotheses: for a policy trained with ``--policy.num_path_hypotheses`` > 1, also score each of
+            its hypotheses alone and the best of them per goal (an oracle that knows the ground truth): is
+            a good path among the hypotheses, and does the score pick it?
         eval_label_budgets: also score the held-out frames' goals replanned on each frame's own (recorded)
             elevation map, as the labeller plans, at other MPPI budgets: ``['512x15']`` is the released
             planner (population x iterations). What labels at that budget would be worth, i.e. the ceiling
@@ -138,6 +141,7 @@ class PaperEffectConfig:
     train_d_tel: bool = True
     eval_frame_stride: int = 1
     eval_blind: bool = False
+    eval_hypotheses: bool = False
     eval_label_budgets: list[str] = field(default_factory=list)
     closed_loop_episodes: int = 20
     closed_loop_planner_episodes: int = 10
@@ -513,6 +517,61 @@ class ShapeRecorder:
         return {k: torch.cat(v).numpy() for k, v in self.stats.items()}
 
 
+class _OneHypothesis:
+    """A LiMo policy seen through one of its path hypotheses (``eval_hypotheses``): what PolicyPredictor
+    needs of a policy, with ``predict_goal_set`` returning hypothesis ``index`` instead of the best-scored."""
+
+    def __init__(self, policy, index: int):
+        self.policy, self.index, self.config = policy, index, policy.config
+
+    def eval(self):
+        self.policy.eval()
+        return self
+
+    @torch.no_grad()
+    def predict_goal_set(self, batch):
+        goals = batch["observation.goal"]
+        goals = goals[:, None] if goals.dim() == 2 else goals
+        memory = self.policy.model.encode(self.policy._stack_images(batch))
+        return self.policy.model.decode_hypotheses(memory, goals)[0][:, :, self.index].float()
+
+
+def hypothesis_methods(checkpoint: str, device: str, name: str, label: str) -> list:
+    """One Method per path hypothesis of a LiMo checkpoint (none with one hypothesis)."""
+    from lerobot_limo.evaluation import Method
+    from lerobot_limo.evaluation.methods import PolicyPredictor, load_policy
+
+    policy, pre, post = load_policy(checkpoint, device)
+    return [
+        Method(
+            f"{name}_hyp{h}",
+            PolicyPredictor(_OneHypothesis(policy, h), pre, post),
+            f"{label}, hypothesis {h}",
+        )
+        for h in range(policy.config.num_path_hypotheses if policy.config.num_path_hypotheses > 1 else 0)
+    ]
+
+
+def best_hypothesis_scores(scores: list, chosen: np.ndarray) -> dict:
+    """Per goal the hypothesis with the highest SPL (one that does not collide first among equals), scored
+    over the ``chosen`` goals: what a perfect pick among the hypotheses would get, in percent."""
+    spl = np.stack([s.spl for s in scores]).astype(np.float64)
+    collided = np.stack([s.collided for s in scores])
+    pick = np.argmax(2 * spl + ~collided, axis=0)  # SPL is in [0, 1]: it decides first
+    take = np.arange(spl.shape[1])
+    n = int(chosen.sum())
+
+    def pct(values):
+        return 100.0 * float(np.asarray(values, dtype=np.float64)[chosen].sum()) / max(n, 1)
+
+    return {
+        "collision": pct(collided[pick, take]),
+        "success": pct(np.stack([s.success for s in scores])[pick, take]),
+        "spl": pct(spl[pick, take]),
+        "n": n,
+    }
+
+
 class BlindPredictor:
     """A method's paths with every camera image replaced by its batch's mean colour (the ``eval_blind``
     probe): the same goals, nothing to see."""
@@ -577,7 +636,7 @@ def evaluate(
     ds = LeRobotDataset(REPO_ID, root=dataset["root"], video_backend=video_backend())
     meta = json.loads((Path(dataset["root"]) / "meta" / "limo.json").read_text())
     gt = {m["name"]: m["ground_truth"] for m in synth["missions"]}
-    methods, recorders = [], {}
+    methods, recorders, hypotheses = [], {}, {}
     for k, entry in sorted(trained.items()):
         base = policy_method(
             entry["checkpoint"], cfg.device, name=policy_name(k, cfg), label=policy_label(k, cfg)
@@ -586,6 +645,10 @@ def evaluate(
         if cfg.eval_blind:
             blind = Method(f"{base.name}_blind", BlindPredictor(base.predict), f"{base.label}, blind")
             methods.append(blind)
+        if cfg.eval_hypotheses:
+            found = hypothesis_methods(entry["checkpoint"], cfg.device, base.name, base.label)
+            hypotheses[base.name] = [m.name for m in found]
+            methods += found
     for base in resolve_methods(["straight_line", "recorded", "labels", "planner"], None, cfg.device, 5.0):
         methods.append(base)
     for population, iterations in cfg.label_budgets:
@@ -639,6 +702,14 @@ def evaluate(
                 "jitter_cm": 100 * float(np.mean(shape["jitter_m"][chosen])),
                 "heading_error_rad": float(np.mean(shape["heading_error_rad"][chosen])),
             } | detours
+        for name, members in hypotheses.items():
+            if members and name in entry["methods"]:
+                chosen = in_set & rec.kept & rec.scores[members[0]].scored
+                best = best_hypothesis_scores([rec.scores[m] for m in members], chosen)
+                entry["methods"][f"{name}_hyp_best"] = best
+                out["labels"][f"{name}_hyp_best"] = (
+                    f"{out['labels'][name]}, best hypothesis per goal (oracle)"
+                )
         out["goal_sets"][key] = entry
     (folder / "eval.json").write_text(json.dumps(out, indent=2))
     return out
@@ -851,6 +922,23 @@ def format_report(cfg: PaperEffectConfig, report: dict) -> str:
                 f"| {labels.get(method, method)} | {stats['detour_goals']['mean']:.0f} | "
                 f"{_cell(stats, 'detour_same_side_pct')} | {_cell(stats, 'detour_offset_ratio', 2)} |"
             )
+    hypothesis_rows = []
+    for m in order:
+        if f"{m}_hyp_best" in agg.get("d_aug", {}):
+            alone = [k for k in agg["d_aug"] if re.fullmatch(rf"{re.escape(m)}_hyp\d+", k)]
+            hypothesis_rows += [m, *sorted(alone, key=lambda k: int(k.rsplit("hyp", 1)[1])), f"{m}_hyp_best"]
+    if hypothesis_rows:
+        lines += [
+            "",
+            "## Path hypotheses (D_AUG goals): the best-scored path, each hypothesis alone, the best per goal",
+            "",
+            "| method | Col | Succ | SPL |",
+            "|---|---|---|---|",
+        ]
+        for method in hypothesis_rows:
+            stats = agg["d_aug"][method]
+            cells = [_cell(stats, m) for m in ("collision", "success", "spl")]
+            lines.append(f"| {labels.get(method, method)} | " + " | ".join(cells) + " |")
     closed = report.get("closed_loop") or {}
     if closed:
         lines += [
@@ -955,6 +1043,8 @@ def run_seed(cfg: PaperEffectConfig, seed: int, bar) -> tuple[dict, dict]:
     }
     if cfg.eval_blind:  # only when set: earlier runs' evaluations stay valid
         eval_settings["blind"] = True
+    if cfg.eval_hypotheses:
+        eval_settings["hypotheses"] = True
     if cfg.eval_label_budgets:
         eval_settings["label_budgets"] = list(cfg.eval_label_budgets)
     s_eval = Stage(base / "eval", eval_settings)

@@ -295,3 +295,44 @@ def test_detours_score_the_side_and_depth_where_the_label_leaves_the_line(pe):
     assert stats["detour_same_side_pct"] == pytest.approx(200 / 3)
     assert stats["detour_offset_ratio"] == pytest.approx(0.5)
     assert pe.detour_stats(offset, label, np.zeros(5, bool)) == {}  # nothing to detour around: no entry
+
+
+def test_each_hypothesis_is_scored_alone_and_the_best_per_goal(pe, tmp_path):
+    """--eval_hypotheses: one method per path hypothesis of the checkpoint, predicting exactly that
+    hypothesis, and the per-goal best of them (highest SPL, a collision-free one first among equals)."""
+    from types import SimpleNamespace
+
+    import numpy as np
+    from limo_policy_helpers import save_tiny_checkpoint
+
+    from lerobot_limo.evaluation.core import GoalScores
+    from lerobot_limo.evaluation.methods import load_policy
+
+    folder = save_tiny_checkpoint(tmp_path / "ckpt", num_path_hypotheses=3, path_prior="straight_line")
+    methods = pe.hypothesis_methods(str(folder), "cpu", "limo_d_aug", "LiMo")
+    assert [m.name for m in methods] == ["limo_d_aug_hyp0", "limo_d_aug_hyp1", "limo_d_aug_hyp2"]
+    policy, _, _ = load_policy(str(folder))
+    gen = torch.Generator().manual_seed(0)
+    batch = SimpleNamespace(
+        images={"observation.images.front": torch.rand(2, 3, *policy.config.image_size, generator=gen)},
+        goals=torch.randn(2, 4, 3, generator=gen) * 3,
+    )
+    with torch.no_grad():
+        memory = policy.model.encode(batch.images["observation.images.front"][:, None])
+        every, _ = policy.model.decode_hypotheses(memory, batch.goals)
+    for h, method in enumerate(methods):
+        torch.testing.assert_close(method(batch), every[:, :, h])
+    assert pe.hypothesis_methods(str(save_tiny_checkpoint(tmp_path / "one")), "cpu", "p", "P") == []
+
+    def scores(spl, collided):
+        spl, collided = np.asarray(spl, dtype=float), np.asarray(collided, dtype=bool)
+        ones = np.ones_like(collided)
+        return GoalScores(ones, collided, spl > 0, spl > 0, spl, spl, spl)
+
+    # Goal 0: hypothesis 1 arrives best; goal 1: none arrives, hypothesis 0 at least does not collide;
+    # goal 2: not among the chosen goals.
+    best = pe.best_hypothesis_scores(
+        [scores([0.5, 0.0, 1.0], [False, False, False]), scores([0.9, 0.0, 0.0], [False, True, True])],
+        chosen=np.array([True, True, False]),
+    )
+    assert best == {"collision": 0.0, "success": 50.0, "spl": 45.0, "n": 2}
