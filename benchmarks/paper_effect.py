@@ -375,9 +375,15 @@ MAP_TERMS = ("--policy.obstacle_loss_weight", "--policy.obstacle_map_loss_weight
 def uses_elevation_maps(train_flags: list[str]) -> bool:
     """Whether lerobot-train needs the elevation maps in its batches: ``--policy.obstacle_loss_weight`` or
     ``--policy.obstacle_map_loss_weight`` > 0, or ``--policy.detour_loss_weight`` > 0 with
-    ``--policy.detour_criterion=blocked_line`` (the last of repeated flags wins, as in draccus)."""
+    ``--policy.detour_criterion=blocked_line``, or ``--policy.hypothesis_score_target=collision_free`` with
+    several ``--policy.num_path_hypotheses`` (the last of repeated flags wins, as in draccus)."""
     flags = dict(flag.partition("=")[::2] for flag in train_flags)
     if any(float(flags.get(name, 0)) > 0 for name in MAP_TERMS):
+        return True
+    if (
+        int(flags.get("--policy.num_path_hypotheses", 1)) > 1
+        and flags.get("--policy.hypothesis_score_target") == "collision_free"
+    ):
         return True
     return (
         float(flags.get("--policy.detour_loss_weight", 0)) > 0

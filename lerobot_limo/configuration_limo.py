@@ -26,6 +26,7 @@ CAMERA_LAYOUTS = (("front",), ("front", "left", "right"))
 IMAGE_NORMALIZATIONS = ("none", "imagenet")
 PATH_PRIORS = ("none", "straight_line")
 DETOUR_CRITERIA = ("label_offset", "blocked_line")
+HYPOTHESIS_SCORE_TARGETS = ("label", "collision_free")
 ELEVATION_CELL_M = 0.04  # the robot-centric map's cells (lerobot_limo.gridmap)
 
 
@@ -181,6 +182,11 @@ class LimoConfig(PreTrainedConfig):
             (default) is the paper's head and the released weights' layout.
         hypothesis_score_loss_weight: Weight of the scores' cross-entropy against the best hypothesis, next
             to the path loss of each supervised slot.
+        hypothesis_score_target: Which hypothesis the scores learn to pick. "label": the one fitted to the
+            label (the winner). "collision_free": the best-fitting among those whose path keeps the robot's
+            footprint off the obstacle cells of the frame's elevation map (``observation.elevation``, the
+            evaluation's collision test; where all collide, the winner): the paths still learn from the
+            label, the pick learns to avoid boxes. Needs the maps in the training batches.
         hypothesis_relaxation: Share of a slot's path loss spread over the hypotheses that did not win
             (relaxed winner-takes-all), so that none is left untrained from a bad start. In [0, 1).
         pretrained_backbone: Hugging Face hub id or local directory of the DINOv2 weights (transformers
@@ -237,6 +243,7 @@ class LimoConfig(PreTrainedConfig):
     detour_criterion: str = "label_offset"
     num_path_hypotheses: int = 1
     hypothesis_score_loss_weight: float = 0.1
+    hypothesis_score_target: str = "label"
     hypothesis_relaxation: float = 0.05
 
     # Backbone (DINOv2 through transformers).
@@ -328,6 +335,11 @@ class LimoConfig(PreTrainedConfig):
         if not self.hypothesis_score_loss_weight >= 0:
             raise ValueError(
                 f"hypothesis_score_loss_weight must be >= 0, got {self.hypothesis_score_loss_weight}"
+            )
+        if self.hypothesis_score_target not in HYPOTHESIS_SCORE_TARGETS:
+            raise ValueError(
+                f"hypothesis_score_target must be one of {HYPOTHESIS_SCORE_TARGETS}, got "
+                f"{self.hypothesis_score_target!r}"
             )
         if not 0.0 <= self.hypothesis_relaxation < 1.0:
             raise ValueError(f"hypothesis_relaxation must be in [0, 1), got {self.hypothesis_relaxation}")

@@ -526,17 +526,27 @@ class LimoPolicy(PreTrainedPolicy):
         offset = lateral_offsets(targets, goals).abs().amax(dim=-1)
         return (offset > self.config.detour_threshold_m).to(targets.dtype)
 
-    def _winner_takes_all(self, fit_loss: Tensor, scores: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def _path_collisions(self, batch: dict[str, Tensor]):
+        """The collision test of ``hypothesis_score_target="collision_free"``."""
+        from lerobot_limo.obstacle_loss import PathCollisions
+
+        return self._map_term(batch, "hypothesis_score_target", "_collision_test", PathCollisions)
+
+    def _winner_takes_all(
+        self, fit_loss: Tensor, scores: Tensor, pick: Tensor | None = None
+    ) -> tuple[Tensor, Tensor, Tensor]:
         """Per slot (B, S) from every hypothesis' fit to its label (B, S, K) and their scores (B, S, K): the
         slot loss (the best hypothesis' fit, ``hypothesis_relaxation`` of it spread over the others, plus
-        the weighted score cross-entropy), the score cross-entropy alone and the best hypothesis' index."""
+        the weighted score cross-entropy towards ``pick``, by default that best one), the score
+        cross-entropy alone and the best hypothesis' index."""
         num_hypotheses = fit_loss.shape[-1]
         best = fit_loss.detach().argmin(dim=-1)
+        pick = best if pick is None else pick
         winner = nn.functional.one_hot(best, num_hypotheses).to(fit_loss.dtype)
         relax = self.config.hypothesis_relaxation
         share = winner * (1 - relax) + (1 - winner) * (relax / (num_hypotheses - 1))
         score_loss = nn.functional.cross_entropy(
-            scores.flatten(0, 1).float(), best.flatten(), reduction="none"
+            scores.flatten(0, 1).float(), pick.flatten(), reduction="none"
         ).view_as(best)
         slot_loss = (fit_loss * share).sum(dim=-1) + self.config.hypothesis_score_loss_weight * score_loss
         return slot_loss, score_loss, best
@@ -549,7 +559,8 @@ class LimoPolicy(PreTrainedPolicy):
         ``train_geometric_goals_per_frame`` only the first K geometric slots of a frame count. With
         ``num_path_hypotheses`` > 1 that is each hypothesis' fit, and a slot's loss is the winner's
         (``_winner_takes_all``); the logged path terms are the winner's, plus the scores' cross-entropy
-        (``loss_hypothesis_score``) and how often the best-scored hypothesis is the winner.
+        (``loss_hypothesis_score``), how often the best-scored hypothesis is the one they learn to pick
+        and, with ``hypothesis_score_target="collision_free"``, the share of hypotheses that collide.
 
         Returns the loss (scalar, or per frame (B,) with reduction="none") and logged floats: the waypoint
         L2 of each selected source the slot layout can hold (``loss_<source>``, 0 when the batch has none),
@@ -591,7 +602,13 @@ class LimoPolicy(PreTrainedPolicy):
             best = torch.zeros(fit_loss.shape[:2], dtype=torch.long, device=fit_loss.device)
             slot_loss = fit_loss[..., 0]
         else:
-            slot_loss, score_loss, best = self._winner_takes_all(fit_loss, scores)
+            pick = None
+            if self.config.hypothesis_score_target == "collision_free":
+                collides = self._path_collisions(batch)(hypotheses, batch[ELEVATION_KEY], batch.get("index"))
+                # The best fit among the collision-free hypotheses; where all collide, the best fit.
+                pick = (fit_loss.detach() + 1e6 * collides.to(fit_loss.dtype)).argmin(dim=-1)
+            slot_loss, score_loss, best = self._winner_takes_all(fit_loss, scores, pick)
+            pick = best if pick is None else pick
         # The logged terms and the map terms are those of the hypothesis fitted to the label.
         paths = hypotheses.gather(2, best[..., None, None, None].expand(-1, -1, 1, *hypotheses.shape[-2:]))
         paths = paths[:, :, 0]
@@ -641,10 +658,13 @@ class LimoPolicy(PreTrainedPolicy):
                 logs["loss_obstacle_map"] = map_loss.mean().item()
             if scores is not None:
                 logs["loss_hypothesis_score"] = score_loss[selected].mean().item() if any_selected else 0.0
-                picked = scores.argmax(dim=-1) == best
+                picked = scores.argmax(dim=-1) == pick
                 logs["hypothesis_pick_accuracy"] = (
                     picked[selected].float().mean().item() if any_selected else 0.0
                 )
+                if self.config.hypothesis_score_target == "collision_free":
+                    share = collides[selected].float().mean().item() if any_selected else 0.0
+                    logs["hypothesis_collision_share"] = share
             if self.config.detour_loss_weight > 0:
                 logs["detour_slot_share"] = detours[selected].mean().item() if any_selected else 0.0
             final_error = (paths[..., -1, :2] - targets[..., -1, :2]).norm(dim=-1)

@@ -118,10 +118,40 @@ class ObstacleMapTarget:
         return self._cache(elevation, keys)
 
 
+class PathCollisions:
+    """``(paths (B, ..., T, 3), elevation (B, H, W), keys (B,) | None) -> (B, ...)`` bool: True where a path
+    puts the robot's footprint on an obstacle cell of its frame's map, with the evaluation's footprint test
+    (`metrics.footprint_collision_mask`); the per-frame obstacle cells are cached by ``keys``."""
+
+    def __init__(self, max_cached_frames: int = 8192, config: PlannerConfig | None = None):
+        from lerobot_limo.metrics import footprint_points
+
+        self.config = config or PlannerConfig()
+        self._footprint = footprint_points(
+            self.config.footprint_x, self.config.footprint_y, self.config.map_resolution_m
+        )
+        self._cache = _FrameCache(_ObstacleCells(self.config), max_cached_frames, torch.bool)
+
+    def __call__(self, paths: torch.Tensor, elevation: torch.Tensor, keys: torch.Tensor | None = None):
+        from lerobot_limo.metrics import footprint_collision_mask
+
+        batch, per_frame = paths.shape[0], paths.shape[1:-2]
+        if elevation.shape[0] != batch or elevation.dim() != 3:
+            raise ValueError(f"elevation must be (B={batch}, H, W), got {tuple(elevation.shape)}")
+        obstacle = self._cache(elevation, keys).bool()
+        flat = paths.detach().float().cpu().reshape(batch, -1, *paths.shape[-2:])  # (B, P, T, 3)
+        count = flat.shape[1]
+        per_path = obstacle[:, None].expand(-1, count, -1, -1).reshape(batch * count, *obstacle.shape[1:])
+        collided = footprint_collision_mask(
+            flat.flatten(0, 1), per_path, self.config.map_resolution_m, self._footprint
+        )
+        return collided.reshape(batch, *per_frame).to(paths.device)
+
+
 class BlockedStraightLine:
     """``(goals (B, S, 3), elevation (B, H, W), keys (B,) | None) -> (B, S)`` bool: True where the straight
-    path to the goal (`se2.straight_line_path`, at most ``max_length_m``) collides on the frame's map, with
-    the evaluation's footprint test (`metrics.footprint_collision_mask`)."""
+    path to the goal (`se2.straight_line_path`, at most ``max_length_m``) collides on the frame's map
+    (`PathCollisions`)."""
 
     def __init__(
         self,
@@ -130,32 +160,14 @@ class BlockedStraightLine:
         max_cached_frames: int = 8192,
         config: PlannerConfig | None = None,
     ):
-        from lerobot_limo.metrics import footprint_points
-
         self.num_waypoints, self.max_length_m = num_waypoints, max_length_m
-        self.config = config or PlannerConfig()
-        self._footprint = footprint_points(
-            self.config.footprint_x, self.config.footprint_y, self.config.map_resolution_m
-        )
-        self._cache = _FrameCache(_ObstacleCells(self.config), max_cached_frames, torch.bool)
+        self._collisions = PathCollisions(max_cached_frames, config)
 
     def __call__(self, goals: torch.Tensor, elevation: torch.Tensor, keys: torch.Tensor | None = None):
-        from lerobot_limo.metrics import footprint_collision_mask
         from lerobot_limo.se2 import straight_line_path
 
-        batch, slots = goals.shape[:2]
-        if elevation.shape[0] != batch or elevation.dim() != 3:
-            raise ValueError(f"elevation must be (B={batch}, H, W), got {tuple(elevation.shape)}")
-        obstacle = self._cache(elevation, keys).bool()
         lines = straight_line_path(goals.detach().float().cpu(), self.num_waypoints, self.max_length_m)
-        per_slot = obstacle[:, None].expand(-1, slots, -1, -1).reshape(batch * slots, *obstacle.shape[1:])
-        blocked = footprint_collision_mask(
-            lines.reshape(batch * slots, self.num_waypoints, 3),
-            per_slot,
-            self.config.map_resolution_m,
-            self._footprint,
-        )
-        return blocked.reshape(batch, slots).to(goals.device)
+        return self._collisions(lines, elevation, keys).to(goals.device)
 
 
 class ClearancePenalty:

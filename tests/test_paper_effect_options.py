@@ -63,6 +63,10 @@ def test_training_reads_the_copy_without_maps_unless_the_obstacle_term_needs_the
     )
     assert not pe.uses_elevation_maps(["--policy.detour_criterion=blocked_line"])  # weight 0: no term
     assert not pe.uses_elevation_maps(["--policy.obstacle_loss_weight=1", "--policy.obstacle_loss_weight=0"])
+    pick = ["--policy.num_path_hypotheses=3", "--policy.hypothesis_score_target=collision_free"]
+    assert pe.uses_elevation_maps(pick)
+    assert not pe.uses_elevation_maps(pick[:1])  # the pick learns from the label: no maps
+    assert not pe.uses_elevation_maps([*pick, "--policy.num_path_hypotheses=1"])  # one path: nothing to pick
 
 
 def test_train_d_tel_false_trains_only_the_geometric_policies(pe, tmp_path):

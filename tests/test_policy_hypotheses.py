@@ -136,8 +136,52 @@ def test_saved_policy_and_onnx_export_keep_the_hypotheses(tmp_path):
         ({"num_path_hypotheses": 0}, "num_path_hypotheses"),
         ({"hypothesis_score_loss_weight": -0.1}, "hypothesis_score_loss_weight"),
         ({"hypothesis_relaxation": 1.0}, "hypothesis_relaxation"),
+        ({"hypothesis_score_target": "oracle"}, "hypothesis_score_target"),
     ],
 )
 def test_bad_hypothesis_settings_are_refused(overrides, message):
     with pytest.raises(ValueError, match=message):
         tiny_config(**overrides)
+
+
+def _box_map(batch: int) -> torch.Tensor:
+    """Flat maps with a 0.6 m high box 0.8 m wide centred 2 m ahead (cells of 4 cm, robot at the centre)."""
+    elevation = torch.zeros(batch, 200, 200)
+    elevation[:, 145:155, 90:110] = 0.6
+    return elevation
+
+
+def test_collision_free_target_teaches_the_pick_to_avoid_the_box():
+    """hypothesis_score_target=collision_free: the scores learn the best-fitting hypothesis among those whose
+    footprint stays off the frame's obstacle cells; the paths still fit the label."""
+    from lerobot_limo.obstacle_loss import PathCollisions
+
+    policy = _policy(
+        num_slots=2, num_path_hypotheses=3, path_prior="straight_line", hypothesis_score_target="collision_free"
+    ).eval()
+    batch = random_batch(policy.config, 2, 2, seed=3)
+    batch["observation.goal"] = torch.tensor([[[4.0, 0.0, 0.0], [4.0, 1.5, 0.0]]]).expand(2, -1, -1).clone()
+    batch["action"] = torch.zeros(2, 2, 50, 3)
+    batch["action"][..., 0] = torch.linspace(0.08, 4.0, 50)  # labels straight through the box
+    batch["observation.elevation"] = _box_map(2)
+    with torch.no_grad():  # hypothesis 0 runs through the box, 1 and 2 pass it 1.5 and 3 m to the left
+        policy.model.out_proj.weight.zero_()
+        policy.model.out_proj.bias.copy_(torch.tensor([0.0, 0.0, 0.0, 0.0, 1.5, 0.0, 0.0, 3.0, 0.0]))
+    loss, logs = policy.forward(batch)
+
+    memory = policy.model.encode(policy._stack_images(batch))
+    paths, scores = policy.model.decode_hypotheses(memory, batch["observation.goal"])
+    collides = PathCollisions()(paths, batch["observation.elevation"])
+    assert collides.shape == (2, 2, 3)
+    assert collides[:, 0, 0].all() and not collides[:, 0, 1:].any()  # the straight goal: only 0 collides
+    fit = (paths - batch["action"][:, :, None]).square().mean(dim=(-1, -2))
+    assert (fit[:, 0].argmin(dim=-1) == 0).all()  # ... and 0 fits the label best
+    expected = (fit + 1e6 * collides).argmin(dim=-1)
+    assert (expected[:, 0] == 1).all()  # so the pick learns the closest free one
+    ce = torch.nn.functional.cross_entropy(scores.flatten(0, 1), expected.flatten())
+    assert logs["loss_hypothesis_score"] == pytest.approx(ce.item(), rel=1e-5)
+    assert logs["hypothesis_collision_share"] == pytest.approx(collides.float().mean().item())
+
+    del batch["observation.elevation"]
+    with pytest.raises(ValueError, match="hypothesis_score_target=collision_free needs the elevation maps"):
+        policy.forward(batch)
