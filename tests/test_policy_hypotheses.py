@@ -157,7 +157,10 @@ def test_collision_free_target_teaches_the_pick_to_avoid_the_box():
     from lerobot_limo.obstacle_loss import PathCollisions
 
     policy = _policy(
-        num_slots=2, num_path_hypotheses=3, path_prior="straight_line", hypothesis_score_target="collision_free"
+        num_slots=2,
+        num_path_hypotheses=3,
+        path_prior="straight_line",
+        hypothesis_score_target="collision_free",
     ).eval()
     batch = random_batch(policy.config, 2, 2, seed=3)
     batch["observation.goal"] = torch.tensor([[[4.0, 0.0, 0.0], [4.0, 1.5, 0.0]]]).expand(2, -1, -1).clone()
