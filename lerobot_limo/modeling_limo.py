@@ -85,7 +85,8 @@ encoded once and every goal is decoded against the same tokens.
 
 A frozen DINOv2 encoder ({{ backbone }}; LayerNorms trainable), learned row and column position embeddings{% if cameras|length > 1 %},
 a view embedding per camera{% endif %}, goal-conditioned waypoint queries, a {{ n_decoder_layers }}-layer
-transformer decoder and a shared linear head ({{ total_params }} parameters, {{ trainable_params }} trainable).
+transformer decoder and a shared linear head{% if num_path_hypotheses > 1 %} proposing {{ num_path_hypotheses }} paths per
+goal with a score each (trained winner-takes-all; the best-scored path is returned){% endif %} ({{ total_params }} parameters, {{ trainable_params }} trainable).
 Trained goal sources: {{ train_goal_sources }}.
 {% if training %}
 Training: {{ training.steps }} steps, batch size {{ training.batch_size }}, {{ training.optimizer }}
@@ -157,6 +158,7 @@ def limo_model_card(
         image_normalization="ImageNet mean/std" if config.image_normalization == "imagenet" else "none",
         num_waypoints=config.num_waypoints,
         n_decoder_layers=config.n_decoder_layers,
+        num_path_hypotheses=config.num_path_hypotheses,
         backbone=(
             "ViT-S/14"
             if (config.backbone_hidden_size, config.backbone_num_layers, config.backbone_patch_size)

@@ -188,3 +188,13 @@ def test_collision_free_target_teaches_the_pick_to_avoid_the_box():
     del batch["observation.elevation"]
     with pytest.raises(ValueError, match="hypothesis_score_target=collision_free needs the elevation maps"):
         policy.forward(batch)
+
+
+def test_model_card_names_the_hypotheses_only_when_there_are_several():
+    from lerobot_limo.modeling_limo import limo_model_card
+
+    several = _policy(num_path_hypotheses=3)
+    text = str(limo_model_card(several.config, several.parameter_counts()))
+    assert "proposing 3 paths per\ngoal with a score each" in text
+    single = _policy()
+    assert "paths per" not in str(limo_model_card(single.config, single.parameter_counts()))
