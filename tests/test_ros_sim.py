@@ -184,10 +184,18 @@ def test_recorded_run_converts_into_a_dataset(episode, tmp_path):
 
 def test_planner_episode_over_ros_plans_on_the_elevation_map(tmp_path):
     """limo_planner through limo-ros, on the GridMaps limo-sim-ros publishes: it reaches a goal on a mixed
-    world (seed 2) where the straight line to the goal runs into an obstacle."""
+    world (seed 2) where the straight line to the goal runs into an obstacle.
+
+    The episode runs in real time beside the rest of the suite on 2 cores: at the released planner's budget
+    (MPPI 512 x 15) a replan took about 0.5 s there and the robot once drove into the box on a stale path;
+    the labeller's CPU budget (128 x 8) replans several times as often."""
     run = run_episode(
         tmp_path,
-        ["--policy.type=limo_planner"],
+        [
+            "--policy.type=limo_planner",
+            "--policy.planner.population_size=128",
+            "--policy.planner.num_iterations=8",
+        ],
         ["--env.difficulty=mixed", "--seed=2", "--env.episode_time_s=60", "--start_delay_s=2"],
         [EVENTS_TOPIC, SimTopics().elevation],
     )
