@@ -215,6 +215,16 @@ class ObstacleMapHead(nn.Module):
         return self.logit(self.norm(queries + features)).squeeze(-1).unflatten(1, self.grid)
 
 
+def select_hypothesis(values: Tensor, index: Tensor) -> Tensor:
+    """Per goal slot one hypothesis of ``values`` (B, S, K, ...) by ``index`` (B, S) -> (B, S, ...); with one
+    hypothesis (the paper's head) simply that one, no gather."""
+    if values.shape[2] == 1:
+        return values[:, :, 0]
+    trailing = values.shape[3:]
+    index = index.reshape(*index.shape, 1, *(1,) * len(trailing)).expand(*index.shape, 1, *trailing)
+    return values.gather(2, index)[:, :, 0]
+
+
 class LimoNet(nn.Module):
     """Images (B, V, 3, H, W) + goals (B, G, 3) -> paths (B, G, T, 3).
 
@@ -298,10 +308,7 @@ class LimoNet(nn.Module):
         """Memory (B, N, D) of each frame + its goals (B, G, 3) -> paths (B, G, T, 3): the best-scored
         hypothesis with several."""
         paths, scores = self.decode_hypotheses(memory, goals)
-        if scores is None:
-            return paths[:, :, 0]
-        best = scores.argmax(dim=-1)[..., None, None, None].expand(-1, -1, 1, *paths.shape[-2:])
-        return paths.gather(2, best)[:, :, 0]
+        return paths[:, :, 0] if scores is None else select_hypothesis(paths, scores.argmax(dim=-1))
 
     def forward(self, images: Tensor, goals: Tensor) -> Tensor:
         return self.decode(self.encode(images), goals)
@@ -612,11 +619,10 @@ class LimoPolicy(PreTrainedPolicy):
             slot_loss, score_loss, best = self._winner_takes_all(fit_loss, scores, pick)
             pick = best if pick is None else pick
         # The logged terms and the map terms are those of the hypothesis fitted to the label.
-        paths = hypotheses.gather(2, best[..., None, None, None].expand(-1, -1, 1, *hypotheses.shape[-2:]))
-        paths = paths[:, :, 0]
-        waypoint_loss = waypoint_loss.gather(2, best[..., None])[..., 0]
+        paths = select_hypothesis(hypotheses, best)
+        waypoint_loss = select_hypothesis(waypoint_loss, best)
         if weight > 0 and hypotheses.shape[-2] > 1:
-            velocity_loss = velocity_loss.gather(2, best[..., None])[..., 0]
+            velocity_loss = select_hypothesis(velocity_loss, best)
         if self.config.obstacle_loss_weight > 0:
             obstacle_loss = self._clearance_penalty(batch)(paths, batch[ELEVATION_KEY], batch.get("index"))
             slot_loss = slot_loss + self.config.obstacle_loss_weight * obstacle_loss

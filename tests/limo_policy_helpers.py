@@ -59,6 +59,16 @@ def random_batch(
     return batch
 
 
+def fit_on_batch(policy, batch: dict[str, torch.Tensor], steps: int, lr: float = 3e-3) -> None:
+    """``steps`` Adam steps of ``policy.forward``'s loss on one fixed batch (the tests' tiny trainings)."""
+    optimiser = torch.optim.Adam(policy.parameters(), lr=lr)
+    for _ in range(steps):
+        loss, _ = policy.forward(batch)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+
+
 def save_tiny_checkpoint(folder, seed: int = 0, **overrides):
     """A tiny random LiMo pretrained_model folder (config, weights, processors), as lerobot-train writes it."""
     from lerobot.policies.factory import make_pre_post_processors

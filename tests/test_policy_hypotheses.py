@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from limo_policy_helpers import random_batch, tiny_config
+from limo_policy_helpers import fit_on_batch, random_batch, tiny_config
 
 from lerobot_limo.modeling_limo import LimoPolicy
 from lerobot_limo.runtime.export import export_onnx
@@ -101,12 +101,7 @@ def _train_on_two_detours(num_path_hypotheses: int, steps: int = 100, seed: int 
     side = torch.tensor([1.0, -1.0]).repeat(4)[:, None]
     path = torch.stack([x.expand(8, 50), side * bulge, torch.zeros(8, 50)], dim=-1)
     batch["action"] = path[:, None]
-    optimiser = torch.optim.Adam(policy.parameters(), lr=3e-3)
-    for _ in range(steps):
-        loss, _ = policy.forward(batch)
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
+    fit_on_batch(policy, batch, steps)
     policy.eval()
     return policy.predict_action_chunk({k: v[:1] for k, v in batch.items()})[0]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from limo_policy_helpers import random_batch, tiny_config
+from limo_policy_helpers import fit_on_batch, random_batch, tiny_config
 
 from lerobot_limo.modeling_limo import LimoPolicy
 from lerobot_limo.obstacle_loss import BlockedStraightLine, ClearancePenalty
@@ -109,12 +109,7 @@ def _train_through_the_box(obstacle_loss_weight: float, steps: int = 20) -> floa
     batch["observation.goal_source"] = torch.zeros(4, 1, dtype=torch.long)
     line = torch.linspace(0.06, 3.0, 50)
     batch["action"] = torch.stack([line, torch.zeros(50), torch.zeros(50)], -1).expand(4, 1, 50, 3).clone()
-    optimiser = torch.optim.Adam(policy.parameters(), lr=3e-3)
-    for _ in range(steps):
-        loss, _ = policy.forward(batch)
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
+    fit_on_batch(policy, batch, steps)
     with torch.no_grad():
         paths = policy.model(batch["observation.images.front"][:, None], batch["observation.goal"])
         return ClearancePenalty(0.5)(paths, batch["observation.elevation"]).mean().item()

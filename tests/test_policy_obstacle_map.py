@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from limo_policy_helpers import random_batch, tiny_config
+from limo_policy_helpers import fit_on_batch, random_batch, tiny_config
 from test_policy_obstacle_loss import box_map
 
 from lerobot_limo.modeling_limo import LimoPolicy
@@ -77,12 +77,7 @@ def test_training_teaches_the_head_which_image_has_the_box_and_the_checkpoint_ke
     batch["observation.elevation"] = box_map(2)
     batch["observation.elevation"][1] = 0
     batch["observation.goal_source"] = torch.zeros(2, 1, dtype=torch.long)
-    optimiser = torch.optim.Adam(policy.parameters(), lr=3e-3)
-    for _ in range(40):
-        loss, _ = policy.forward(batch)
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
+    fit_on_batch(policy, batch, 40)
     policy.eval()
     images = batch["observation.images.front"][:, None]
     with torch.no_grad():
