@@ -27,6 +27,7 @@ IMAGE_NORMALIZATIONS = ("none", "imagenet")
 PATH_PRIORS = ("none", "straight_line")
 DETOUR_CRITERIA = ("label_offset", "blocked_line")
 HYPOTHESIS_SCORE_TARGETS = ("label", "collision_free")
+STOPPED_SHORT_ACTIONS = ("keep", "drop", "relabel")
 ELEVATION_CELL_M = 0.04  # the robot-centric map's cells (lerobot_limo.gridmap)
 
 
@@ -189,6 +190,19 @@ class LimoConfig(PreTrainedConfig):
             label, the pick learns to avoid boxes. Needs the maps in the training batches.
         hypothesis_relaxation: Share of a slot's path loss spread over the hypotheses that did not win
             (relaxed winner-takes-all), so that none is left untrained from a bad start. In [0, 1).
+        stopped_short_labels: What training does with a geometric label that stops short (this project's, not
+            the paper's, which keeps every plan): its last waypoint lies more than ``stopped_short_radius_m``
+            from a goal within ``stopped_short_goal_range_m`` of the robot, a goal the 50 waypoints could have
+            reached (a goal farther away is out of the horizon's reach, and a label heading towards it is
+            kept). These are MPPI's failures at the labelling budget, mostly detours it did not find
+            (benchmarks/RESULTS.md, "Paper effect": the labels arrive at 85 % of the held-out goals), and a
+            policy that imitates them learns to stop short. "keep" (default): the paper's training. "drop":
+            the slot is not supervised. "relabel": hindsight, the slot's goal becomes the label's own last
+            pose, so the path is a label for where it went. Needs no elevation maps.
+        stopped_short_radius_m: Distance of a label's last waypoint to its goal above which it stopped short
+            (the evaluation's success radius, 1 m).
+        stopped_short_goal_range_m: Goals farther than this from the robot (Euclidean, m) are never counted
+            as stopped short: the labeller's 50 waypoints of 0.1 s at up to 1 m/s cover about 4.7 m.
         pretrained_backbone: Hugging Face hub id or local directory of the DINOv2 weights (transformers
             format), loaded when the policy is built from scratch. Empty string: same architecture with
             random weights, nothing downloaded (tests, demos, or when weights come from a LiMo checkpoint).
@@ -245,6 +259,9 @@ class LimoConfig(PreTrainedConfig):
     hypothesis_score_loss_weight: float = 0.1
     hypothesis_score_target: str = "label"
     hypothesis_relaxation: float = 0.05
+    stopped_short_labels: str = "keep"
+    stopped_short_radius_m: float = 1.0
+    stopped_short_goal_range_m: float = 4.0
 
     # Backbone (DINOv2 through transformers).
     pretrained_backbone: str = "facebook/dinov2-small"
@@ -343,6 +360,16 @@ class LimoConfig(PreTrainedConfig):
             )
         if not 0.0 <= self.hypothesis_relaxation < 1.0:
             raise ValueError(f"hypothesis_relaxation must be in [0, 1), got {self.hypothesis_relaxation}")
+        if self.stopped_short_labels not in STOPPED_SHORT_ACTIONS:
+            raise ValueError(
+                f"stopped_short_labels must be one of {STOPPED_SHORT_ACTIONS}, got {self.stopped_short_labels!r}"
+            )
+        if not self.stopped_short_radius_m > 0:
+            raise ValueError(f"stopped_short_radius_m must be > 0 m, got {self.stopped_short_radius_m}")
+        if not self.stopped_short_goal_range_m > 0:
+            raise ValueError(
+                f"stopped_short_goal_range_m must be > 0 m, got {self.stopped_short_goal_range_m}"
+            )
         if self.num_waypoints < 1:
             raise ValueError(f"num_waypoints must be >= 1, got {self.num_waypoints}")
         if self.backbone_hidden_size % self.backbone_num_heads:

@@ -535,6 +535,15 @@ class LimoPolicy(PreTrainedPolicy):
         offset = lateral_offsets(targets, goals).abs().amax(dim=-1)
         return (offset > self.config.detour_threshold_m).to(targets.dtype)
 
+    def _stopped_short(self, goals: Tensor, sources: Tensor, targets: Tensor, selected: Tensor) -> Tensor:
+        """(B, S) bool: the selected geometric slots whose label ends more than ``stopped_short_radius_m``
+        from a goal within ``stopped_short_goal_range_m`` of the robot (``stopped_short_labels``)."""
+        end_error = (targets[..., -1, :2] - goals[..., :2]).norm(dim=-1)
+        in_range = goals[..., :2].norm(dim=-1) <= self.config.stopped_short_goal_range_m
+        # Unselected slots may hold NaN, which compares False: only selected slots can be flagged.
+        short = (end_error > self.config.stopped_short_radius_m) & in_range
+        return short & selected & (sources == SOURCE_GEOMETRIC)
+
     def _path_collisions(self, batch: dict[str, Tensor]):
         """The collision test of ``hypothesis_score_target="collision_free"``."""
         from lerobot_limo.obstacle_loss import PathCollisions
@@ -587,6 +596,14 @@ class LimoPolicy(PreTrainedPolicy):
             geometric = sources == SOURCE_GEOMETRIC
             rank = geometric.long().cumsum(dim=1)  # 1 for a frame's first geometric slot, 2 for the next...
             selected = selected & (~geometric | (rank <= self.config.train_geometric_goals_per_frame))
+        stopped_short = None
+        if self.config.stopped_short_labels != "keep":
+            stopped_short = self._stopped_short(goals, sources, targets, selected)
+            short_share = stopped_short.sum() / (sources == SOURCE_GEOMETRIC).sum().clamp(min=1)
+            if self.config.stopped_short_labels == "drop":
+                selected = selected & ~stopped_short
+            else:  # hindsight: the label is a path to where it ended
+                goals = torch.where(stopped_short[..., None], targets[..., -1, :], goals)
 
         # Decode only as many slots per frame as the fullest frame supervises: selected slots first.
         num_kept = max(int(selected.sum(dim=1).max()), 1)
@@ -650,6 +667,8 @@ class LimoPolicy(PreTrainedPolicy):
         # them across processes under accelerate, so a key one rank lacks deadlocks the others. A source that
         # the slot layout can hold (geometric needs slots 1..K) but this batch lacks logs 0.
         logs: dict[str, float] = {"supervised_slots_per_frame": slot_count.float().mean().item()}
+        if stopped_short is not None:  # the share of the batch's geometric labels that stopped short
+            logs["stopped_short_share"] = short_share.item()
         any_selected = bool(selected.any())
         with torch.no_grad():
             for source_id in self.config.train_source_ids:
