@@ -28,6 +28,13 @@ PATH_PRIORS = ("none", "straight_line")
 DETOUR_CRITERIA = ("label_offset", "blocked_line")
 HYPOTHESIS_SCORE_TARGETS = ("label", "collision_free")
 STOPPED_SHORT_ACTIONS = ("keep", "drop", "relabel")
+
+
+def _source_ids(names: tuple[str, ...]) -> tuple[int, ...]:
+    ids = {name: idx for idx, name in SOURCE_NAMES.items()}
+    return tuple(ids[s] for s in names)
+
+
 ELEVATION_CELL_M = 0.04  # the robot-centric map's cells (lerobot_limo.gridmap)
 
 
@@ -190,19 +197,23 @@ class LimoConfig(PreTrainedConfig):
             label, the pick learns to avoid boxes. Needs the maps in the training batches.
         hypothesis_relaxation: Share of a slot's path loss spread over the hypotheses that did not win
             (relaxed winner-takes-all), so that none is left untrained from a bad start. In [0, 1).
-        stopped_short_labels: What training does with a geometric label that stops short (this project's, not
-            the paper's, which keeps every plan): its last waypoint lies more than ``stopped_short_radius_m``
-            from a goal within ``stopped_short_goal_range_m`` of the robot, a goal the 50 waypoints could have
-            reached (a goal farther away is out of the horizon's reach, and a label heading towards it is
-            kept). These are MPPI's failures at the labelling budget, mostly detours it did not find
-            (benchmarks/RESULTS.md, "Paper effect": the labels arrive at 85 % of the held-out goals), and a
-            policy that imitates them learns to stop short. "keep" (default): the paper's training. "drop":
-            the slot is not supervised. "relabel": hindsight, the slot's goal becomes the label's own last
-            pose, so the path is a label for where it went. Needs no elevation maps.
+        stopped_short_labels: What training does with a label that stops short (this project's, not the
+            paper's, which keeps every label): its last waypoint lies more than ``stopped_short_radius_m``
+            from a goal within ``stopped_short_goal_range_m`` of the robot, a goal the 50 waypoints could
+            have reached. Two kinds exist: geometric plans MPPI did not finish at the labelling budget, and
+            teleop slots whose goal the operator reached after more than 5 s (the paper's teleop label is
+            then the first 5 s of the drive), slower than the planner's labels towards goals as far. A
+            policy that averages them under-travels to far goals and stops just outside the success radius
+            (benchmarks/RESULTS.md, "Paper effect"). "keep" (default): the paper's training. "drop": the
+            slot is not supervised. "relabel": hindsight, the slot's goal becomes the label's own last pose,
+            so the path is a label for where it went. Needs no elevation maps.
+        stopped_short_sources: The goal sources (``train_goal_sources``' names) whose labels
+            ``stopped_short_labels`` checks.
         stopped_short_radius_m: Distance of a label's last waypoint to its goal above which it stopped short
             (the evaluation's success radius, 1 m).
         stopped_short_goal_range_m: Goals farther than this from the robot (Euclidean, m) are never counted
-            as stopped short: the labeller's 50 waypoints of 0.1 s at up to 1 m/s cover about 4.7 m.
+            as stopped short: the labeller's 50 waypoints of 0.1 s at up to 1 m/s cover about 4.7 m, and a
+            label towards a goal beyond the horizon's reach ends short of it by definition.
         pretrained_backbone: Hugging Face hub id or local directory of the DINOv2 weights (transformers
             format), loaded when the policy is built from scratch. Empty string: same architecture with
             random weights, nothing downloaded (tests, demos, or when weights come from a LiMo checkpoint).
@@ -260,8 +271,9 @@ class LimoConfig(PreTrainedConfig):
     hypothesis_score_target: str = "label"
     hypothesis_relaxation: float = 0.05
     stopped_short_labels: str = "keep"
+    stopped_short_sources: tuple[str, ...] = ("teleop", "geometric")
     stopped_short_radius_m: float = 1.0
-    stopped_short_goal_range_m: float = 4.0
+    stopped_short_goal_range_m: float = 4.5
 
     # Backbone (DINOv2 through transformers).
     pretrained_backbone: str = "facebook/dinov2-small"
@@ -364,6 +376,12 @@ class LimoConfig(PreTrainedConfig):
             raise ValueError(
                 f"stopped_short_labels must be one of {STOPPED_SHORT_ACTIONS}, got {self.stopped_short_labels!r}"
             )
+        self.stopped_short_sources = tuple(self.stopped_short_sources)
+        if not self.stopped_short_sources or any(s not in GOAL_SOURCES for s in self.stopped_short_sources):
+            raise ValueError(
+                f"stopped_short_sources={self.stopped_short_sources!r}; expected a non-empty subset of "
+                f"{GOAL_SOURCES}"
+            )
         if not self.stopped_short_radius_m > 0:
             raise ValueError(f"stopped_short_radius_m must be > 0 m, got {self.stopped_short_radius_m}")
         if not self.stopped_short_goal_range_m > 0:
@@ -431,8 +449,11 @@ class LimoConfig(PreTrainedConfig):
 
     @property
     def train_source_ids(self) -> tuple[int, ...]:
-        ids = {name: idx for idx, name in SOURCE_NAMES.items()}
-        return tuple(ids[s] for s in self.train_goal_sources)
+        return _source_ids(self.train_goal_sources)
+
+    @property
+    def stopped_short_source_ids(self) -> tuple[int, ...]:
+        return _source_ids(self.stopped_short_sources)
 
     def get_optimizer_preset(self) -> AdamWConfig:
         return AdamWConfig(

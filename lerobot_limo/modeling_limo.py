@@ -536,13 +536,16 @@ class LimoPolicy(PreTrainedPolicy):
         return (offset > self.config.detour_threshold_m).to(targets.dtype)
 
     def _stopped_short(self, goals: Tensor, sources: Tensor, targets: Tensor, selected: Tensor) -> Tensor:
-        """(B, S) bool: the selected geometric slots whose label ends more than ``stopped_short_radius_m``
-        from a goal within ``stopped_short_goal_range_m`` of the robot (``stopped_short_labels``)."""
+        """(B, S) bool: the selected slots of ``stopped_short_sources`` whose label ends more than
+        ``stopped_short_radius_m`` from a goal within ``stopped_short_goal_range_m`` of the robot."""
         end_error = (targets[..., -1, :2] - goals[..., :2]).norm(dim=-1)
         in_range = goals[..., :2].norm(dim=-1) <= self.config.stopped_short_goal_range_m
         # Unselected slots may hold NaN, which compares False: only selected slots can be flagged.
         short = (end_error > self.config.stopped_short_radius_m) & in_range
-        return short & selected & (sources == SOURCE_GEOMETRIC)
+        checked = torch.isin(
+            sources, torch.tensor(self.config.stopped_short_source_ids, device=sources.device)
+        )
+        return short & selected & checked
 
     def _path_collisions(self, batch: dict[str, Tensor]):
         """The collision test of ``hypothesis_score_target="collision_free"``."""
@@ -599,7 +602,7 @@ class LimoPolicy(PreTrainedPolicy):
         stopped_short = None
         if self.config.stopped_short_labels != "keep":
             stopped_short = self._stopped_short(goals, sources, targets, selected)
-            short_share = stopped_short.sum() / (sources == SOURCE_GEOMETRIC).sum().clamp(min=1)
+            short_share = stopped_short.sum() / selected.sum().clamp(min=1)
             if self.config.stopped_short_labels == "drop":
                 selected = selected & ~stopped_short
             else:  # hindsight: the label is a path to where it ended
@@ -667,7 +670,7 @@ class LimoPolicy(PreTrainedPolicy):
         # them across processes under accelerate, so a key one rank lacks deadlocks the others. A source that
         # the slot layout can hold (geometric needs slots 1..K) but this batch lacks logs 0.
         logs: dict[str, float] = {"supervised_slots_per_frame": slot_count.float().mean().item()}
-        if stopped_short is not None:  # the share of the batch's geometric labels that stopped short
+        if stopped_short is not None:  # the share of the batch's supervised labels that stopped short
             logs["stopped_short_share"] = short_share.item()
         any_selected = bool(selected.any())
         with torch.no_grad():

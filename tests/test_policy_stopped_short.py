@@ -1,4 +1,4 @@
-"""`--policy.stopped_short_labels`: geometric labels that end short of a goal they could have reached."""
+"""`--policy.stopped_short_labels`: labels that end short of a goal they could have reached."""
 
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ def _path_to(x: float, y: float) -> torch.Tensor:
 
 
 def _batch(config) -> dict[str, torch.Tensor]:
-    """One frame, five slots: teleop stopping short, a geometric label reaching its 3 m goal, one stopping
-    1.5 m short of its 3 m goal (flagged), one stopping short of a 6 m goal (out of range: kept), an
+    """One frame, five slots: teleop stopping 2 m short of its 3 m goal, a geometric label reaching its 3 m
+    goal, one stopping 1.5 m short of its 3 m goal, one stopping short of a 6 m goal (out of range), an
     empty slot holding NaN."""
     batch = random_batch(config, 1, 5)
     goals = torch.tensor(
@@ -40,39 +40,49 @@ def _policy(**overrides) -> LimoPolicy:
     return policy
 
 
-def test_only_in_range_geometric_labels_that_end_short_are_flagged():
-    policy = _policy(stopped_short_labels="drop")
-    batch = _batch(policy.config)
-    flagged = policy._stopped_short(
+def _flagged(policy, batch, selected=(True, True, True, True, False)) -> list[bool]:
+    return policy._stopped_short(
         batch["observation.goal"],
         batch["observation.goal_source"],
         torch.nan_to_num(batch["action"]),
-        torch.tensor([[True, True, True, True, False]]),
-    )
-    assert flagged.tolist() == [[False, False, True, False, False]]
+        torch.tensor([selected]),
+    )[0].tolist()
+
+
+def test_only_in_range_labels_of_the_checked_sources_that_end_short_are_flagged():
+    policy = _policy(stopped_short_labels="drop")
+    batch = _batch(policy.config)
+    assert _flagged(policy, batch) == [True, False, True, False, False]
+    assert _flagged(policy, batch, (False, True, True, True, False)) == [False, False, True, False, False]
     _, logs = policy.forward(batch)
-    assert logs["stopped_short_share"] == pytest.approx(1 / 3)  # one of the three geometric labels
+    assert logs["stopped_short_share"] == pytest.approx(2 / 4)  # of the four supervised labels
+
+    geometric_only = _policy(stopped_short_labels="drop", stopped_short_sources=["geometric"])
+    assert _flagged(geometric_only, batch) == [False, False, True, False, False]
+    # a range below the 3 m goals flags nothing
+    short_range = _policy(stopped_short_labels="drop", stopped_short_goal_range_m=2.5)
+    assert _flagged(short_range, batch) == [False] * 5
 
 
-def test_drop_leaves_the_flagged_slot_out_of_the_loss():
+def test_drop_leaves_the_flagged_slots_out_of_the_loss():
     dropped = _policy(stopped_short_labels="drop")
-    kept = _policy()  # the paper's training: every plan
+    kept = _policy()  # the paper's training: every label
     batch = _batch(kept.config)
     loss_drop, logs_drop = dropped.forward(batch)
     _, logs_keep = kept.forward(batch)
     assert logs_keep["supervised_slots_per_frame"] == 4
-    assert logs_drop["supervised_slots_per_frame"] == 3
+    assert logs_drop["supervised_slots_per_frame"] == 2
     assert "stopped_short_share" not in logs_keep
 
-    # The same loss as the paper's training on the batch without that slot.
+    # The same loss as the paper's training on the batch without those slots.
     without = {k: v.clone() for k, v in batch.items()}
-    without["observation.goal_source"][0, 2] = SOURCE_EMPTY
+    without["observation.goal_source"][0, [0, 2]] = SOURCE_EMPTY
     loss_without, _ = kept.forward(without)
     assert torch.isfinite(loss_drop)
     torch.testing.assert_close(loss_drop, loss_without)
 
 
-def test_relabel_gives_the_flagged_slot_its_labels_last_pose_as_goal():
+def test_relabel_gives_the_flagged_slots_their_labels_last_pose_as_goal():
     relabelled = _policy(stopped_short_labels="relabel")
     kept = _policy()
     batch = _batch(kept.config)
@@ -80,10 +90,10 @@ def test_relabel_gives_the_flagged_slot_its_labels_last_pose_as_goal():
     assert logs["supervised_slots_per_frame"] == 4  # nothing dropped
 
     hindsight = {k: v.clone() for k, v in batch.items()}
-    hindsight["observation.goal"][0, 2] = batch["action"][0, 2, -1]
+    hindsight["observation.goal"][0, [0, 2]] = batch["action"][0, [0, 2], -1]
     loss_hindsight, _ = kept.forward(hindsight)
     torch.testing.assert_close(loss_relabel, loss_hindsight)
-    # and it is not the paper's loss on the original goal
+    # and it is not the paper's loss on the original goals
     loss_keep, _ = kept.forward(batch)
     assert not torch.allclose(loss_relabel, loss_keep)
 
@@ -94,6 +104,7 @@ def test_relabel_gives_the_flagged_slot_its_labels_last_pose_as_goal():
         ({"stopped_short_labels": "filter"}, "stopped_short_labels must be one of"),
         ({"stopped_short_radius_m": 0.0}, "stopped_short_radius_m must be > 0"),
         ({"stopped_short_goal_range_m": float("nan")}, "stopped_short_goal_range_m must be > 0"),
+        ({"stopped_short_sources": ["operator"]}, "stopped_short_sources=.*expected a non-empty subset"),
     ],
 )
 def test_bad_values_are_refused(overrides, match):
