@@ -487,6 +487,19 @@ def path_shape(paths: torch.Tensor, goals: torch.Tensor | None = None) -> dict[s
 DETOUR_M = 0.3
 
 
+def short_of_goal_stats(
+    length: np.ndarray, shortest: np.ndarray, chosen: np.ndarray, success: np.ndarray, collided: np.ndarray
+) -> dict:
+    """The chosen goals a path neither reaches nor collides on (it ends outside the success radius: too
+    short, or astray), in percent, and the median of its length over the geodesic distance there."""
+    short = chosen & ~success & ~collided
+    ratio = length[short] / np.maximum(shortest[short], 1e-3)
+    return {
+        "short_of_goal_pct": 100.0 * float(short.sum()) / max(int(chosen.sum()), 1),
+        "length_over_geodesic_short_of_goal": float(np.median(ratio)) if ratio.size else float("nan"),
+    }
+
+
 def detour_stats(offset: np.ndarray, label_offset: np.ndarray, chosen: np.ndarray) -> dict:
     """How a method detours where it must: on the ``chosen`` goals (the straight line collides) whose label
     leaves the straight line by more than ``DETOUR_M``, the share of the method's paths that leave it to the
@@ -699,15 +712,19 @@ def evaluate(
                 detours = detour_stats(shape["lateral_offset_m"], label_offset, chosen & needs_detour)
             success = chosen & s.success
             ratio = shape["length_m"][success] / np.maximum(rec.shortest_m[success], 1e-3)
-            entry["methods"][name] = {
-                "collision": scores.collision,
-                "success": scores.success,
-                "spl": scores.spl,
-                "n": scores.n,
-                "length_over_geodesic_on_success": float(np.mean(ratio)) if ratio.size else float("nan"),
-                "jitter_cm": 100 * float(np.mean(shape["jitter_m"][chosen])),
-                "heading_error_rad": float(np.mean(shape["heading_error_rad"][chosen])),
-            } | detours
+            entry["methods"][name] = (
+                {
+                    "collision": scores.collision,
+                    "success": scores.success,
+                    "spl": scores.spl,
+                    "n": scores.n,
+                    "length_over_geodesic_on_success": float(np.mean(ratio)) if ratio.size else float("nan"),
+                    "jitter_cm": 100 * float(np.mean(shape["jitter_m"][chosen])),
+                    "heading_error_rad": float(np.mean(shape["heading_error_rad"][chosen])),
+                }
+                | short_of_goal_stats(shape["length_m"], rec.shortest_m, chosen, s.success, s.collided)
+                | detours
+            )
         for name, members in hypotheses.items():
             if members and name in entry["methods"]:
                 chosen = in_set & rec.kept & rec.scores[members[0]].scored
@@ -896,18 +913,28 @@ def format_report(cfg: PaperEffectConfig, report: dict) -> str:
         lines.append(f"| {k} | {_cell(tel, 'spl')} | {_cell(aug, 'spl')} | {_cell(aug, 'collision')} |")
     lines += [
         "",
-        "## Path shape (D_AUG goals): length / geodesic distance on successes, jitter, heading error",
+        "## Path shape (D_AUG goals): length / geodesic distance on successes, jitter, heading error, and the",
+        "goals a path neither reaches nor collides on (short of the goal) with its length there",
         "",
-        "| method | length / geodesic | jitter (cm, mean xy 2nd difference) | heading error (rad) |",
-        "|---|---|---|---|",
+        "| method | length / geodesic | jitter (cm, mean xy 2nd difference) | heading error (rad) "
+        "| short of the goal % | length / geodesic there (median) |",
+        "|---|---|---|---|---|---|",
     ]
     for method in order:
         stats = agg.get("d_aug", {}).get(method)
         if stats is None:
             continue
+        short = stats.get("short_of_goal_pct")  # absent from evaluations made before it was recorded
+        short_cells = (
+            "- | -"
+            if short is None
+            else (
+                f"{_cell(stats, 'short_of_goal_pct')} | {stats['length_over_geodesic_short_of_goal']['mean']:.2f}"
+            )
+        )
         lines.append(
             f"| {labels.get(method, method)} | {stats['length_over_geodesic_on_success']['mean']:.2f} | "
-            f"{stats['jitter_cm']['mean']:.2f} | {stats['heading_error_rad']['mean']:.2f} |"
+            f"{stats['jitter_cm']['mean']:.2f} | {stats['heading_error_rad']['mean']:.2f} | {short_cells} |"
         )
     detouring = [
         m

@@ -301,6 +301,21 @@ def test_detours_score_the_side_and_depth_where_the_label_leaves_the_line(pe):
     assert pe.detour_stats(offset, label, np.zeros(5, bool)) == {}  # nothing to detour around: no entry
 
 
+def test_short_of_the_goal_counts_paths_that_neither_arrive_nor_collide(pe):
+    import numpy as np
+
+    length = np.array([3.0, 2.0, 1.5, 4.0, 9.0])
+    shortest = np.array([3.0, 4.0, 5.0, 4.0, 9.0])
+    success = np.array([True, False, False, False, False])
+    collided = np.array([False, False, False, True, False])
+    chosen = np.array([True, True, True, True, False])  # the fifth goal is not scored
+    stats = pe.short_of_goal_stats(length, shortest, chosen, success, collided)
+    assert stats["short_of_goal_pct"] == pytest.approx(50.0)  # goals 2 and 3 of the 4 chosen
+    assert stats["length_over_geodesic_short_of_goal"] == pytest.approx(np.median([0.5, 0.3]))
+    none = pe.short_of_goal_stats(length, shortest, chosen & success, success, collided)
+    assert none["short_of_goal_pct"] == 0.0 and np.isnan(none["length_over_geodesic_short_of_goal"])
+
+
 def test_each_hypothesis_is_scored_alone_and_the_best_per_goal(pe, tmp_path):
     """--eval_hypotheses: one method per path hypothesis of the checkpoint, predicting exactly that
     hypothesis, and the per-goal best of them (highest SPL, a collision-free one first among equals)."""
