@@ -203,7 +203,8 @@ class LimoConfig(PreTrainedConfig):
             have reached. Two kinds exist: geometric plans MPPI did not finish at the labelling budget, and
             teleop slots whose goal the operator reached after more than 5 s (the paper's teleop label is
             then the first 5 s of the drive), slower than the planner's labels towards goals as far. A
-            policy that averages them under-travels to far goals and stops just outside the success radius
+            policy that averages them under-travels to far goals and stops just outside the success radius;
+            relabelling halves those short paths, and on the synthetic worlds they then collide instead
             (benchmarks/RESULTS.md, "Paper effect"). "keep" (default): the paper's training. "drop": the
             slot is not supervised. "relabel": hindsight, the slot's goal becomes the label's own last pose,
             so the path is a label for where it went. Needs no elevation maps.

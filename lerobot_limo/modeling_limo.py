@@ -581,7 +581,9 @@ class LimoPolicy(PreTrainedPolicy):
         ``num_path_hypotheses`` > 1 that is each hypothesis' fit, and a slot's loss is the winner's
         (``_winner_takes_all``); the logged path terms are the winner's, plus the scores' cross-entropy
         (``loss_hypothesis_score``), how often the best-scored hypothesis is the one they learn to pick
-        and, with ``hypothesis_score_target="collision_free"``, the share of hypotheses that collide.
+        and, with ``hypothesis_score_target="collision_free"``, the share of hypotheses that collide. With
+        ``stopped_short_labels`` "drop" or "relabel" the labels that stop short of a goal in range are left
+        out, or get their own last pose as goal, first (``stopped_short_share`` of the supervised labels).
 
         Returns the loss (scalar, or per frame (B,) with reduction="none") and logged floats: the waypoint
         L2 of each selected source the slot layout can hold (``loss_<source>``, 0 when the batch has none),
