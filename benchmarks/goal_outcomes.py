@@ -70,39 +70,20 @@ def main(argv: list[str] | None = None) -> int:
         )
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import paper_effect as pe
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     from lerobot_limo import dataset_schema as schema
-    from lerobot_limo.evaluation import EvalConfig, policy_method
-    from lerobot_limo.evaluation import evaluate as run_evaluation
+    from lerobot_limo.evaluation import policy_method
     from lerobot_limo.evaluation.methods import resolve_methods
     from lerobot_limo.planning import PlannerConfig
-    from lerobot_limo.sim.ground_truth import true_elevation_fn
 
-    root = seed_dir / "convert" / "dataset"
     synth = json.loads((seed_dir / "synth" / "stage.json").read_text())["result"]
     checkpoint = json.loads(stage.read_text())["result"]["checkpoint"]
-    meta = json.loads((root / "meta" / "limo.json").read_text())
-    ground_truth = {m["name"]: m["ground_truth"] for m in synth["missions"]}
-
-    ds = LeRobotDataset(pe.REPO_ID, root=root, video_backend=pe.video_backend())
     methods = [policy_method(checkpoint, "cpu", name="limo", label="LiMo")]
     methods += resolve_methods(["straight_line", "labels"], None, "cpu", 5.0)
     planner = PlannerConfig(population_size=args.planner_population, num_iterations=args.planner_iterations)
-    results = run_evaluation(
-        ds,
-        methods,
-        EvalConfig(
-            split="test",
-            frame_stride=args.frame_stride,
-            device="cpu",
-            seed=args.seed + 1,  # paper_effect's evaluation seed: the same goals
-            planner=planner,
-            gallery_frames=0,
-            progress=True,
-        ),
-        elevation_fn=true_elevation_fn(meta, ground_truth),
-    )
+    ds = pe.held_out_dataset(seed_dir / "convert" / "dataset")
+    # paper_effect's own evaluation call: the same goals, seed and ground truth
+    results = pe.held_out_evaluation(ds, synth, methods, args.seed, args.frame_stride, planner, "cpu", True)
     rec = results.records
     d_aug = rec.kept & np.isin(rec.source, [schema.SOURCE_TELEOP, schema.SOURCE_GEOMETRIC])
     report: dict = {"run_dir": str(args.run_dir), "seed": args.seed, "checkpoint": checkpoint, "methods": {}}

@@ -640,21 +640,50 @@ def replanned_labels_method(ds, population: int, iterations: int, seed: int, dev
     return Method(name, predict, f"labels replanned, MPPI {population} x {iterations}")
 
 
+def held_out_dataset(root):
+    """A seed's converted dataset, read with this benchmark's video backend."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset(REPO_ID, root=root, video_backend=video_backend())
+
+
+def held_out_evaluation(
+    ds, synth: dict, methods: list, seed: int, frame_stride: int, planner, device: str, progress: bool
+):
+    """The evaluation core (lerobot_limo.evaluation) of ``methods`` on the held-out missions of ``ds``, with
+    collisions and geodesic distances on the missions' ground truth. benchmarks/goal_outcomes.py calls it
+    too, so that both score the same goals."""
+    from lerobot_limo.evaluation import EvalConfig
+    from lerobot_limo.evaluation import evaluate as run_evaluation
+    from lerobot_limo.sim.ground_truth import true_elevation_fn
+
+    meta = json.loads((Path(ds.root) / "meta" / "limo.json").read_text())
+    gt = {m["name"]: m["ground_truth"] for m in synth["missions"]}
+    return run_evaluation(
+        ds,
+        methods,
+        EvalConfig(
+            split="test",
+            frame_stride=frame_stride,
+            device=device,
+            seed=seed + 1,
+            planner=planner,
+            gallery_frames=0,
+            progress=progress,
+        ),
+        elevation_fn=true_elevation_fn(meta, gt),
+    )
+
+
 def evaluate(
     cfg: PaperEffectConfig, seed: int, synth: dict, dataset: dict, trained: dict, folder: Path
 ) -> dict:
     """Open-loop evaluation of every trained policy and baseline on the held-out missions (paper IV-C)."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
     from lerobot_limo import dataset_schema as schema
-    from lerobot_limo.evaluation import EvalConfig, Method, policy_method
-    from lerobot_limo.evaluation import evaluate as run_evaluation
+    from lerobot_limo.evaluation import Method, policy_method
     from lerobot_limo.evaluation.methods import resolve_methods
-    from lerobot_limo.sim.ground_truth import true_elevation_fn
 
-    ds = LeRobotDataset(REPO_ID, root=dataset["root"], video_backend=video_backend())
-    meta = json.loads((Path(dataset["root"]) / "meta" / "limo.json").read_text())
-    gt = {m["name"]: m["ground_truth"] for m in synth["missions"]}
+    ds = held_out_dataset(dataset["root"])
     methods, recorders, hypotheses = [], {}, {}
     for k, entry in sorted(trained.items()):
         base = policy_method(
@@ -676,19 +705,8 @@ def evaluate(
     for base in methods:
         recorders[base.name] = ShapeRecorder(base.predict)
         wrapped.append(Method(base.name, recorders[base.name], base.label, base.goal_sources))
-    results = run_evaluation(
-        ds,
-        wrapped,
-        EvalConfig(
-            split="test",
-            frame_stride=cfg.eval_frame_stride,
-            device=cfg.device,
-            seed=seed + 1,
-            planner=planner_config(cfg),
-            gallery_frames=0,
-            progress=cfg.progress,
-        ),
-        elevation_fn=true_elevation_fn(meta, gt),
+    results = held_out_evaluation(
+        ds, synth, wrapped, seed, cfg.eval_frame_stride, planner_config(cfg), cfg.device, cfg.progress
     )
     out = {"num_frames": results.num_frames, "goal_sets": {}, "labels": results.method_labels}
     rec = results.records
